@@ -1,0 +1,614 @@
+"""From a real video (or a folder of masks) to silhouettes framed like the training renders.
+
+The paper's last experiment (Agarwal & Triggs 2004, §5, fig. 6) tracks a real video whose silhouettes come from
+"naive background subtraction" and so carry shadows and holes. This module is that front end:
+
+1. :func:`read_video` decodes a file with OpenCV into ``uint8 [T, H, W, 3]`` BGR frames.
+2. :func:`estimate_background` takes the per-pixel **temporal median** over frames sampled evenly through the
+   clip. A walking person covers any given pixel for only part of the clip, so as long as each pixel shows the
+   background in more than half of the sampled frames the median *is* the background, with no learning rate,
+   no warm-up frames and no dependence on frame order. (OpenCV's MOG2, ``method="mog2"``, is offered for clips
+   where the camera's exposure drifts or the person stands still for most of the clip: it adapts over time and
+   labels shadows itself, but it needs a warm-up and can absorb a slow walker into the background.)
+3. :func:`foreground_mask` marks pixels whose colour is far from the background's, then removes **shadows**: a
+   shadow darkens the background but keeps its chromaticity, so a pixel whose brightness is a fraction
+   ``shadow_ratio`` of the background's and whose normalised-rgb chromaticity ``(r, g) = (R, G) / (R + G + B)``
+   is within ``shadow_chroma`` of the background's is a shadow, not the person (Cucchiara et al.'s test, in
+   normalised rgb instead of HSV so that it needs no hue wrap-around).
+4. :func:`extract_silhouettes` cleans the mask morphologically and keeps the largest connected person-sized
+   component (plus large fragments overlapping it), optionally filling small holes. Frames without a person
+   are marked in ``found`` and keep an all-False mask: they are never dropped, so frame indices stay those of
+   the video.
+5. :func:`normalise_silhouettes` frames each silhouette as the renderer frames training silhouettes.
+6. :func:`load_masks` reads masks somebody else segmented (a folder of PNGs or an ``.npz``).
+
+This module uses numpy and OpenCV only and never imports torch: the torch-free ONNX runtime uses it too. For that
+reason it carries its own two small argument checks (:func:`_check_array`, :func:`_check_param`) with the same
+message templates as :mod:`torchsil._checks`, which imports torch.
+"""
+from __future__ import annotations
+
+import re
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "VideoError",
+    "SilhouetteTrack",
+    "read_video",
+    "estimate_background",
+    "foreground_mask",
+    "largest_person_component",
+    "extract_silhouettes",
+    "normalise_silhouettes",
+    "load_masks",
+]
+
+_PNG_SUFFIXES = (".png",)
+
+
+class VideoError(ValueError):
+    """A video or mask source cannot be used: missing, unreadable, empty or inconsistent. The message names it."""
+
+
+# --------------------------------------------------------------------------------------------------------------
+# argument checks (torch-free twins of torchsil._checks: same message templates)
+# --------------------------------------------------------------------------------------------------------------
+
+def _check_param(name: str, value: Any, *, kind: type | tuple[type, ...] = (int, float),
+                 low: float | None = None, high: float | None = None,
+                 low_open: bool = False, high_open: bool = False, choices: Sequence[Any] | None = None) -> Any:
+    """Validate a scalar against a type, a range and/or choices ("The 'x' parameter must be ..., got ... instead")."""
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    type_names = " or ".join(k.__name__ for k in kinds)
+    if choices is not None:
+        if value not in choices:
+            raise ValueError(f"The '{name}' parameter must be one of {list(choices)}, got {value!r} instead")
+        return value
+    if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
+        raise TypeError(f"The '{name}' parameter must be a {type_names}, got {value!r} instead")
+    lo = "-inf" if low is None else low
+    hi = "inf" if high is None else high
+    interval = f"{'(' if low_open or low is None else '['}{lo}, {hi}{')' if high_open or high is None else ']'}"
+    bad = (low is not None and (value < low or (low_open and value == low))) or (
+        high is not None and (value > high or (high_open and value == high)))
+    if bad or value != value:  # NaN fails every comparison
+        raise ValueError(f"The '{name}' parameter must be a {type_names} in {interval}, got {value!r} instead")
+    return value
+
+
+def _check_array(x: Any, name: str, shape: Sequence[str | int], dtypes: Sequence[type] | None = None
+                 ) -> dict[str, int]:
+    """Check that ``x`` is a numpy array of symbolic shape ``shape`` (as ``check_shape``) and one of ``dtypes``."""
+    if not isinstance(x, np.ndarray):
+        raise TypeError(f"'{name}' must be a numpy.ndarray, got {type(x).__name__} instead")
+    want = "[" + ", ".join(str(s) for s in shape) + "]"
+    if x.ndim != len(shape):
+        raise ValueError(f"'{name}' must have shape {want}, got {list(x.shape)} instead")
+    bound: dict[str, int] = {}
+    for sym, size in zip(shape, x.shape):
+        if isinstance(sym, int):
+            if size != sym:
+                raise ValueError(f"'{name}' must have shape {want}, got {list(x.shape)} instead")
+        elif sym in bound and bound[sym] != size:
+            raise ValueError(f"'{name}' must have shape {want} (dimension {sym} = {bound[sym]}), "
+                             f"got {list(x.shape)} instead")
+        else:
+            bound[sym] = size
+    if dtypes is not None and x.dtype.type not in tuple(dtypes):
+        names = " or ".join(np.dtype(d).name for d in dtypes)
+        raise TypeError(f"'{name}' must have dtype {names}, got {x.dtype.name} instead")
+    return bound
+
+
+def _check_pair(name: str, value: Any, low: float, high: float | None = None) -> tuple[float, float]:
+    """A ``(lo, hi)`` pair of numbers with ``low <= lo < hi (<= high)``."""
+    if not (isinstance(value, (tuple, list)) and len(value) == 2):
+        raise ValueError(f"The '{name}' parameter must be a pair (lo, hi) of numbers, got {value!r} instead")
+    lo = float(_check_param(f"{name}[0]", value[0], low=low, high=high))
+    hi = float(_check_param(f"{name}[1]", value[1], low=low, high=high))
+    if not lo < hi:
+        raise ValueError(f"The '{name}' parameter must have lo < hi, got {value!r} instead")
+    return lo, hi
+
+
+def _as_bool_masks(masks: Any, name: str) -> np.ndarray:
+    """``[T, H, W]`` bool/uint8 array (or anything with ``.numpy()``, e.g. a CPU tensor) → bool array."""
+    if not isinstance(masks, np.ndarray) and hasattr(masks, "detach"):
+        masks = masks.detach().cpu().numpy()
+    _check_array(masks, name, ["T", "H", "W"], (np.bool_, np.uint8))
+    return masks if masks.dtype == np.bool_ else masks > 0
+
+
+# --------------------------------------------------------------------------------------------------------------
+# reading
+# --------------------------------------------------------------------------------------------------------------
+
+def read_video(path: str | Path, max_frames: int | None = None, *, max_height: int | None = None,
+               default_fps: float = 30.0) -> tuple[np.ndarray, float]:
+    """Decode a video file into memory.
+
+    Args:
+        path: any container and codec the installed OpenCV (FFmpeg backend) can read.
+        max_frames: read at most this many frames from the start (``None``: all).
+        max_height: if given and the video is taller, every frame is downscaled (area interpolation, aspect
+            kept) to this height as it is read; silhouettes need far fewer pixels than HD video has.
+        default_fps: frame rate returned, with a warning, when the container does not record one.
+
+    Returns:
+        ``(frames, fps)``: ``uint8`` BGR frames and the frame rate in frames per second.
+
+    Shape:
+        frames ``[T, H, W, 3]`` with ``T >= 1``.
+
+    Raises:
+        VideoError: the file is missing, cannot be opened, or yields no frame (the message names the path).
+
+    Implements no paper equation (input side of the paper's real-video experiment, §5).
+    """
+    path = Path(path)
+    if max_frames is not None:
+        _check_param("max_frames", max_frames, kind=int, low=1)
+    if max_height is not None:
+        _check_param("max_height", max_height, kind=int, low=8)
+    _check_param("default_fps", default_fps, kind=(int, float), low=0.0, low_open=True)
+    if not path.exists():
+        raise VideoError(f"video '{path}' does not exist")
+    if not path.is_file():
+        raise VideoError(f"video '{path}' is not a file")
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise VideoError(f"video '{path}' cannot be opened by OpenCV (not a video, or an unsupported codec)")
+        fps = float(cap.get(cv2.CAP_PROP_FPS))
+        frames: list[np.ndarray] = []
+        while max_frames is None or len(frames) < max_frames:
+            ok, frame = cap.read()
+            if not ok or frame is None:
+                break
+            if frame.ndim == 2:
+                frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+            elif frame.shape[2] == 4:
+                frame = cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR)
+            if max_height is not None and frame.shape[0] > max_height:
+                width = max(1, int(round(frame.shape[1] * max_height / frame.shape[0])))
+                frame = cv2.resize(frame, (width, max_height), interpolation=cv2.INTER_AREA)
+            frames.append(frame)
+    finally:
+        cap.release()
+    if not frames:
+        raise VideoError(f"video '{path}' contains no readable frame")
+    if not np.isfinite(fps) or fps <= 0.0:
+        warnings.warn(f"video '{path}' records no frame rate; assuming {default_fps} fps", stacklevel=2)
+        fps = float(default_fps)
+    return np.stack(frames), fps
+
+
+def _natural_key(name: str) -> list[Any]:
+    """Sort key that orders 'frame2' before 'frame10' (digit runs compare as numbers)."""
+    return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", name)]
+
+
+def _mask_from_image(img: np.ndarray, threshold: int) -> np.ndarray:
+    """Foreground of one decoded mask image: grey > threshold; colour: any channel; RGBA: alpha unless opaque."""
+    if img.ndim == 2:
+        return img > threshold
+    if img.shape[2] == 4:
+        alpha = img[..., 3]
+        if alpha.min() != alpha.max():
+            return alpha > threshold
+        img = img[..., :3]
+    return (img > threshold).any(axis=2)
+
+
+def load_masks(path: str | Path, *, threshold: int = 0) -> np.ndarray:
+    """Read silhouettes segmented elsewhere.
+
+    Args:
+        path: either a folder of mask PNGs, taken in natural name order ("f2.png" before "f10.png"), or an
+            ``.npz`` file holding an array ``masks`` ``[T, H, W]`` (bool or numbers; nonzero = foreground).
+        threshold: a PNG pixel is foreground when its value exceeds this (``0``: nonzero is foreground). Grey
+            PNGs use their value, colour PNGs any channel, RGBA PNGs their alpha channel unless it is constant.
+            16-bit PNGs are compared as read.
+
+    Returns:
+        bool masks, row 0 at the top.
+
+    Shape:
+        ``[T, H, W]`` with ``T >= 1``.
+
+    Raises:
+        VideoError: missing path, folder with no PNG, unreadable PNG, PNGs of different sizes, ``.npz`` without a
+            ``masks`` array or with one of the wrong shape, or zero frames. The message names the file.
+    """
+    path = Path(path)
+    _check_param("threshold", threshold, kind=int, low=0)
+    if not path.exists():
+        raise VideoError(f"masks '{path}' do not exist")
+    if path.is_dir():
+        files = sorted((p for p in path.iterdir() if p.is_file() and p.suffix.lower() in _PNG_SUFFIXES),
+                       key=lambda p: _natural_key(p.name))
+        if not files:
+            raise VideoError(f"mask folder '{path}' holds no .png file")
+        masks: list[np.ndarray] = []
+        for f in files:
+            img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise VideoError(f"mask '{f}' cannot be read as an image")
+            m = _mask_from_image(img, threshold)
+            if masks and m.shape != masks[0].shape:
+                raise VideoError(f"mask '{f}' is {m.shape[1]}x{m.shape[0]} (WxH) but '{files[0].name}' is "
+                                 f"{masks[0].shape[1]}x{masks[0].shape[0]}: all masks must have one size")
+            masks.append(m)
+        return np.stack(masks)
+    if path.suffix.lower() != ".npz":
+        raise VideoError(f"masks '{path}' must be a folder of PNGs or an .npz file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if "masks" not in data.files:
+                raise VideoError(f"masks file '{path}' has no array 'masks' (it has {sorted(data.files)})")
+            arr = np.asarray(data["masks"])
+    except VideoError:
+        raise
+    except Exception as err:  # zipfile / pickle / format errors: one message naming the file
+        raise VideoError(f"masks file '{path}' cannot be read as .npz: {err}") from err
+    if arr.ndim != 3:
+        raise VideoError(f"masks file '{path}': array 'masks' must have shape [T, H, W], got {list(arr.shape)}")
+    if arr.shape[0] == 0 or arr.shape[1] == 0 or arr.shape[2] == 0:
+        raise VideoError(f"masks file '{path}': array 'masks' is empty (shape {list(arr.shape)})")
+    if not (arr.dtype == np.bool_ or np.issubdtype(arr.dtype, np.number)):
+        raise VideoError(f"masks file '{path}': array 'masks' must be bool or numeric, got {arr.dtype}")
+    return arr != 0
+
+
+# --------------------------------------------------------------------------------------------------------------
+# background and foreground
+# --------------------------------------------------------------------------------------------------------------
+
+def estimate_background(frames: np.ndarray, samples: int = 60) -> np.ndarray:
+    """Per-pixel temporal median of frames sampled evenly through the clip.
+
+    Args:
+        frames: the video.
+        samples: at most this many frames (evenly spaced, first and last included) enter the median.
+
+    Returns:
+        the background image, ``uint8`` BGR.
+
+    Shape:
+        frames ``[T, H, W, 3]`` → ``[H, W, 3]``.
+
+    Correct wherever the background shows in more than half of the sampled frames, i.e. wherever the person
+    stays less than half of the clip; a person standing still for most of the clip is absorbed into it.
+    """
+    _check_array(frames, "frames", ["T", "H", "W", 3], (np.uint8,))
+    _check_param("samples", samples, kind=int, low=1)
+    T = frames.shape[0]
+    idx = np.unique(np.round(np.linspace(0, T - 1, min(samples, T))).astype(np.int64))
+    bg = np.empty(frames.shape[1:], dtype=np.uint8)
+    rows = max(1, (1 << 22) // max(1, idx.size * frames.shape[2] * 3))  # bound the float temporary (~32 MB)
+    for r0 in range(0, frames.shape[1], rows):
+        block = frames[idx, r0:r0 + rows]  # [S, rows, W, 3]
+        bg[r0:r0 + rows] = np.round(np.median(block, axis=0)).astype(np.uint8)
+    return bg
+
+
+def foreground_mask(frame: np.ndarray, background: np.ndarray, *, threshold: float = 30.0,
+                    noise_factor: float = 4.0, shadow_ratio: tuple[float, float] = (0.3, 0.97),
+                    shadow_chroma: float = 0.06, highlight_ratio: float = 2.0) -> np.ndarray:
+    """Raw foreground of one frame by colour distance to the background, with shadows removed.
+
+    A pixel is foreground when ``‖I − B‖₂ > τ`` (BGR, 0..255 scale) with
+    ``τ = max(threshold, noise_factor · 1.4826 · median_pixels ‖I − B‖₂)``: the median over the frame's pixels is
+    a robust estimate of the sensor / compression noise level, since most pixels are background. A foreground pixel
+    is then declared a shadow and dropped when
+
+        shadow_ratio[0] ≤ (R+G+B)/(R_B+G_B+B_B) ≤ shadow_ratio[1]   and   |r − r_B| + |g − g_B| ≤ shadow_chroma
+
+    with normalised-rgb chromaticity ``r = R/(R+G+B)``, ``g = G/(R+G+B)`` (a shadow darkens, keeps the hue).
+    The same chromaticity test with the brightness ratio in ``(1, highlight_ratio]`` drops the reverse change:
+    background that lay in shadow in most sampled frames (the floor under a long trailing shadow), so that the
+    median is darker there than the lit floor.
+
+    Args:
+        frame: the video frame, ``uint8`` BGR.
+        background: the background image, ``uint8`` BGR (e.g. from :func:`estimate_background`).
+        threshold: minimum colour distance for foreground.
+        noise_factor: multiple of the robust noise level that the threshold must at least be.
+        shadow_ratio: brightness ratio range of a shadow w.r.t. the background.
+        shadow_chroma: maximum L1 chromaticity change of a shadow.
+        highlight_ratio: maximum brightening accepted as an illumination-only change (``1`` disables).
+
+    Returns:
+        bool foreground mask (no morphology, no component selection).
+
+    Shape:
+        frame ``[H, W, 3]``, background ``[H, W, 3]`` → ``[H, W]``.
+    """
+    dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
+    _check_array(background, "background", [dims["H"], dims["W"], 3], (np.uint8,))
+    _check_param("threshold", threshold, low=0.0)
+    _check_param("noise_factor", noise_factor, low=0.0)
+    lo, hi = _check_pair("shadow_ratio", shadow_ratio, 0.0)
+    _check_param("shadow_chroma", shadow_chroma, low=0.0, high=2.0)
+    _check_param("highlight_ratio", highlight_ratio, low=1.0)
+    f = frame.astype(np.float32)
+    b = background.astype(np.float32)
+    dist = np.sqrt(((f - b) ** 2).sum(axis=2))  # [H, W]
+    tau = max(float(threshold), float(noise_factor) * 1.4826 * float(np.median(dist)))
+    fg = dist > tau
+    if shadow_chroma > 0.0:
+        sf = f.sum(axis=2) + 1e-3  # [H, W]
+        sb = b.sum(axis=2) + 1e-3
+        ratio = sf / sb
+        chroma = np.abs(f[..., 2] / sf - b[..., 2] / sb) + np.abs(f[..., 1] / sf - b[..., 1] / sb)  # r, g
+        lit = ((ratio >= lo) & (ratio <= hi)) | ((ratio > 1.0) & (ratio <= highlight_ratio))
+        shadow = lit & (chroma <= shadow_chroma)
+        fg &= ~shadow
+    return fg
+
+
+def _fill_small_holes(mask: np.ndarray, max_hole: int) -> np.ndarray:
+    """Fill background regions enclosed by ``mask`` (not touching the border) of at most ``max_hole`` pixels."""
+    inv = (~mask).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
+    if n <= 1:
+        return mask
+    H, W = mask.shape
+    x, y, w, h, area = (stats[:, i] for i in range(5))
+    touches = (x == 0) | (y == 0) | (x + w == W) | (y + h == H)
+    fill = (~touches) & (area <= max_hole)
+    fill[0] = False  # label 0 is the foreground itself in the inverted image
+    return mask | fill[labels]
+
+
+def largest_person_component(mask: np.ndarray, *, min_area: float = 0.002, max_area: float = 0.6,
+                             aspect: tuple[float, float] = (0.7, 8.0), merge_fraction: float = 0.05,
+                             fill_holes: bool = True, max_hole: float = 0.03
+                             ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Keep the person in a cleaned foreground mask: the largest 8-connected component, if person-sized.
+
+    The largest component must cover ``[min_area, max_area]`` of the frame and have a bounding-box
+    height / width in ``aspect``; otherwise there is no person. Other components of at least ``merge_fraction``
+    of its area whose boxes overlap its box are merged in (a hand or foot cut off by a thin gap). Holes enclosed
+    by the silhouette of at most ``max_hole`` of its area are filled when ``fill_holes`` (segmentation holes
+    where clothing matches the background); larger ones (an arm against the body) are kept.
+
+    Args:
+        mask: bool foreground.
+        min_area, max_area: person area range as fractions of the frame.
+        aspect: bounding-box height / width range.
+        merge_fraction: fragments at least this fraction of the person's area, touching its box, join it.
+        fill_holes: fill small enclosed holes.
+        max_hole: largest hole filled, as a fraction of the person's area.
+
+    Returns:
+        ``(person, box)``: the bool person mask and its box ``[x0, y0, x1, y1]`` (int64, ends exclusive), or an
+        all-False mask and ``None`` when no component qualifies.
+
+    Shape:
+        ``[H, W]`` → ``[H, W]``, box ``[4]``.
+    """
+    _check_array(mask, "mask", ["H", "W"], (np.bool_,))
+    _check_param("min_area", min_area, low=0.0, high=1.0)
+    _check_param("max_area", max_area, low=0.0, high=1.0, low_open=True)
+    if min_area >= max_area:
+        raise ValueError(f"The 'min_area' parameter must be below 'max_area' ({max_area}), got {min_area!r} instead")
+    a_lo, a_hi = _check_pair("aspect", aspect, 0.0)
+    _check_param("merge_fraction", merge_fraction, low=0.0, high=1.0, low_open=True)
+    _check_param("fill_holes", fill_holes, kind=bool)
+    _check_param("max_hole", max_hole, low=0.0, high=1.0)
+    H, W = mask.shape
+    empty = np.zeros_like(mask)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return empty, None
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    best = 1 + int(np.argmax(areas))
+    area = int(stats[best, cv2.CC_STAT_AREA])
+    if not (min_area * H * W <= area <= max_area * H * W):
+        return empty, None
+    bx, by, bw, bh = (int(stats[best, i]) for i in range(4))
+    keep = np.zeros(n, dtype=bool)
+    keep[best] = True
+    for k in range(1, n):
+        if k == best or stats[k, cv2.CC_STAT_AREA] < merge_fraction * area:
+            continue
+        x, y, w, h = (int(stats[k, i]) for i in range(4))
+        if x < bx + bw and bx < x + w and y < by + bh and by < y + h:
+            keep[k] = True
+    person = keep[labels]
+    ys = np.flatnonzero(person.any(axis=1))
+    xs = np.flatnonzero(person.any(axis=0))
+    x0, x1, y0, y1 = int(xs[0]), int(xs[-1]) + 1, int(ys[0]), int(ys[-1]) + 1
+    if not (a_lo <= (y1 - y0) / (x1 - x0) <= a_hi):
+        return empty, None
+    if fill_holes and max_hole > 0.0:
+        person = _fill_small_holes(person, int(max_hole * person.sum()))
+    return person, np.array([x0, y0, x1, y1], dtype=np.int64)
+
+
+@dataclass
+class SilhouetteTrack:
+    """Silhouettes extracted from a video, one entry per frame (frames without a person are kept and marked).
+
+    Attributes:
+        masks: ``[T, H, W]`` bool person masks in full-frame pixels (all False where not found).
+        boxes: ``[T, 4]`` int64 ``[x0, y0, x1, y1]`` boxes, ends exclusive (zeros where not found).
+        found: ``[T]`` bool, a person-sized silhouette was found in the frame.
+        background: ``[H, W, 3]`` uint8 BGR background estimate.
+        method: ``"median"`` or ``"mog2"``.
+    """
+
+    masks: np.ndarray
+    boxes: np.ndarray
+    found: np.ndarray
+    background: np.ndarray
+    method: str
+
+    def __len__(self) -> int:
+        return int(self.masks.shape[0])
+
+
+def _odd_kernel(size_px: float) -> np.ndarray:
+    k = max(1, int(round(size_px)) | 1)
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+
+
+def extract_silhouettes(frames: np.ndarray, *, method: str = "median", background: np.ndarray | None = None,
+                        bg_samples: int = 60, threshold: float = 30.0, noise_factor: float = 4.0,
+                        shadow_ratio: tuple[float, float] = (0.3, 0.97), shadow_chroma: float = 0.06,
+                        highlight_ratio: float = 2.0, open_frac: float = 0.004, close_frac: float = 0.01, min_area: float = 0.002,
+                        max_area: float = 0.6, aspect: tuple[float, float] = (0.7, 8.0),
+                        fill_holes: bool = True, max_hole: float = 0.03, mog2_history: int = 200,
+                        progress: bool = False) -> SilhouetteTrack:
+    """Person silhouettes of a static-camera video by background subtraction (the paper's §5 front end).
+
+    Per frame: raw foreground (:func:`foreground_mask` against the median background, or MOG2 with its own
+    shadow label), a morphological opening (removes speckle) and closing (bridges thin gaps) with elliptical
+    kernels whose diameters are ``open_frac`` / ``close_frac`` of the frame diagonal, then
+    :func:`largest_person_component`.
+
+    Args:
+        frames: the video, ``uint8`` BGR.
+        method: ``"median"`` (temporal median background, the default: see the module docstring) or ``"mog2"``
+            (OpenCV's adaptive Gaussian mixture, run over the clip twice: once to learn, once to label).
+        background: a known background image for ``"median"`` (skips the estimate).
+        bg_samples: frames entering the median.
+        threshold, noise_factor, shadow_ratio, shadow_chroma, highlight_ratio: see :func:`foreground_mask` (median method).
+        open_frac, close_frac: morphology kernel diameters as fractions of the frame diagonal (0 disables).
+        min_area, max_area, aspect, fill_holes, max_hole: see :func:`largest_person_component`.
+        mog2_history: MOG2 history length in frames.
+        progress: show a tqdm progress bar.
+
+    Returns:
+        a :class:`SilhouetteTrack` with one mask, box and ``found`` flag per input frame.
+
+    Shape:
+        frames ``[T, H, W, 3]`` → masks ``[T, H, W]``, boxes ``[T, 4]``, found ``[T]``.
+    """
+    dims = _check_array(frames, "frames", ["T", "H", "W", 3], (np.uint8,))
+    _check_param("method", method, choices=("median", "mog2"))
+    if background is not None:
+        if method != "median":
+            raise ValueError("The 'background' parameter is only used by method='median', got method='mog2'")
+        _check_array(background, "background", [dims["H"], dims["W"], 3], (np.uint8,))
+    _check_param("open_frac", open_frac, low=0.0, high=0.2)
+    _check_param("close_frac", close_frac, low=0.0, high=0.2)
+    _check_param("mog2_history", mog2_history, kind=int, low=1)
+    _check_param("progress", progress, kind=bool)
+    T, H, W = dims["T"], dims["H"], dims["W"]
+    diag = float(np.hypot(H, W))
+    k_open = _odd_kernel(open_frac * diag) if open_frac > 0 else None
+    k_close = _odd_kernel(close_frac * diag) if close_frac > 0 else None
+    component_args = dict(min_area=min_area, max_area=max_area, aspect=aspect, fill_holes=fill_holes,
+                          max_hole=max_hole)
+    # validate the per-frame settings once, before any expensive work
+    largest_person_component(np.zeros((2, 2), dtype=bool), **component_args)
+    if method == "median":
+        bg = estimate_background(frames, bg_samples) if background is None else background
+        fg_args = dict(threshold=threshold, noise_factor=noise_factor, shadow_ratio=shadow_ratio,
+                       shadow_chroma=shadow_chroma, highlight_ratio=highlight_ratio)
+        foreground_mask(bg[:1, :1], bg[:1, :1], **fg_args)
+        mog = None
+    else:
+        mog = cv2.createBackgroundSubtractorMOG2(history=mog2_history, detectShadows=True)
+        for frame in frames:  # learning pass
+            mog.apply(frame)
+        bg = mog.getBackgroundImage()
+        if bg is None or bg.shape != (H, W, 3):
+            bg = estimate_background(frames, bg_samples)
+    masks = np.zeros((T, H, W), dtype=bool)
+    boxes = np.zeros((T, 4), dtype=np.int64)
+    found = np.zeros(T, dtype=bool)
+    iterator: Any = range(T)
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(iterator, desc="silhouettes", unit="frame")
+    for t in iterator:
+        if mog is None:
+            fg = foreground_mask(frames[t], bg, **fg_args)
+        else:
+            fg = mog.apply(frames[t], learningRate=0.0) == 255  # 127 = MOG2's shadow label, 0 = background
+        fg8 = fg.astype(np.uint8)
+        if k_open is not None:
+            fg8 = cv2.morphologyEx(fg8, cv2.MORPH_OPEN, k_open)
+        if k_close is not None:
+            fg8 = cv2.morphologyEx(fg8, cv2.MORPH_CLOSE, k_close)
+        person, box = largest_person_component(fg8 > 0, **component_args)
+        if box is not None:
+            masks[t], boxes[t], found[t] = person, box, True
+    return SilhouetteTrack(masks=masks, boxes=boxes, found=found, background=bg, method=method)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# framing like the renderer
+# --------------------------------------------------------------------------------------------------------------
+
+def normalise_silhouettes(masks: Any, found: Any | None = None, size: int = 128, fill: float = 0.8
+                          ) -> np.ndarray:
+    """Reframe full-frame silhouettes the way the renderer frames training silhouettes.
+
+    Each found silhouette is scaled (same factor in u and v) so that its bounding-box height is ``fill · size``,
+    and translated so that its centroid column lies on the image's centre column and its bounding-box centre
+    on the centre row. The renderer (:class:`torchsil.camera.Camera`) instead scales a body of *standing* height
+    to ``fill`` at the root's depth and puts the *root* at the image centre. Residual difference: in the renders
+    a crouching or striding pose is shorter than ``fill`` and sits where the root puts it; here every silhouette
+    is exactly ``fill`` tall and centred on its box. The descriptor is translation invariant and its radii scale
+    with the silhouette's height, so only the rasterisation scale (pixels per body height) has to match, and it
+    does to within the pose's height variation. Resampling: the mask is low-pass filtered by the downscale
+    (Gaussian, σ = 0.5 / s input pixels for a scale s < 1), warped bilinearly and thresholded at 0.5, which
+    approximates the renderer's point sampling at pixel centres of the ideal shape.
+
+    Args:
+        masks: bool/uint8 full-frame masks (numpy array, or a CPU tensor).
+        found: bool per frame; frames not found (or with empty masks) give all-False output. ``None``: every
+            frame with a nonempty mask.
+        size: output side length in pixels (square, as the renderer's default 128 × 128).
+        fill: silhouette height as a fraction of ``size`` (the renderer's ``Camera.fill``).
+
+    Returns:
+        bool masks ``[T, size, size]``.
+
+    Shape:
+        masks ``[T, H, W]``, found ``[T]`` → ``[T, size, size]``.
+    """
+    masks = _as_bool_masks(masks, "masks")
+    T = masks.shape[0]
+    if found is None:
+        found = masks.reshape(T, -1).any(axis=1)
+    else:
+        if not isinstance(found, np.ndarray) and hasattr(found, "detach"):
+            found = found.detach().cpu().numpy()
+        _check_array(found, "found", [T], (np.bool_,))
+    _check_param("size", size, kind=int, low=4)
+    _check_param("fill", fill, kind=(int, float), low=0.0, high=1.0, low_open=True)
+    out = np.zeros((T, size, size), dtype=bool)
+    for t in range(T):
+        m = masks[t]
+        if not found[t]:
+            continue
+        ys = np.flatnonzero(m.any(axis=1))
+        if ys.size == 0:
+            continue
+        y0, y1 = float(ys[0]), float(ys[-1] + 1)  # pixel edges
+        cx = float(np.nonzero(m)[1].mean()) + 0.5  # centroid column, pixel-centre convention
+        cy = 0.5 * (y0 + y1)
+        s = fill * size / (y1 - y0)
+        src = m.astype(np.float32)
+        if s < 1.0:
+            sigma = 0.5 / s
+            src = cv2.GaussianBlur(src, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_CONSTANT)
+        # continuous coords (pixel centres at i + 0.5): u' = s (u − cx) + size/2; OpenCV indexes centres at i
+        tx = s * (0.5 - cx) + 0.5 * size - 0.5
+        ty = s * (0.5 - cy) + 0.5 * size - 0.5
+        M = np.array([[s, 0.0, tx], [0.0, s, ty]], dtype=np.float64)
+        warped = cv2.warpAffine(src, M, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                borderValue=0.0)
+        out[t] = warped >= 0.5
+    return out
