@@ -63,7 +63,7 @@ class _Tokens:
             for tok in _TOKEN.findall(lines[i]):
                 self.items.append((tok, i + 1))
         self.pos = 0
-        self.end_line = stop
+        self.end_line = stop + 1  # the MOTION line (1-based)
 
     def peek(self) -> tuple[str, int] | None:
         return self.items[self.pos] if self.pos < len(self.items) else None
