@@ -1,0 +1,177 @@
+"""Training pairs (METHOD.md §4), kernel widths, and fit_regressor on an ambiguous synthetic problem."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchsil.dynamics import Dynamics, fit_dynamics
+from torchsil.regressor_fit import (fit_regressor, kernel_widths_from_data, local_scatter_neighbours,
+                                    make_training_pairs, trajectory_tangents)
+
+_G = torch.Generator().manual_seed(1234)
+_WZ = torch.randn(2, 10, generator=_G, dtype=torch.float64) * 2.0
+
+
+def ambiguous_sequence(T: int, phase0: float, speed: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """x = (10 cos f, 10 sin f, 5 sin 2f), z = softmax(W (cos 2f, sin 2f)): phases f and f + pi look the same,
+    like a silhouette seen from the front and from the back, but their poses differ."""
+    f = phase0 + speed * torch.arange(T, dtype=torch.float64)
+    x = torch.stack([10 * f.cos(), 10 * f.sin(), 5 * (2 * f).sin()], 1)
+    z = torch.softmax(torch.stack([(2 * f).cos(), (2 * f).sin()], 1) @ _WZ, 1)
+    return x, z
+
+
+def _zero_dynamics(m: int) -> Dynamics:
+    return Dynamics(torch.zeros(m, m, dtype=torch.float64), torch.zeros(m, m, dtype=torch.float64))
+
+
+def test_pairs_shapes_and_blocks(device, dtype):
+    seqs = [ambiguous_sequence(T, 0.3 * i, 0.1) for i, T in enumerate((20, 31))]
+    xs = [x.to(device, dtype) for x, _ in seqs]
+    zs = [z.to(device, dtype) for _, z in seqs]
+    dyn = _zero_dynamics(3)
+    extra = [x + 1.0 for x in xs]
+    extra[0][:2] = float("nan")  # e.g. the two given start frames: skipped
+    xh, z, x = make_training_pairs(xs, zs, dyn, n_jitter=2, extra_x_hat=extra)
+    n = (18 + 29) + 2 * (20 + 31) + (18 + 31)
+    assert xh.shape == (n, 3) and z.shape == (n, 10) and x.shape == (n, 3)
+    assert xh.dtype == dtype and xh.device.type == device.type
+    # block 1: constant-velocity predictions from the true previous poses
+    torch.testing.assert_close(xh[:18], 2 * xs[0][1:-1] - xs[0][:-2])
+    torch.testing.assert_close(x[:18], xs[0][2:])
+    torch.testing.assert_close(z[18:47], zs[1][2:])
+    # block 2: jittered copies keep the true (z, x)
+    torch.testing.assert_close(x[47:98], torch.cat(xs))
+    torch.testing.assert_close(z[98:149], torch.cat(zs))
+    # block 3: extras without their non-finite rows
+    torch.testing.assert_close(xh[-49:], torch.cat([extra[0][2:], extra[1]]))
+    # same seed, same pairs
+    again = make_training_pairs(xs, zs, dyn, n_jitter=2, extra_x_hat=extra)[0]
+    torch.testing.assert_close(again, xh, equal_nan=True)
+
+
+def test_tangents_match_loop():
+    x, _ = ambiguous_sequence(9, 0.0, 0.2)
+    tau = trajectory_tangents([x, x[:1]])
+    assert tau.shape == (10, 3) and bool((tau[-1] == 0).all())
+    for t in range(9):
+        a, b = max(t - 1, 0), min(t + 1, 8)
+        torch.testing.assert_close(tau[t], (x[b] - x[a]) / (b - a))
+
+
+def test_jitter_follows_the_tangent():
+    x, z = ambiguous_sequence(40, 0.0, 0.1)
+    tau = trajectory_tangents([x])
+    # no local scatter: every offset lies on the tangent line, with std tangent_scale (in frames of motion)
+    xh, _, xt = make_training_pairs([x], [z], _zero_dynamics(3), n_jitter=200, jitter_scale=0.0,
+                                    tangent_scale=2.0, seed=1)
+    off = (xh[38:] - xt[38:]).reshape(200, 40, 3)  # [copy, frame, m]
+    coef = (off * tau).sum(-1) / (tau * tau).sum(-1)  # projection on the tangent
+    torch.testing.assert_close(off, coef[..., None] * tau, atol=1e-9, rtol=0)
+    assert abs(float(coef.std()) - 2.0) < 0.1
+    # with local scatter as well, the spread along the tangent still dominates the spread across it
+    xh, _, xt = make_training_pairs([x], [z], _zero_dynamics(3), n_jitter=50, jitter_scale=1.0,
+                                    tangent_scale=3.0, n_neighbors=4, seed=2)
+    off = (xh[38:] - xt[38:]).reshape(50, 40, 3)
+    unit = tau / tau.norm(dim=-1, keepdim=True)
+    along = (off * unit).sum(-1)
+    across = (off - along[..., None] * unit).norm(dim=-1)
+    assert float(along.pow(2).mean()) > 4 * float(across.pow(2).mean())
+
+
+def test_local_scatter_neighbours_match_loop():
+    g = torch.Generator().manual_seed(0)
+    X = torch.randn(30, 4, generator=g, dtype=torch.float64)
+    nb = local_scatter_neighbours(X, 5, chunk=7)
+    for i in range(30):
+        d = [(float(((X[i] - X[j]) ** 2).sum()), j) for j in range(30) if j != i]
+        assert sorted(nb[i].tolist()) == sorted(j for _, j in sorted(d)[:5])
+
+
+def test_kernel_widths_match_loop_and_ignore_duplicates():
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(25, 3, generator=g, dtype=torch.float64)
+    z = torch.rand(25, 6, generator=g, dtype=torch.float64)
+    x2, z2 = torch.cat([x, x[:10]]), torch.cat([z, z[:10]])  # duplicated examples must not give d = 0
+    bx, bz = kernel_widths_from_data(x2, z2)
+    for beta, v in ((bx, x), (bz, z)):
+        nn = [min(float(((v[i] - v[j]) ** 2).sum()) for j in range(25) if j != i) for i in range(25)]
+        nn = nn + nn[:10]
+        assert beta == pytest.approx(1.0 / float(torch.tensor(nn).median()), rel=1e-6)
+    with pytest.raises(ValueError, match="'z'"):
+        kernel_widths_from_data(x, z[:-1])
+
+
+def _ambiguous_training():
+    train = [ambiguous_sequence(150, p, s) for p, s in ((0.0, 0.09), (1.0, 0.11), (2.0, 0.1))]
+    xs, zs = [x for x, _ in train], [z for _, z in train]
+    dyn, _ = fit_dynamics(xs, lam=1e-6)
+    return xs, zs, dyn
+
+
+def test_joint_regressor_resolves_the_ambiguity():
+    """Paper §4.2: z alone cannot tell f from f + pi; the x_hat key selects the branch, and the tangent jitter
+    teaches the model to undo a phase lag of x_hat (here 2 frames behind the truth)."""
+    xs, zs, dyn = _ambiguous_training()
+    xh, z, x = make_training_pairs(xs, zs, dyn, n_jitter=3, tangent_scale=3.0)
+    xt, zt = ambiguous_sequence(120, 0.5, 0.105)
+    lagged, _ = ambiguous_sequence(120, 0.5 - 2 * 0.105, 0.105)
+    lag_rms = float(((lagged - xt) ** 2).mean().sqrt())
+    rms = {}
+    # widths: the x-kernel must span the jitter (~3 units) yet separate the two branches (~20 units apart);
+    # the nearest-neighbour rule gives beta_x ~ 100 on this densely sampled curve, far too narrow here
+    for name, kw in (("joint", dict(C="learned")), ("obs", dict(observation_only=True))):
+        mod, info = fit_regressor(xh, z, x, beta_x=0.002, beta_z=300.0, nu=0.1, **kw)
+        assert info["n_relevance"] < 0.5 * info["n_candidates"]
+        pred, act = mod(lagged, zt)
+        assert act.shape == (120, info["n_relevance"])
+        rms[name] = float(((pred - xt) ** 2).mean().sqrt())
+    assert rms["obs"] > 4.0  # the observation-only regressor averages the two branches
+    assert rms["joint"] < 0.25 * lag_rms  # lag corrected
+    assert rms["joint"] < 0.05 * rms["obs"]
+
+
+def test_fit_regressor_modes():
+    xs, zs, dyn = _ambiguous_training()
+    xh, z, x = make_training_pairs(xs, zs, dyn, n_jitter=1)
+    common = dict(beta_x=0.01, beta_z=5.0, nu=1.0, max_iter=20)
+    mod, info = fit_regressor(xh, z, x, C="identity", **common)
+    torch.testing.assert_close(mod.C, torch.eye(3, dtype=torch.float64))
+    mod, info = fit_regressor(xh, z, x, C=0.98, centres=100, seed=3, **common)
+    torch.testing.assert_close(mod.C, 0.98 * torch.eye(3, dtype=torch.float64))
+    assert info["n_candidates"] == 100 and info["C_mode"] == "s=0.98"
+    mod, info = fit_regressor(xh, z, x, C="learned", beta_x=torch.full((3,), 0.01, dtype=torch.float64),
+                              beta_z=5.0, nu=1.0, max_iter=20)
+    assert mod.beta_x.shape == (3,) and info["C_mode"] == "learned"
+    pred, _ = mod(xh, z)
+    assert float(((pred - x) ** 2).mean().sqrt()) == pytest.approx(info["train_rms"])
+    assert info["train_rms"] < 1.0
+    # the relevance vectors are training examples
+    pool = torch.cat([x, z], 1)
+    rv = torch.cat([mod.x_k, mod.z_k], 1)
+    assert all(bool((pool == r).all(1).any()) for r in rv)
+    mod, info = fit_regressor(xh, z, x, observation_only=True, C="identity", **common)
+    assert mod.observation_only and bool((mod.C == 0).all()) and info["C_mode"] == "zero"
+
+
+def test_fit_regressor_exception():
+    x = torch.randn(10, 3, dtype=torch.float64)
+    z = torch.rand(10, 4, dtype=torch.float64)
+    with pytest.raises(ValueError, match="'z'"):
+        fit_regressor(x, z[:-1], x, beta_x=1.0, beta_z=1.0, nu=1.0)
+    with pytest.raises(ValueError, match="'C'"):
+        fit_regressor(x, z, x, beta_x=1.0, beta_z=1.0, nu=1.0, C="full")
+    with pytest.raises(ValueError, match="'C'"):
+        fit_regressor(x, z, x, beta_x=1.0, beta_z=1.0, nu=1.0, C=1.5)
+    with pytest.raises(ValueError, match="'centres'"):
+        fit_regressor(x, z, x, beta_x=1.0, beta_z=1.0, nu=1.0, centres=0)
+    with pytest.raises(ValueError, match="'beta_x'"):
+        fit_regressor(x, z, x, beta_x=torch.ones(2), beta_z=1.0, nu=1.0)
+    with pytest.raises(ValueError, match="'dynamics'"):
+        make_training_pairs([x], [z], _zero_dynamics(2))
+    with pytest.raises(ValueError, match="'z_seqs\\[0\\]'"):
+        make_training_pairs([x], [z[:-1]], _zero_dynamics(3))
+    with pytest.raises(ValueError, match="'extra_x_hat'"):
+        make_training_pairs([x], [z], _zero_dynamics(3), extra_x_hat=[x, x])
