@@ -18,7 +18,7 @@ from torch import Tensor
 
 from ._checks import check_param, check_shape
 from .rotations import (euler_to_matrix, heading_tilt, matrix_to_euler_continuous, matrix_to_quat,
-                        quat_slerp, quat_to_matrix, rotation_about)
+                        quat_slerp, quat_to_matrix, rotation_about, unwrap_degrees)
 from .skeleton import Skeleton
 
 __all__ = ["Motion"]
@@ -218,7 +218,10 @@ class Motion:
             u = torch.clamp(pos - i0.to(torch.float64), 0.0, 1.0).to(dt)
         i1 = torch.clamp(i0 + 1, max=T - 1)
         root = torch.lerp(self.root_positions[i0], self.root_positions[i1], u[:, None])
-        linear = torch.lerp(self.euler_deg[i0], self.euler_deg[i1], u[:, None, None])
+        # 1- and 2-channel joints: lerp the angles, unwrapped first so that a file's jump from 179 to -179
+        # interpolates through 180 and not through 0
+        src = unwrap_degrees(self.euler_deg, dim=0)
+        linear = torch.lerp(src[i0], src[i1], u[:, None, None])
         q = matrix_to_quat(self.local_rotations())  # [T, J, 4]
         q_new = quat_slerp(q[i0], q[i1], u[:, None].expand(n_new, self.skeleton.num_joints))
         euler = self._euler_from_matrices(quat_to_matrix(q_new), self.euler_deg[0], linear)

@@ -185,6 +185,14 @@ class TestResample:
         r = m.resample(2.0)
         torch.testing.assert_close(r.local_rotations()[1, 0], half @ R0)
 
+    def test_single_channel_wrap(self):
+        # regression: a 1-channel joint stored as 170 then -170 (a file wrapping at 180) must pass through 180
+        sk = Skeleton(("root", "knee"), (-1, 0), torch.zeros(2, 3, dtype=torch.float64), ("ZYX", "X"))
+        e = torch.tensor([[[0.0, 0, 0], [170.0, 0, 0]], [[0.0, 0, 0], [-170.0, 0, 0]]], dtype=torch.float64)
+        r = Motion(sk, torch.zeros(2, 3, dtype=torch.float64), e, 0.1).resample(20.0)
+        assert r.euler_deg[1, 1, 0].item() == pytest.approx(180.0)
+        assert r.euler_deg[2, 1, 0].item() == pytest.approx(190.0)  # continuous, the same rotation as -170
+
     def test_keeps_angle_branch(self):
         # angles beyond 180 (unwrapped) stay on the same branch after resampling
         sk = Skeleton(("root",), (-1,), torch.zeros(1, 3, dtype=torch.float64), ("YXZ",))
