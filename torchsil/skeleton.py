@@ -153,6 +153,20 @@ class Skeleton:
                         self.rotation_orders,
                         {j: o.to(device=device, dtype=dtype) for j, o in self.end_sites.items()}, self.up)
 
+    # --- plain data ------------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """Plain data (lists, strings, CPU tensors) for a checkpoint; :meth:`from_dict` inverts it."""
+        return {"joint_names": list(self.joint_names), "parents": list(self.parents),
+                "offsets": self.offsets.detach().cpu().double(), "rotation_orders": list(self.rotation_orders),
+                "end_sites": {int(j): o.detach().cpu().double() for j, o in self.end_sites.items()}, "up": self.up}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Skeleton":
+        """Rebuild a skeleton from :meth:`to_dict` output."""
+        return cls(tuple(d["joint_names"]), tuple(int(p) for p in d["parents"]),
+                   torch.as_tensor(d["offsets"], dtype=torch.float64), tuple(d["rotation_orders"]),
+                   {int(j): torch.as_tensor(o, dtype=torch.float64) for j, o in d["end_sites"].items()}, d["up"])
+
     # --- identity --------------------------------------------------------------------------------------
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Skeleton):

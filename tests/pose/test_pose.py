@@ -124,3 +124,12 @@ def test_exceptions():
         angle_error(torch.zeros(3, 4), torch.zeros(4, 4))
     with pytest.raises(ValueError, match="camera_azimuth_deg"):
         codec.encode(m, torch.zeros(3))
+
+
+def test_codec_round_trips_through_plain_data():
+    from torchsil.deepmimic import load_deepmimic
+    m = load_deepmimic("humanoid3d_walk")
+    codec = PoseCodec.from_motions([m])
+    again = PoseCodec.from_dict(codec.to_dict())
+    assert again.skeleton == codec.skeleton and again.channels == codec.channels
+    assert torch.equal(again.encode(m, 30.0), codec.encode(m, 30.0))
