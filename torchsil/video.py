@@ -44,7 +44,10 @@ __all__ = [
     "estimate_background",
     "foreground_mask",
     "largest_person_component",
+    "refine_edges",
     "extract_silhouettes",
+    "Framing",
+    "measure_framing",
     "normalise_silhouettes",
     "load_masks",
 ]
@@ -106,13 +109,15 @@ def _check_array(x: Any, name: str, shape: Sequence[str | int], dtypes: Sequence
     return bound
 
 
-def _check_pair(name: str, value: Any, low: float, high: float | None = None) -> tuple[float, float]:
-    """A ``(lo, hi)`` pair of numbers with ``low <= lo < hi (<= high)``."""
+def _check_pair(name: str, value: Any, low: float, high: float | None = None, *, ordered: bool = True
+                ) -> tuple[float, float]:
+    """A pair of numbers in ``[low, high]``; ``ordered``: a range ``(lo, hi)`` with ``lo < hi``."""
     if not (isinstance(value, (tuple, list)) and len(value) == 2):
-        raise ValueError(f"The '{name}' parameter must be a pair (lo, hi) of numbers, got {value!r} instead")
+        what = "(lo, hi)" if ordered else "(a, b)"
+        raise ValueError(f"The '{name}' parameter must be a pair {what} of numbers, got {value!r} instead")
     lo = float(_check_param(f"{name}[0]", value[0], low=low, high=high))
     hi = float(_check_param(f"{name}[1]", value[1], low=low, high=high))
-    if not lo < hi:
+    if ordered and not lo < hi:
         raise ValueError(f"The '{name}' parameter must have lo < hi, got {value!r} instead")
     return lo, hi
 
@@ -367,6 +372,15 @@ def _fill_small_holes(mask: np.ndarray, max_hole: int) -> np.ndarray:
     return mask | fill[labels]
 
 
+def _box(mask: np.ndarray) -> np.ndarray | None:
+    """``[x0, y0, x1, y1]`` (int64, ends exclusive) of a mask's pixels, ``None`` when empty."""
+    ys = np.flatnonzero(mask.any(axis=1))
+    if ys.size == 0:
+        return None
+    xs = np.flatnonzero(mask.any(axis=0))
+    return np.array([xs[0], ys[0], xs[-1] + 1, ys[-1] + 1], dtype=np.int64)
+
+
 def largest_person_component(mask: np.ndarray, *, min_area: float = 0.002, max_area: float = 0.6,
                              aspect: tuple[float, float] = (0.7, 8.0), merge_fraction: float = 0.05,
                              fill_holes: bool = True, max_hole: float = 0.03
@@ -423,14 +437,66 @@ def largest_person_component(mask: np.ndarray, *, min_area: float = 0.002, max_a
         if x < bx + bw and bx < x + w and y < by + bh and by < y + h:
             keep[k] = True
     person = keep[labels]
-    ys = np.flatnonzero(person.any(axis=1))
-    xs = np.flatnonzero(person.any(axis=0))
-    x0, x1, y0, y1 = int(xs[0]), int(xs[-1]) + 1, int(ys[0]), int(ys[-1]) + 1
+    box = _box(person)
+    assert box is not None  # the component is nonempty
+    x0, y0, x1, y1 = (int(v) for v in box)
     if not (a_lo <= (y1 - y0) / (x1 - x0) <= a_hi):
         return empty, None
     if fill_holes and max_hole > 0.0:
         person = _fill_small_holes(person, int(max_hole * person.sum()))
-    return person, np.array([x0, y0, x1, y1], dtype=np.int64)
+    return person, box
+
+
+def refine_edges(frame: np.ndarray, background: np.ndarray, mask: np.ndarray, *, band: int = 1,
+                 window: int = 9) -> np.ndarray:
+    """Move the silhouette's edge to where the colour is half-way between person and background.
+
+    A fixed colour threshold well below the person/background contrast puts the edge where a pixel is only a
+    little person, which dilates the silhouette by about a pixel; video codecs make it worse by storing colour
+    at half resolution (4:2:0 chroma), so that colour bleeds across edges. Each pixel within ``band`` pixels of
+    the mask's edge is re-labelled by the nearer of two colours: the background's at that pixel, and the local
+    person colour ``F`` (mean colour of the mask's interior, i.e. the mask eroded by ``band``, in a
+    ``window × window`` box). Pixels with no interior pixel in their window keep their label.
+
+    Args:
+        frame: the video frame, ``uint8`` BGR.
+        background: the background image, ``uint8`` BGR.
+        mask: bool person mask of the frame.
+        band: half-width of the re-labelled band, pixels (0 returns ``mask`` unchanged).
+        window: side of the box over which the local person colour is averaged, pixels (odd).
+
+    Returns:
+        the refined bool mask.
+
+    Shape:
+        frame ``[H, W, 3]``, background ``[H, W, 3]``, mask ``[H, W]`` → ``[H, W]``.
+    """
+    dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
+    _check_array(background, "background", [dims["H"], dims["W"], 3], (np.uint8,))
+    _check_array(mask, "mask", [dims["H"], dims["W"]], (np.bool_,))
+    _check_param("band", band, kind=int, low=0)
+    _check_param("window", window, kind=int, low=1)
+    if window % 2 == 0:
+        raise ValueError(f"The 'window' parameter must be an odd int, got {window!r} instead")
+    if band == 0 or not mask.any():
+        return mask
+    kernel = np.ones((2 * band + 1, 2 * band + 1), np.uint8)
+    m8 = mask.astype(np.uint8)
+    inner = cv2.erode(m8, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    outer = cv2.dilate(m8, kernel)
+    ring = (outer > 0) & (inner == 0)
+    f = frame.astype(np.float32)
+    w = inner.astype(np.float32)
+    count = cv2.boxFilter(w, -1, (window, window), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    local = cv2.boxFilter(f * w[..., None], -1, (window, window), normalize=False,
+                          borderType=cv2.BORDER_CONSTANT)  # [H, W, 3] sums of interior colours
+    known = ring & (count > 0.5)
+    F = local[known] / count[known][:, None]  # [n, 3] local person colour
+    I = f[known]
+    B = background.astype(np.float32)[known]
+    out = mask.copy()
+    out[known] = ((I - F) ** 2).sum(axis=1) < ((I - B) ** 2).sum(axis=1)
+    return out
 
 
 @dataclass
@@ -463,16 +529,16 @@ def _odd_kernel(size_px: float) -> np.ndarray:
 def extract_silhouettes(frames: np.ndarray, *, method: str = "median", background: np.ndarray | None = None,
                         bg_samples: int = 60, threshold: float = 30.0, noise_factor: float = 4.0,
                         shadow_ratio: tuple[float, float] = (0.3, 0.97), shadow_chroma: float = 0.06,
-                        highlight_ratio: float = 2.0, open_frac: float = 0.004, close_frac: float = 0.01, min_area: float = 0.002,
+                        highlight_ratio: float = 2.0, open_frac: float = 0.004, close_frac: float = 0.005, min_area: float = 0.002,
                         max_area: float = 0.6, aspect: tuple[float, float] = (0.7, 8.0),
-                        fill_holes: bool = True, max_hole: float = 0.03, mog2_history: int = 200,
-                        progress: bool = False) -> SilhouetteTrack:
+                        fill_holes: bool = True, max_hole: float = 0.03, edge_band: int = 1,
+                        mog2_history: int = 200, progress: bool = False) -> SilhouetteTrack:
     """Person silhouettes of a static-camera video by background subtraction (the paper's §5 front end).
 
     Per frame: raw foreground (:func:`foreground_mask` against the median background, or MOG2 with its own
     shadow label), a morphological opening (removes speckle) and closing (bridges thin gaps) with elliptical
     kernels whose diameters are ``open_frac`` / ``close_frac`` of the frame diagonal, then
-    :func:`largest_person_component`.
+    :func:`largest_person_component`, and finally :func:`refine_edges` against the background image.
 
     Args:
         frames: the video, ``uint8`` BGR.
@@ -483,6 +549,7 @@ def extract_silhouettes(frames: np.ndarray, *, method: str = "median", backgroun
         threshold, noise_factor, shadow_ratio, shadow_chroma, highlight_ratio: see :func:`foreground_mask` (median method).
         open_frac, close_frac: morphology kernel diameters as fractions of the frame diagonal (0 disables).
         min_area, max_area, aspect, fill_holes, max_hole: see :func:`largest_person_component`.
+        edge_band: band of :func:`refine_edges` in pixels (0: no edge refinement).
         mog2_history: MOG2 history length in frames.
         progress: show a tqdm progress bar.
 
@@ -500,6 +567,7 @@ def extract_silhouettes(frames: np.ndarray, *, method: str = "median", backgroun
         _check_array(background, "background", [dims["H"], dims["W"], 3], (np.uint8,))
     _check_param("open_frac", open_frac, low=0.0, high=0.2)
     _check_param("close_frac", close_frac, low=0.0, high=0.2)
+    _check_param("edge_band", edge_band, kind=int, low=0)
     _check_param("mog2_history", mog2_history, kind=int, low=1)
     _check_param("progress", progress, kind=bool)
     T, H, W = dims["T"], dims["H"], dims["W"]
@@ -541,6 +609,9 @@ def extract_silhouettes(frames: np.ndarray, *, method: str = "median", backgroun
         if k_close is not None:
             fg8 = cv2.morphologyEx(fg8, cv2.MORPH_CLOSE, k_close)
         person, box = largest_person_component(fg8 > 0, **component_args)
+        if box is not None and edge_band > 0:
+            person = refine_edges(frames[t], bg, person, band=edge_band)
+            box = _box(person)
         if box is not None:
             masks[t], boxes[t], found[t] = person, box, True
     return SilhouetteTrack(masks=masks, boxes=boxes, found=found, background=bg, method=method)
@@ -550,18 +621,71 @@ def extract_silhouettes(frames: np.ndarray, *, method: str = "median", backgroun
 # framing like the renderer
 # --------------------------------------------------------------------------------------------------------------
 
-def normalise_silhouettes(masks: Any, found: Any | None = None, size: int = 128, fill: float = 0.8
-                          ) -> np.ndarray:
+@dataclass(frozen=True)
+class Framing:
+    """Where a silhouette sits in a square image, as fractions of the image side.
+
+    Attributes:
+        fill: bounding-box height / image height.
+        centre_u: centroid column (pixel-centre convention) / image width.
+        centre_v: bounding-box centre row / image height.
+    """
+
+    fill: float = 0.8
+    centre_u: float = 0.5
+    centre_v: float = 0.5
+
+
+def _box_rows_centroid(m: np.ndarray) -> tuple[float, float, float] | None:
+    """(top edge, bottom edge, centroid column) of a nonempty mask in continuous pixel coordinates."""
+    ys = np.flatnonzero(m.any(axis=1))
+    if ys.size == 0:
+        return None
+    cx = float(np.nonzero(m)[1].mean()) + 0.5
+    return float(ys[0]), float(ys[-1] + 1), cx
+
+
+def measure_framing(masks: Any) -> Framing:
+    """The median framing of a set of (rendered) silhouettes, for :func:`normalise_silhouettes` to reproduce.
+
+    Args:
+        masks: bool/uint8 masks, e.g. training renders; empty masks are ignored.
+
+    Returns:
+        the per-frame medians of box height, centroid column and box-centre row, as fractions of the image.
+
+    Shape:
+        ``[T, H, W]`` → :class:`Framing`.
+
+    Raises:
+        ValueError: every mask is empty.
+    """
+    masks = _as_bool_masks(masks, "masks")
+    H, W = masks.shape[1:]
+    stats = [s for s in (_box_rows_centroid(m) for m in masks) if s is not None]
+    if not stats:
+        raise ValueError("'masks' must hold at least one nonempty silhouette, got only empty ones")
+    a = np.array(stats)  # [n, 3]
+    return Framing(fill=float(np.median(a[:, 1] - a[:, 0]) / H), centre_u=float(np.median(a[:, 2]) / W),
+                   centre_v=float(np.median(0.5 * (a[:, 0] + a[:, 1])) / H))
+
+
+def normalise_silhouettes(masks: Any, found: Any | None = None, size: int = 128, fill: float = 0.8, *,
+                          centre: tuple[float, float] = (0.5, 0.5)) -> np.ndarray:
     """Reframe full-frame silhouettes the way the renderer frames training silhouettes.
 
     Each found silhouette is scaled (same factor in u and v) so that its bounding-box height is ``fill · size``,
-    and translated so that its centroid column lies on the image's centre column and its bounding-box centre
-    on the centre row. The renderer (:class:`torchsil.camera.Camera`) instead scales a body of *standing* height
-    to ``fill`` at the root's depth and puts the *root* at the image centre. Residual difference: in the renders
-    a crouching or striding pose is shorter than ``fill`` and sits where the root puts it; here every silhouette
-    is exactly ``fill`` tall and centred on its box. The descriptor is translation invariant and its radii scale
-    with the silhouette's height, so only the rasterisation scale (pixels per body height) has to match, and it
-    does to within the pose's height variation. Resampling: the mask is low-pass filtered by the downscale
+    and translated so that its centroid column lies at ``centre[0] · size`` and its bounding-box centre row at
+    ``centre[1] · size`` (default: the image centre). The renderer (:class:`torchsil.camera.Camera`) instead
+    scales a body of *skeleton* height to ``Camera.fill`` at the root's depth and puts the *root* at the image
+    centre; the rendered silhouette is taller than the skeleton (head and foot radii) and its box centre sits a
+    little below the root. :func:`measure_framing` on training renders gives the ``fill`` and ``centre`` that
+    reproduce their median framing (it depends on the body model: for ``Camera(fill=0.8)`` and a walk, fill is
+    about 0.8 and the box centre a few per cent of the image below its centre).
+    Residual difference: in the renders a crouching or striding pose is shorter and sits where its root puts
+    it; here every silhouette is exactly ``fill`` tall at the median place. The descriptor is translation
+    invariant and its radii scale with the silhouette's height, so what has to match is the rasterisation scale
+    (pixels per body height), and it does to within the pose's height variation (a few per cent). Resampling: the mask is low-pass filtered by the downscale
     (Gaussian, σ = 0.5 / s input pixels for a scale s < 1), warped bilinearly and thresholded at 0.5, which
     approximates the renderer's point sampling at pixel centres of the ideal shape.
 
@@ -570,7 +694,8 @@ def normalise_silhouettes(masks: Any, found: Any | None = None, size: int = 128,
         found: bool per frame; frames not found (or with empty masks) give all-False output. ``None``: every
             frame with a nonempty mask.
         size: output side length in pixels (square, as the renderer's default 128 × 128).
-        fill: silhouette height as a fraction of ``size`` (the renderer's ``Camera.fill``).
+        fill: silhouette height as a fraction of ``size``.
+        centre: ``(u, v)`` fractions of ``size`` for the centroid column and the box-centre row.
 
     Returns:
         bool masks ``[T, size, size]``.
@@ -588,25 +713,25 @@ def normalise_silhouettes(masks: Any, found: Any | None = None, size: int = 128,
         _check_array(found, "found", [T], (np.bool_,))
     _check_param("size", size, kind=int, low=4)
     _check_param("fill", fill, kind=(int, float), low=0.0, high=1.0, low_open=True)
+    cu, cv = _check_pair("centre", centre, 0.0, 1.0, ordered=False)
     out = np.zeros((T, size, size), dtype=bool)
     for t in range(T):
-        m = masks[t]
         if not found[t]:
             continue
-        ys = np.flatnonzero(m.any(axis=1))
-        if ys.size == 0:
+        box = _box_rows_centroid(masks[t])
+        if box is None:
             continue
-        y0, y1 = float(ys[0]), float(ys[-1] + 1)  # pixel edges
-        cx = float(np.nonzero(m)[1].mean()) + 0.5  # centroid column, pixel-centre convention
+        y0, y1, cx = box  # pixel edges and the centroid column, pixel-centre convention
         cy = 0.5 * (y0 + y1)
+        m = masks[t]
         s = fill * size / (y1 - y0)
         src = m.astype(np.float32)
         if s < 1.0:
             sigma = 0.5 / s
             src = cv2.GaussianBlur(src, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_CONSTANT)
         # continuous coords (pixel centres at i + 0.5): u' = s (u − cx) + size/2; OpenCV indexes centres at i
-        tx = s * (0.5 - cx) + 0.5 * size - 0.5
-        ty = s * (0.5 - cy) + 0.5 * size - 0.5
+        tx = s * (0.5 - cx) + cu * size - 0.5
+        ty = s * (0.5 - cy) + cv * size - 0.5
         M = np.array([[s, 0.0, tx], [0.0, s, ty]], dtype=np.float64)
         warped = cv2.warpAffine(src, M, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                 borderValue=0.0)
