@@ -8,10 +8,10 @@ to its length (a hole with a tenth of the outline gets about a tenth of the poin
 
 Rules (documented because the tracker depends on them):
 
-- **Specks.** A contour is ignored when its closed length is below ``min_contour_fraction`` (default 2 %)
-  of the longest contour's length, or below ``min_contour_length`` pixels (default 4, which drops single
-  pixels and 2-pixel slivers). For a person 110 px tall, whose outline is 300-450 px long, 2 % is a blob or
-  hole of about 2 × 2 pixels.
+- **Specks.** A contour is ignored when its closed length is below ``min_contour_length`` pixels
+  (default 10: this drops blobs of up to 3 × 3 pixels, whose contour is 8 px long, and holes of up to
+  2 × 2 pixels, 9.7 px) or below ``min_contour_fraction`` (default 2 %) of the longest contour's length
+  (for a person 110 px tall, whose outline is 300-450 px long, that is 6-9 px).
 - **Empty.** A mask is *empty* when it has fewer than ``min_area`` foreground pixels (default 16) or no
   contour survives the speck rule. :func:`outline_points` raises :class:`EmptySilhouetteError` for it;
   :func:`outline_points_batch` returns an explicit ``empty`` flag instead (points 0, valid all False), so
@@ -103,7 +103,7 @@ def _check_rules(n_points, min_area, min_contour_length, min_contour_fraction) -
 
 
 def outline_points(mask, n_points: int = DEFAULT_N_POINTS, *, min_area: int = 16,
-                   min_contour_length: float = 4.0, min_contour_fraction: float = 0.02) -> Tensor:
+                   min_contour_length: float = 10.0, min_contour_fraction: float = 0.02) -> Tensor:
     """Sample ``n_points`` points evenly along a silhouette's outline (outer contour and holes).
 
     Implements the edge-point sampling of paper §2. See the module docstring for the speck and empty rules.
@@ -141,7 +141,7 @@ def outline_points(mask, n_points: int = DEFAULT_N_POINTS, *, min_area: int = 16
 
 
 def outline_points_batch(masks, n_points: int = DEFAULT_N_POINTS, *, min_area: int = 16,
-                         min_contour_length: float = 4.0, min_contour_fraction: float = 0.02
+                         min_contour_length: float = 10.0, min_contour_fraction: float = 0.02
                          ) -> tuple[Tensor, Tensor, Tensor]:
     """Outline points for a batch of masks, with an explicit ``empty`` flag instead of an error.
 
