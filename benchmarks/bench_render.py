@@ -1,0 +1,60 @@
+"""Silhouette rendering throughput: masks per second for DeepMimic walk poses at 8 azimuths.
+
+Run from the repository root:
+
+    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/bench_render.py            # 2,000 masks of 128 x 128
+    PYTHONPATH=. python benchmarks/bench_render.py --n 20000 --device cuda --dtype float32
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from torchsil.body import body_model, body_points
+from torchsil.camera import Camera
+from torchsil.deepmimic import load_deepmimic
+from torchsil.render import render_silhouettes
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=2000, help="number of masks")
+    ap.add_argument("--size", type=int, default=128, help="image height = width")
+    ap.add_argument("--chunk", type=int, default=256, help="poses rasterised at once")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs (the best is reported)")
+    args = ap.parse_args()
+
+    dtype = getattr(torch, args.dtype)
+    motion = load_deepmimic("humanoid3d_walk", repeat=4)
+    sk = motion.skeleton
+    body = body_model(sk).to(args.device)
+    pts = body_points(motion).to(device=args.device, dtype=dtype)  # [T, P, 3]
+    idx = torch.arange(args.n) % pts.shape[0]
+    points = pts[idx.to(args.device)]
+    azimuth = (torch.arange(args.n, device=args.device) % 8).to(dtype) * 45.0
+    camera = Camera(image_size=(args.size, args.size))
+
+    def run() -> torch.Tensor:
+        out = render_silhouettes(points, body, azimuth, camera=camera, up=sk.up, height=sk.height(),
+                                 chunk=args.chunk)
+        if out.is_cuda:
+            torch.cuda.synchronize()
+        return out
+
+    run()  # warm-up
+    best = float("inf")
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        masks = run()
+        best = min(best, time.perf_counter() - t0)
+    print(f"{args.n} masks of {args.size}x{args.size} ({body.num_capsules} capsules, {args.dtype}, "
+          f"{args.device}, {torch.get_num_threads()} threads, chunk {args.chunk}): {best:.3f} s, "
+          f"{args.n / best:,.0f} masks/s; mean fill {masks.float().mean():.3f}")
+
+
+if __name__ == "__main__":
+    main()
