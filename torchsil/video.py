@@ -48,6 +48,7 @@ __all__ = [
     "extract_silhouettes",
     "Framing",
     "measure_framing",
+    "normalisation_transforms",
     "normalise_silhouettes",
     "load_masks",
 ]
@@ -670,6 +671,49 @@ def measure_framing(masks: Any) -> Framing:
                    centre_v=float(np.median(0.5 * (a[:, 0] + a[:, 1])) / H))
 
 
+def _found_array(found: Any, T: int, masks: np.ndarray) -> np.ndarray:
+    if found is None:
+        return masks.reshape(T, -1).any(axis=1)
+    if not isinstance(found, np.ndarray) and hasattr(found, "detach"):
+        found = found.detach().cpu().numpy()
+    _check_array(found, "found", [T], (np.bool_,))
+    return found
+
+
+def normalisation_transforms(masks: Any, found: Any | None = None, size: int = 128, fill: float = 0.8, *,
+                             centre: tuple[float, float] = (0.5, 0.5)) -> np.ndarray:
+    """The per-frame similarity :func:`normalise_silhouettes` applies: full-frame → normalised pixel coordinates.
+
+    In continuous pixel coordinates (pixel centres at ``i + 0.5``), ``u' = s·u + t_u`` and ``v' = s·v + t_v``
+    with ``s = fill · size / box height``, chosen so that the centroid column goes to ``centre[0] · size`` and the
+    box-centre row to ``centre[1] · size``. The inverse maps tracked, projected skeletons back onto the video.
+
+    Args:
+        masks, found, size, fill, centre: as :func:`normalise_silhouettes`.
+
+    Returns:
+        float64 ``[[s, 0, t_u], [0, s, t_v]]`` per frame; NaN where the frame is not found or its mask is empty.
+
+    Shape:
+        masks ``[T, H, W]``, found ``[T]`` → ``[T, 2, 3]``.
+    """
+    masks = _as_bool_masks(masks, "masks")
+    T = masks.shape[0]
+    found = _found_array(found, T, masks)
+    _check_param("size", size, kind=int, low=4)
+    _check_param("fill", fill, kind=(int, float), low=0.0, high=1.0, low_open=True)
+    cu, cv = _check_pair("centre", centre, 0.0, 1.0, ordered=False)
+    out = np.full((T, 2, 3), np.nan)
+    for t in range(T):
+        box = _box_rows_centroid(masks[t]) if found[t] else None
+        if box is None:
+            continue
+        y0, y1, cx = box  # pixel edges and the centroid column
+        s = fill * size / (y1 - y0)
+        out[t] = [[s, 0.0, cu * size - s * cx], [0.0, s, cv * size - s * 0.5 * (y0 + y1)]]
+    return out
+
+
 def normalise_silhouettes(masks: Any, found: Any | None = None, size: int = 128, fill: float = 0.8, *,
                           centre: tuple[float, float] = (0.5, 0.5)) -> np.ndarray:
     """Reframe full-frame silhouettes the way the renderer frames training silhouettes.
@@ -685,9 +729,10 @@ def normalise_silhouettes(masks: Any, found: Any | None = None, size: int = 128,
     Residual difference: in the renders a crouching or striding pose is shorter and sits where its root puts
     it; here every silhouette is exactly ``fill`` tall at the median place. The descriptor is translation
     invariant and its radii scale with the silhouette's height, so what has to match is the rasterisation scale
-    (pixels per body height), and it does to within the pose's height variation (a few per cent). Resampling: the mask is low-pass filtered by the downscale
-    (Gaussian, σ = 0.5 / s input pixels for a scale s < 1), warped bilinearly and thresholded at 0.5, which
-    approximates the renderer's point sampling at pixel centres of the ideal shape.
+    (pixels per body height), and it does to within the pose's height variation (a few per cent).
+    :func:`normalisation_transforms` gives the similarity per frame. Resampling: the mask is low-pass filtered
+    before a downscale (Gaussian, σ = 0.5 / s input pixels for a scale s < 1), warped bilinearly and thresholded
+    at 0.5, which approximates the renderer's point sampling at pixel centres of the ideal shape.
 
     Args:
         masks: bool/uint8 full-frame masks (numpy array, or a CPU tensor).
@@ -703,36 +748,17 @@ def normalise_silhouettes(masks: Any, found: Any | None = None, size: int = 128,
     Shape:
         masks ``[T, H, W]``, found ``[T]`` → ``[T, size, size]``.
     """
+    transforms = normalisation_transforms(masks, found, size, fill, centre=centre)  # checks every argument
     masks = _as_bool_masks(masks, "masks")
-    T = masks.shape[0]
-    if found is None:
-        found = masks.reshape(T, -1).any(axis=1)
-    else:
-        if not isinstance(found, np.ndarray) and hasattr(found, "detach"):
-            found = found.detach().cpu().numpy()
-        _check_array(found, "found", [T], (np.bool_,))
-    _check_param("size", size, kind=int, low=4)
-    _check_param("fill", fill, kind=(int, float), low=0.0, high=1.0, low_open=True)
-    cu, cv = _check_pair("centre", centre, 0.0, 1.0, ordered=False)
-    out = np.zeros((T, size, size), dtype=bool)
-    for t in range(T):
-        if not found[t]:
-            continue
-        box = _box_rows_centroid(masks[t])
-        if box is None:
-            continue
-        y0, y1, cx = box  # pixel edges and the centroid column, pixel-centre convention
-        cy = 0.5 * (y0 + y1)
-        m = masks[t]
-        s = fill * size / (y1 - y0)
-        src = m.astype(np.float32)
+    out = np.zeros((masks.shape[0], size, size), dtype=bool)
+    for t in np.flatnonzero(np.isfinite(transforms[:, 0, 0])):
+        s, tu, tv = transforms[t, 0, 0], transforms[t, 0, 2], transforms[t, 1, 2]
+        src = masks[t].astype(np.float32)
         if s < 1.0:
             sigma = 0.5 / s
             src = cv2.GaussianBlur(src, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_CONSTANT)
-        # continuous coords (pixel centres at i + 0.5): u' = s (u − cx) + size/2; OpenCV indexes centres at i
-        tx = s * (0.5 - cx) + cu * size - 0.5
-        ty = s * (0.5 - cy) + cv * size - 0.5
-        M = np.array([[s, 0.0, tx], [0.0, s, ty]], dtype=np.float64)
+        # OpenCV indexes pixel centres at integers: x_cv = u − 0.5, so x'_cv = s·x_cv + (t_u + 0.5·s − 0.5)
+        M = np.array([[s, 0.0, tu + 0.5 * s - 0.5], [0.0, s, tv + 0.5 * s - 0.5]], dtype=np.float64)
         warped = cv2.warpAffine(src, M, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                 borderValue=0.0)
         out[t] = warped >= 0.5

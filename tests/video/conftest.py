@@ -90,3 +90,25 @@ def synthetic_video(tmp_path_factory) -> SyntheticVideo:
         writer.write(f)
     writer.release()
     return SyntheticVideo(path=path, truth=truth, background=bg, fps=fps)
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory) -> Path:
+    """A tiny tracker trained on one walk (about 15 s on 2 CPU cores), dataset cache kept in a temp folder."""
+    import os
+
+    from torchsil.training import TrainConfig, train
+
+    out = tmp_path_factory.mktemp("tiny_model")
+    old = os.environ.get("TORCHSIL_CACHE")
+    os.environ["TORCHSIL_CACHE"] = str(out / "cache")
+    try:
+        train(TrainConfig(train=["humanoid3d_walk:x2"], val="walker/turn_right1:x2", test="walker/turn_left1:x2",
+                          views=4, nus=[1.0], beta_x_scales=[1.0], beta_z_scales=[1.0], dampings=["learned"],
+                          closed_loop_rounds=0, max_centres=300, out=str(out)), progress=False)
+    finally:
+        if old is None:
+            os.environ.pop("TORCHSIL_CACHE", None)
+        else:
+            os.environ["TORCHSIL_CACHE"] = old
+    return out / "model.pt"

@@ -451,3 +451,22 @@ def test_exception_arguments():
         V.refine_edges(frames[0], frames[0], np.zeros((8, 8), bool), window=4)
     with pytest.raises(TypeError, match="'masks' must be a numpy.ndarray"):
         V.normalise_silhouettes([[[True]]])
+
+
+def test_normalisation_transforms_map_box_and_centroid(synthetic_video: SyntheticVideo):
+    masks = synthetic_video.truth
+    fill, centre, size = 0.7, (0.45, 0.55), 96
+    tf = V.normalisation_transforms(masks, size=size, fill=fill, centre=centre)
+    assert tf.shape == (len(masks), 2, 3)
+    assert np.isnan(tf[ABSENT]).all()
+    out = V.normalise_silhouettes(masks, size=size, fill=fill, centre=centre)
+    for t in (0, 9, 40):
+        ys, xs = np.nonzero(masks[t])
+        s, tu, tv = tf[t, 0, 0], tf[t, 0, 2], tf[t, 1, 2]
+        assert s * (ys.max() + 1 - ys.min()) == pytest.approx(fill * size)
+        assert s * (xs.mean() + 0.5) + tu == pytest.approx(centre[0] * size)
+        assert s * 0.5 * (ys.min() + ys.max() + 1) + tv == pytest.approx(centre[1] * size)
+        # the mask's pixel centres land inside the normalised silhouette (up to its resampled edge)
+        u = np.floor(s * (xs + 0.5) + tu).astype(int)
+        v = np.floor(s * (ys + 0.5) + tv).astype(int)
+        assert out[t][v.clip(0, size - 1), u.clip(0, size - 1)].mean() > 0.9

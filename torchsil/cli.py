@@ -1,0 +1,425 @@
+"""``python -m torchsil track``: a video (or masks) in, tracked 3D motion out (the paper's §5 real-video run).
+
+    python -m torchsil track --model runs/default/model.pt --video walk.mp4 --out walk.bvh --overlay walk_overlay.mp4
+    python -m torchsil track --model runs/default/model.pt --masks masks/ --out walk.bvh
+    python -m torchsil track --model runs/default/model.pt --video walk.mp4 --out walk.bvh --onnx runs/default/onnx
+
+Pipeline: read the video → background subtraction with shadow suppression (:mod:`torchsil.video`) → silhouettes
+reframed as the training renders are framed → :meth:`torchsil.tracker.Tracker.track` (or the ONNX runtime) →
+``codec.decode`` → BVH on the model's skeleton. Next to ``--out X.bvh`` it writes ``X.npz`` (pose vectors,
+kernel activity, flags) and ``X.csv`` (one row per input frame). Every input frame gives one output frame: frames
+without a silhouette coast on the dynamics and are flagged (``found = 0``, ``coasted = 1``).
+
+The BVH's root stays at the origin and its heading is relative to the camera (azimuth 0): a silhouette carries
+neither the global position nor the camera's direction.
+
+Errors a user can cause (missing or unreadable video, no frame, no person found, a file that is not a model,
+unwritable outputs) print one line ``torchsil track: error: ...`` and exit with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import cv2
+import numpy as np
+
+from . import video as V
+
+__all__ = ["main", "build_parser", "track_command", "training_framing", "TrackInput", "CLIError"]
+
+EXIT_USAGE = 2  # bad input: the user's to fix
+
+_OVERLAY_FOURCC = {".mp4": "mp4v", ".avi": "MJPG", ".mov": "mp4v", ".mkv": "MJPG"}
+
+
+class CLIError(Exception):
+    """A user-facing failure: printed as one line, exit status 2."""
+
+
+@dataclass
+class TrackInput:
+    """What the tracker is fed, frame by frame (T = number of input frames).
+
+    Attributes:
+        masks: ``[T, H, W]`` bool full-frame silhouettes (all False where no person was found).
+        found: ``[T]`` bool.
+        fps: frame rate used for the BVH frame time.
+        frames: ``[T, H, W, 3]`` uint8 BGR video frames, or ``None`` for mask input.
+        source: the input path, for messages.
+    """
+
+    masks: np.ndarray
+    found: np.ndarray
+    fps: float
+    frames: np.ndarray | None
+    source: Path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="torchsil", description="3D human pose tracking from silhouettes "
+                                     "(Agarwal & Triggs, ICML 2004).")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("track", help="track a video or a mask sequence; write BVH, .npz, .csv and an overlay",
+                       description="Track a video (or a folder / .npz of masks) with a trained model.")
+    p.add_argument("--model", required=True, type=Path, help="model.pt written by train.py")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--video", type=Path, help="a video file from a static camera (any format OpenCV reads)")
+    src.add_argument("--masks", type=Path, help="a folder of mask PNGs (name order) or an .npz with array 'masks'")
+    p.add_argument("--out", required=True, type=Path, help="output .bvh (the .npz and .csv go next to it)")
+    p.add_argument("--onnx", type=Path, help="track with the exported ONNX graphs in this folder (onnxruntime)")
+    p.add_argument("--overlay", type=Path, help="write an overlay video (.mp4 or .avi): frame, silhouette, skeleton")
+    p.add_argument("--init", default="auto",
+                   help="'auto' (paper §6: observation-only start, then forwards and backwards), or a .npy file "
+                        "with the pose vectors [2, m] of frames 0 and 1")
+    p.add_argument("--fps", type=float, help="frame rate (default: the video's; 30 for masks)")
+    p.add_argument("--max-frames", type=int, help="use only the first N frames")
+    p.add_argument("--max-height", type=int, default=480,
+                   help="downscale taller videos to this height before segmentation (default 480)")
+    p.add_argument("--background", choices=("median", "mog2"), default="median",
+                   help="background model: temporal median (default) or OpenCV MOG2")
+    p.add_argument("--quiet", action="store_true", help="no progress bars or stage messages")
+    return parser
+
+
+# ---------------------------------------------------------------------------------------------------- helpers
+
+def _say(quiet: bool, msg: str) -> None:
+    if not quiet:
+        print(f"[torchsil] {msg}", file=sys.stderr, flush=True)
+
+
+def _fail(msg: str) -> int:
+    print(f"torchsil track: error: {msg}", file=sys.stderr, flush=True)
+    return EXIT_USAGE
+
+
+def load_input(video: Path | None, masks: Path | None, *, fps: float | None = None, max_frames: int | None = None,
+               max_height: int | None = 480, background: str = "median", progress: bool = False) -> TrackInput:
+    """Read the input and find the person in every frame.
+
+    Args:
+        video: a video file (exclusive with ``masks``).
+        masks: a folder of mask PNGs or an ``.npz`` (see :func:`torchsil.video.load_masks`).
+        fps: frame rate override (default: the video's, 30 for masks).
+        max_frames: keep only the first frames.
+        max_height: downscale taller videos to this height first (``None``: full size).
+        background: ``"median"`` or ``"mog2"`` (:func:`torchsil.video.extract_silhouettes`).
+        progress: tqdm bar over frames.
+
+    Returns:
+        a :class:`TrackInput` with one entry per input frame.
+
+    Raises:
+        torchsil.video.VideoError: unreadable or empty input.
+    """
+    if (video is None) == (masks is None):
+        raise ValueError("exactly one of 'video' and 'masks' must be given")
+    if fps is not None:
+        V._check_param("fps", fps, kind=(int, float), low=0.0, low_open=True)
+    if video is not None:
+        frames, video_fps = V.read_video(video, max_frames, max_height=max_height)
+        track = V.extract_silhouettes(frames, method=background, progress=progress)
+        return TrackInput(track.masks, track.found, float(fps or video_fps), frames, Path(video))
+    m = V.load_masks(masks)
+    if max_frames is not None:
+        m = m[:max_frames]
+    found = m.reshape(m.shape[0], -1).any(axis=1)
+    return TrackInput(m, found, float(fps or 30.0), None, Path(masks))
+
+
+def _training_camera(payload: dict):
+    """The camera the model's training silhouettes were rendered with (train_config['image_size'], defaults else)."""
+    from .camera import Camera
+
+    size = int((payload.get("train_config") or {}).get("image_size", 128))
+    return Camera(image_size=(size, size))
+
+
+def _mean_pose(codec) -> "Any":
+    """The pose vector of the codec's training-mean pose at heading 0: ``[1, 0, 0, 0, means...]``."""
+    import torch
+
+    x = torch.zeros(1, codec.dim, dtype=torch.float64)
+    x[0, 0] = 1.0
+    for k, (j, c) in enumerate(codec.channels):
+        x[0, 4 + k] = codec.defaults[j, c]
+    return x
+
+
+def training_framing(codec, camera, views: int = 8) -> V.Framing:
+    """Framing of the training renders, measured on the codec's mean pose rendered from ``views`` azimuths.
+
+    Args:
+        codec: the model's :class:`torchsil.pose.PoseCodec` (skeleton + training means).
+        camera: the training :class:`torchsil.camera.Camera`.
+        views: evenly spaced azimuths.
+
+    Returns:
+        :func:`torchsil.video.measure_framing` of those renders: the ``fill`` and ``centre`` with which
+        :func:`torchsil.video.normalise_silhouettes` frames video silhouettes like the training silhouettes.
+    """
+    import torch
+
+    from .body import body_model, body_points
+    from .render import render_silhouettes
+
+    motion = codec.decode(_mean_pose(codec).expand(views, -1).contiguous())
+    pts = body_points(motion)
+    az = torch.arange(views, dtype=pts.dtype) * (360.0 / views)
+    masks = render_silhouettes(pts, body_model(codec.skeleton), az, camera=camera, up=codec.skeleton.up,
+                               height=codec.skeleton.height())
+    return V.measure_framing(masks.cpu().numpy())
+
+
+def _x_names(codec) -> list[str]:
+    return ["heading_cos", "heading_sin"] + list(codec.angle_names[1:])
+
+
+def write_tables(out: Path, *, x: np.ndarray, activity: np.ndarray, found: np.ndarray, coasted: np.ndarray,
+                 reinitialised: np.ndarray, start_frame: int, fps: float, names: Sequence[str],
+                 transforms: np.ndarray) -> tuple[Path, Path]:
+    """Write ``out.npz`` and ``out.csv`` (one row per frame) beside the BVH; return their paths."""
+    npz, csv_path = out.with_suffix(".npz"), out.with_suffix(".csv")
+    total = activity.sum(axis=1)
+    heading = np.degrees(np.arctan2(x[:, 1], x[:, 0]))
+    np.savez(npz, x=x, activity=activity, total_activity=total, found=found, coasted=coasted,
+             reinitialised=reinitialised, start_frame=np.int64(start_frame), fps=np.float64(fps),
+             heading_deg=heading, x_names=np.array(names), transforms=transforms)
+    with open(csv_path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "time_s", "found", "coasted", "reinitialised", "total_activity",
+                    "active_kernels", "heading_deg", *names])
+        active = (activity > 1e-6 * np.maximum(total[:, None], 1e-300)).sum(axis=1)
+        for t in range(x.shape[0]):
+            w.writerow([t, f"{t / fps:.6f}", int(found[t]), int(coasted[t]), int(reinitialised[t]),
+                        f"{total[t]:.6g}", int(active[t]), f"{heading[t]:.4f}", *(f"{v:.6f}" for v in x[t])])
+    return npz, csv_path
+
+
+def _held_transforms(transforms: np.ndarray) -> np.ndarray:
+    """Fill frames without a transform from the nearest frame that has one (for drawing coasted frames)."""
+    ok = np.flatnonzero(np.isfinite(transforms[:, 0, 0]))
+    if ok.size == 0:
+        return transforms
+    idx = np.arange(transforms.shape[0])
+    nearest = ok[np.abs(idx[:, None] - ok[None, :]).argmin(axis=1)]
+    return transforms[nearest]
+
+
+def skeleton_edges(skeleton) -> list[tuple[int, int]]:
+    """Bones as point-index pairs over :func:`torchsil.body.body_points` (joints, then sorted end sites)."""
+    edges = [(p, j) for j, p in enumerate(skeleton.parents) if p >= 0]
+    J = skeleton.num_joints
+    edges += [(j, J + k) for k, j in enumerate(sorted(skeleton.end_sites))]
+    return edges
+
+
+def project_skeleton(motion, camera) -> np.ndarray:
+    """Pixel positions of every body point in the training camera (root at the image centre, azimuth 0).
+
+    Shape:
+        ``[T, J + E, 2]`` (u, v) continuous pixel coordinates of the normalised image.
+    """
+    import torch
+
+    from .body import body_points
+    from .camera import project
+
+    pts = body_points(motion)  # [T, P, 3]
+    T = pts.shape[0]
+    uv, _ = project(pts, pts[:, 0], torch.zeros(T, dtype=pts.dtype, device=pts.device), camera,
+                    motion.skeleton.up, motion.skeleton.height())
+    return uv.cpu().numpy()
+
+
+def write_overlay(path: Path, inp: TrackInput, uv_norm: np.ndarray, transforms: np.ndarray,
+                  edges: Sequence[tuple[int, int]], coasted: np.ndarray, reinitialised: np.ndarray,
+                  total_activity: np.ndarray, *, progress: bool = False) -> Path:
+    """Overlay video: the frame (or the mask in grey), the silhouette tinted, the tracked skeleton projected.
+
+    The skeleton is projected into the normalised image by the training camera and mapped back to the frame by
+    the inverse of the frame's normalisation (:func:`torchsil.video.normalisation_transforms`); frames without a
+    silhouette use the nearest frame's mapping and are drawn in grey.
+    """
+    fourcc = _OVERLAY_FOURCC.get(path.suffix.lower())
+    if fourcc is None:
+        raise CLIError(f"overlay '{path}' must end in one of {sorted(_OVERLAY_FOURCC)}")
+    T, H, W = inp.masks.shape
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), float(inp.fps), (W, H))
+    if not writer.isOpened():
+        raise CLIError(f"overlay '{path}' cannot be written (OpenCV has no '{fourcc}' writer here, or the folder "
+                       f"is not writable)")
+    held = _held_transforms(transforms)
+    thick = max(1, int(round(H / 240)))
+    frames: Any = range(T)
+    if progress:
+        from tqdm import tqdm
+        frames = tqdm(frames, desc="overlay", unit="frame")
+    try:
+        for t in frames:
+            if inp.frames is not None:
+                img = inp.frames[t].copy()
+            else:
+                img = np.where(inp.masks[t][..., None], 110, 30).astype(np.uint8).repeat(3, axis=2)
+            m = inp.masks[t]
+            img[m] = (0.55 * img[m] + 0.45 * np.array([255, 160, 0])).astype(np.uint8)  # tint (BGR)
+            if np.isfinite(held[t, 0, 0]):
+                s, tu, tv = held[t, 0, 0], held[t, 0, 2], held[t, 1, 2]
+                uv = (uv_norm[t] - np.array([tu, tv])) / s - 0.5  # normalised → frame, OpenCV pixel indices
+                colour = (150, 150, 150) if coasted[t] else (0, 0, 255) if reinitialised[t] else (0, 255, 255)
+                pts = np.round(uv).astype(np.int64)
+                for a, b in edges:
+                    cv2.line(img, tuple(int(v) for v in pts[a]), tuple(int(v) for v in pts[b]), colour, thick,
+                             cv2.LINE_AA)
+                for p in pts:
+                    cv2.circle(img, (int(p[0]), int(p[1])), thick + 1, colour, -1, cv2.LINE_AA)
+            label = f"{t:5d}  activity {total_activity[t]:.3g}" + ("  coasting" if coasted[t] else "") + (
+                "  re-init" if reinitialised[t] else "")
+            cv2.putText(img, label, (8, 8 + 12 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, (255, 255, 255),
+                        thick, cv2.LINE_AA)
+            writer.write(img)
+    finally:
+        writer.release()
+    return path
+
+
+def _load_init(spec: str, dim: int):
+    import torch
+
+    if spec == "auto":
+        return "auto"
+    path = Path(spec)
+    if not path.is_file():
+        raise CLIError(f"--init must be 'auto' or a .npy file of pose vectors [2, {dim}], got '{spec}'")
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except Exception as err:
+        raise CLIError(f"--init file '{path}' cannot be read as .npy: {err}") from err
+    if arr.shape != (2, dim) or not np.issubdtype(arr.dtype, np.floating):
+        raise CLIError(f"--init file '{path}' must hold float pose vectors [2, {dim}], got {arr.dtype} "
+                       f"{list(arr.shape)}")
+    return torch.as_tensor(arr, dtype=torch.float32)
+
+
+# ---------------------------------------------------------------------------------------------------- command
+
+def track_command(args: argparse.Namespace) -> int:
+    """Run ``track`` (see the module docstring); return the exit status."""
+    import torch
+
+    from .bvh import save_bvh
+    from .model_io import ModelFormatError, load_model, read_model_file
+
+    quiet = bool(args.quiet)
+    out: Path = args.out
+    if out.suffix.lower() != ".bvh":
+        raise CLIError(f"--out must name a .bvh file, got '{out}'")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise CLIError(f"--max-frames must be at least 1, got {args.max_frames}")
+    if args.max_height is not None and args.max_height < 8:
+        raise CLIError(f"--max-height must be at least 8, got {args.max_height}")
+    if args.fps is not None and not args.fps > 0:
+        raise CLIError(f"--fps must be positive, got {args.fps}")
+    if args.overlay is not None and args.overlay.suffix.lower() not in _OVERLAY_FOURCC:
+        raise CLIError(f"--overlay '{args.overlay}' must end in one of {sorted(_OVERLAY_FOURCC)}")
+
+    onnx_tracker = None
+    if args.onnx is not None:
+        try:
+            from .runtime import OnnxTracker
+        except ImportError as err:
+            raise CLIError(f"--onnx needs torchsil.runtime, which cannot be imported here: {err}")
+        if not args.onnx.is_dir():
+            raise CLIError(f"--onnx '{args.onnx}' is not a folder of exported ONNX graphs")
+        try:
+            onnx_tracker = OnnxTracker(args.onnx)
+        except (OSError, ValueError) as err:
+            raise CLIError(f"--onnx '{args.onnx}': {err}")
+
+    _say(quiet, f"model {args.model}")
+    try:
+        payload = read_model_file(args.model)
+        tracker = load_model(args.model)
+    except FileNotFoundError:
+        raise CLIError(f"model '{args.model}' does not exist")
+    except ModelFormatError as err:
+        raise CLIError(str(err))
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise CLIError(f"model '{args.model}' is damaged or from another torchsil ({type(err).__name__}: {err})")
+    codec = tracker.codec
+    init = _load_init(args.init, tracker.pose_dim)
+
+    _say(quiet, f"input {args.video or args.masks}")
+    inp = load_input(args.video, args.masks, fps=args.fps, max_frames=args.max_frames, max_height=args.max_height,
+                     background=args.background, progress=not quiet)
+    T = inp.masks.shape[0]
+    if not inp.found.any():
+        raise CLIError(f"no person-sized silhouette found in any of the {T} frames of '{inp.source}'")
+    if T < 2:
+        raise CLIError(f"'{inp.source}' has {T} frame; tracking needs at least 2")
+    _say(quiet, f"{T} frames at {inp.fps:g} fps, person found in {int(inp.found.sum())}")
+
+    camera = _training_camera(payload)
+    framing = training_framing(codec, camera)
+    size = camera.image_size[0]
+    centre = (framing.centre_u, framing.centre_v)
+    norm = V.normalise_silhouettes(inp.masks, inp.found, size, framing.fill, centre=centre)
+    transforms = V.normalisation_transforms(inp.masks, inp.found, size, framing.fill, centre=centre)
+
+    _say(quiet, "tracking" + (f" with ONNX graphs in {args.onnx}" if args.onnx else ""))
+    try:
+        if onnx_tracker is not None:
+            init_np = init if isinstance(init, str) else init.numpy()
+            res = onnx_tracker.track(norm, init_np)
+            x, activity = np.asarray(res.x, np.float64), np.asarray(res.activity, np.float64)
+            reinit, coasted = np.asarray(res.reinitialised, bool), np.asarray(res.coasted, bool)
+            start = int(res.start_frame)
+        else:
+            res = tracker.track(norm, init)
+            x, activity = res.x.double().cpu().numpy(), res.activity.double().cpu().numpy()
+            reinit, coasted = res.reinitialised.cpu().numpy(), res.coasted.cpu().numpy()
+            start = int(res.start_frame)
+    except ValueError as err:  # e.g. no two consecutive frames with a usable silhouette
+        raise CLIError(f"cannot track '{inp.source}': {err}")
+    if x.shape[0] != T:
+        raise RuntimeError(f"the tracker returned {x.shape[0]} frames for {T} input frames")
+
+    motion = codec.decode(torch.as_tensor(x), camera_azimuth_deg=0.0, frame_time=1.0 / inp.fps,
+                          name=inp.source.stem)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        save_bvh(motion, out)
+        npz, csv_path = write_tables(out, x=x, activity=activity, found=inp.found, coasted=coasted,
+                                     reinitialised=reinit, start_frame=start, fps=inp.fps, names=_x_names(codec),
+                                     transforms=transforms)
+    except OSError as err:
+        raise CLIError(f"cannot write outputs next to '{out}': {err}")
+    _say(quiet, f"wrote {out}, {npz.name}, {csv_path.name} ({T} frames, started at frame {start}, "
+                f"{int(coasted.sum())} coasted, {int(reinit.sum())} re-initialised)")
+    if args.overlay is not None:
+        args.overlay.parent.mkdir(parents=True, exist_ok=True)
+        uv = project_skeleton(motion, camera)
+        write_overlay(args.overlay, inp, uv, transforms, skeleton_edges(codec.skeleton), coasted, reinit,
+                      activity.sum(axis=1), progress=not quiet)
+        _say(quiet, f"wrote {args.overlay}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m torchsil``; returns the exit status (0 ok, 2 bad input or usage)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "track":
+            return track_command(args)
+    except CLIError as err:
+        return _fail(str(err))
+    except V.VideoError as err:
+        return _fail(str(err))
+    parser.error(f"unknown command {args.command!r}")
+    return EXIT_USAGE
