@@ -27,8 +27,9 @@ Classification rule (rest pose, heights measured along ``skeleton.up``; ``H`` = 
 4. **Spine**: the *head base* is the last spine point at least 0.05 H (path length) below ``T``; the
    ``head`` capsule lies on the line head base → ``T`` (two virtual points) so that its outline spans
    0.135 statures below the crown, whatever height the skeleton puts its head joint at. The crown is ``T``,
-   or higher where ``T`` is below ``1.85 ×`` the hips' height (the stature the legs imply; CMU's head end
-   site is mid-skull, so CMU bodies come out about 6 % taller than ``Skeleton.height()``). The *neck base* is the last spine point before the head base that is
+   or higher where ``T`` is below ``1.85 ×`` the hips' height (the stature the legs imply), by at most
+   0.135 H (CMU's head end site is mid-skull or at the skull's base, so CMU bodies come out 4–11 % taller
+   than ``Skeleton.height()``). A ``neck`` capsule joins the head base to the chin when the chin is above it. The *neck base* is the last spine point before the head base that is
    at most 0.01 H above the shoulders' mean height; ``P`` → neck base is ``torso``, neck base → head base
    ``neck``.
 5. **Trunk**: the torso, pelvis and clavicle capsules plus the six capsules between the two hips and two
@@ -104,6 +105,10 @@ class BodyModel:
             corners of the trunk.
         virtual_weight: the affine weights of each virtual point.
         num_points: the number of real points (J + E) the model was built for; required with virtual points.
+        centre_drop: how far (skeleton units, along up) the middle of the standing rest body, sole to crown,
+            lies below point 0 (the root): see :func:`torchsil.render.standing_centre`.
+        stature: the rest body's sole-to-crown height in skeleton units (``Skeleton.height()`` or up to a
+            head more, see the crown rule); pass it as ``height`` to the renderer for an exact ``fill``.
 
     Shape:
         start, end, hull ``[S]`` long; radius_start, radius_end ``[S]`` float; virtual_index ``[V, K]`` long;
@@ -120,6 +125,8 @@ class BodyModel:
     virtual_index: Tensor | None = None  # [V, K] long: virtual point v = sum_k w[v, k] * points[index[v, k]]
     virtual_weight: Tensor | None = None  # [V, K] float64, affine weights (each row sums to 1)
     num_points: int | None = None  # J + E: indices >= num_points are virtual points
+    centre_drop: float = 0.0  # the standing body's mid-height (sole to crown) lies this far below point 0
+    stature: float | None = None  # sole-to-crown height of the standing rest body, skeleton units
 
     def __post_init__(self) -> None:
         dims = check_shape(self.start, "start", ["S"])
@@ -188,7 +195,7 @@ class BodyModel:
                          None if self.hull is None else self.hull.to(device), self.sides,
                          None if self.virtual_index is None else self.virtual_index.to(device),
                          None if self.virtual_weight is None else self.virtual_weight.to(device, dtype),
-                         self.num_points)
+                         self.num_points, self.centre_drop, self.stature)
 
     def expand_points(self, points: Tensor) -> Tensor:
         """Append the virtual points to real body points.
@@ -499,13 +506,15 @@ def body_model(skeleton, *, build: float = 1.0) -> BodyModel:
     # head: a capsule on the head bone's line whose outline spans 0.135 statures below the crown; the crown is
     # the head tip, or higher when the legs say the person is taller (CMU's head end site is mid-skull)
     hip_h = sum(float(t.h[p]) for p, _ in hull_pts["hip"]) / len(hull_pts["hip"])
-    stature = max(1.0, _STATURE_PER_HIP * hip_h)
+    stature = min(max(1.0, _STATURE_PER_HIP * hip_h), 1.0 + _HEAD)  # raise the crown by a head at most
     L = max(t.dist(spine[base], top), 0.02)
     L_crown = L + stature - 1.0
     r_chin, r_crown = RADII["head"]
     chin = bld.virtual(spine[base], (top, (L_crown - _HEAD * stature + r_chin) / L))
     crown = bld.virtual(spine[base], (top, (L_crown - r_crown) / L))
     bld.add(chin, crown, r_chin, r_crown, "head", -1, "center")
+    if (L_crown - _HEAD * stature + r_chin) / L > 0:  # chin beyond the head joint: the neck reaches it
+        bld.add(spine[base], chin, RADII["neck"][1], RADII["neck"][1], "neck", -1, "center")
 
     corners = [(p, RADII["hip_corner"][0], s) for p, s in hull_pts["hip"]] + \
               [(p, RADII["shoulder_corner"][0], s) for p, s in hull_pts["shoulder"]]
@@ -528,6 +537,8 @@ def body_model(skeleton, *, build: float = 1.0) -> BodyModel:
         virtual_index=torch.tensor([i for i, _ in bld.virtuals], dtype=torch.long).reshape(-1, 3),
         virtual_weight=torch.tensor([w for _, w in bld.virtuals], **f64).reshape(-1, 3),
         num_points=t.P,
+        centre_drop=(float(t.h[pelvis]) - 0.5 * stature) * t.H,
+        stature=stature * t.H,
     )
 
 

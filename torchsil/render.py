@@ -26,7 +26,7 @@ from torch import Tensor
 from ._checks import check_param, check_shape
 from .camera import Camera, focal_length_px, project
 
-__all__ = ["project_capsules", "capsule_row_spans", "fill_row_spans", "render_silhouettes"]
+__all__ = ["project_capsules", "capsule_row_spans", "fill_row_spans", "render_silhouettes", "standing_centre"]
 
 _NEAR = 0.05  # capsules with an end closer than this many body heights to the camera plane are dropped
 
@@ -43,6 +43,32 @@ def _check_body(body, num_points: int) -> None:
     elif body.num_capsules and int(torch.maximum(body.start, body.end).max()) >= num_points:
         raise ValueError(f"'body' refers to point {int(torch.maximum(body.start, body.end).max())} but "
                          f"'points' has only {num_points} points per pose (joints then end sites)")
+
+
+def standing_centre(points: Tensor, body, up: str) -> Tensor:
+    """A camera target that centres a standing body in the image: the root lowered by ``body.centre_drop``.
+
+    The default target, the root, sits 0.55–0.65 of the way up a body (CMU's hips are high), so with
+    ``fill = 0.8`` CMU feet can leave the image; this target puts the middle of the standing body (sole to
+    crown, rest pose) at the image centre and moves with the root.
+
+    Args:
+        points: body points per pose (joints then end sites); point 0 is the root.
+        body: the body model (:func:`torchsil.body.body_model`).
+        up: world vertical axis, ``"y"`` or ``"z"``.
+
+    Returns:
+        targets in ``points``' dtype and device.
+
+    Shape:
+        points ``[B, P, 3]`` → ``[B, 3]``.
+    """
+    check_shape(points, "points", ["B", "P", 3])
+    _check_body(body, points.shape[1])
+    check_param("up", up, choices=("y", "z"))
+    target = points[:, 0].clone()
+    target[:, {"y": 1, "z": 2}[up]] -= float(body.centre_drop)
+    return target
 
 
 def project_capsules(points: Tensor, body, azimuth_deg: Tensor, *, camera: Camera = Camera(), up: str = "y",
