@@ -20,7 +20,7 @@ from tqdm.auto import tqdm
 from torchsil._checks import check_param, check_shape
 from torchsil.codebook import assign, fit_codebook
 from torchsil.contour import DEFAULT_N_POINTS, outline_points_batch
-from torchsil.shape_context import DEFAULT_BLOCK, N_ANGULAR, N_RADIAL, R_INNER, R_OUTER, ShapeContext
+from torchsil.shape_context import DEFAULT_BLOCK, N_ANGULAR, N_RADIAL, R_INNER, R_OUTER, ShapeContext, check_sizes
 from torchsil.soft_histogram import DEFAULT_N_NEIGHBOURS, DEFAULT_SIGMA_SCALE, SoftHistogram
 
 __all__ = ["SilhouetteDescriptor", "fit_descriptor"]
@@ -140,7 +140,7 @@ def fit_descriptor(points: Tensor, valid: Tensor | None = None, *, k: int = 100,
         raise TypeError(f"'points' must be a floating-point tensor, got {points.dtype} instead")
     if valid is None:
         valid = torch.ones(points.shape[:2], dtype=torch.bool, device=points.device)
-    check_shape(valid, "valid", [dims["M"], dims["N"]])
+    check_sizes(valid, "valid", ["M", "N"], points.shape[:2], "points")
     if valid.dtype != torch.bool:
         raise TypeError(f"'valid' must be a bool tensor, got {valid.dtype} instead")
     check_param("batch_size", batch_size, kind=int, low=1)

@@ -27,6 +27,11 @@ i.e. "roughly the size of a limb". ``r_inner = 0.02``: for a 110 px tall person 
 ~1 px spacing of 400 points), the middle ones the far side of a limb (limb widths are 0.06-0.1 h) and the
 outer ring the neighbouring limb.
 
+Rounding. float32 atan2 and log differ by an ulp between torch on CPU, CUDA and ONNX Runtime, so a pair lying
+within that of a bin edge can land in the neighbouring bin (measured on stick-figure outlines: about one
+histogram row in 2000 differs between torch and ONNX Runtime, by one pair; z then moves by ~1e-4). The
+quarter-bin offset keeps that rare: without it, every diagonal outline run sat on an edge.
+
 Speed. All pairs (i, j) are evaluated (``B·N²``), in blocks of about 40 000 pairs so that the temporaries stay
 in cache, with in-place arithmetic and one ``scatter_add`` per block; the same code without blocks is what
 ``torch.onnx.export`` traces.
@@ -40,7 +45,7 @@ from torch import Tensor, nn
 
 from torchsil._checks import check_param, check_shape
 
-__all__ = ["shape_context", "ShapeContext", "radial_edges", "silhouette_height",
+__all__ = ["shape_context", "ShapeContext", "radial_edges", "silhouette_height", "check_sizes",
            "N_RADIAL", "N_ANGULAR", "R_INNER", "R_OUTER"]
 
 N_RADIAL = 5  # paper: 5 radial bins
@@ -82,6 +87,17 @@ def silhouette_height(points: Tensor, valid: Tensor) -> Tensor:
     top = torch.where(valid, v, inf).amin(dim=1)  # [B]
     bottom = torch.where(valid, v, -inf).amax(dim=1)  # [B]
     return torch.where(valid.any(dim=1), bottom - top, torch.zeros_like(top))
+
+
+def check_sizes(x: Tensor, name: str, spec: list, sizes, like: str) -> None:
+    """``check_shape(x, name, spec)``, then that ``x.shape`` equals ``sizes`` (the shape of argument ``like``).
+
+    ``check_shape`` takes sizes from another tensor as ints, which fails on the symbolic sizes that
+    ``torch.export`` traces with; this compares them instead.
+    """
+    check_shape(x, name, spec)
+    if any(a != b for a, b in zip(x.shape, sizes)):
+        raise ValueError(f"'{name}' must have shape {list(sizes)} to match '{like}', got {list(x.shape)} instead")
 
 
 def _check_settings(n_radial, n_angular, r_inner, r_outer) -> None:
@@ -192,12 +208,12 @@ def shape_context(points: Tensor, valid: Tensor | None = None, *, n_radial: int 
         >>> sc.shape, sc[0, 0].nonzero().flatten().tolist()
         (torch.Size([1, 4, 60]), [36, 39])
     """
-    dims = check_shape(points, "points", ["B", "N", 2])
+    check_shape(points, "points", ["B", "N", 2])
     if not points.is_floating_point():
         raise TypeError(f"'points' must be a floating-point tensor, got {points.dtype} instead")
     if valid is None:
         valid = torch.ones(points.shape[:2], dtype=torch.bool, device=points.device)
-    check_shape(valid, "valid", [dims["B"], dims["N"]])
+    check_sizes(valid, "valid", ["B", "N"], points.shape[:2], "points")
     if valid.dtype != torch.bool:
         raise TypeError(f"'valid' must be a bool tensor, got {valid.dtype} instead")
     _check_settings(n_radial, n_angular, r_inner, r_outer)

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from torchsil._checks import check_param, check_shape
+from torchsil.shape_context import check_sizes
 
 __all__ = ["soft_histogram", "SoftHistogram", "squared_distances", "DEFAULT_N_NEIGHBOURS", "DEFAULT_SIGMA_SCALE"]
 
@@ -68,13 +69,15 @@ def soft_histogram(sc: Tensor, centres: Tensor, valid: Tensor | None = None, *, 
         >>> soft_histogram(torch.tensor([[[0.0, 0.0], [0.9, 0.0]]]), c, sigma=0.5, n_neighbours=2).round(decimals=3)
         tensor([[0.5240, 0.4760, 0.0000]])
     """
-    dims = check_shape(sc, "sc", ["B", "N", "D"])
-    check_shape(centres, "centres", ["K", dims["D"]])
+    check_shape(sc, "sc", ["B", "N", "D"])
+    check_shape(centres, "centres", ["K", "D"])
+    if centres.shape[1] != sc.shape[2]:
+        raise ValueError(f"'centres' must have shape [K, {sc.shape[2]}] to match 'sc', got {list(centres.shape)} instead")
     if not sc.is_floating_point():
         raise TypeError(f"'sc' must be a floating-point tensor, got {sc.dtype} instead")
     if valid is None:
         valid = torch.ones(sc.shape[:2], dtype=torch.bool, device=sc.device)
-    check_shape(valid, "valid", [dims["B"], dims["N"]])
+    check_sizes(valid, "valid", ["B", "N"], sc.shape[:2], "sc")
     if valid.dtype != torch.bool:
         raise TypeError(f"'valid' must be a bool tensor, got {valid.dtype} instead")
     _check_settings(sigma, n_neighbours, centres.shape[0])

@@ -184,7 +184,7 @@ def test_exception():
         shape_context(pts[..., :1])
     with pytest.raises(TypeError, match="'points' must be a floating-point tensor"):
         shape_context(pts.long())
-    with pytest.raises(ValueError, match="'valid' must have shape \\[2, 10\\]"):
+    with pytest.raises(ValueError, match="'valid' must have shape \\[2, 10\\] to match 'points'"):
         shape_context(pts, torch.ones(2, 9, dtype=torch.bool))
     with pytest.raises(TypeError, match="'valid' must be a bool tensor"):
         shape_context(pts, torch.ones(2, 10))

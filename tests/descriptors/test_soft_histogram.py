@@ -103,7 +103,7 @@ def test_exception():
         soft_histogram(sc, centres, sigma=0.3, n_neighbours=13)
     with pytest.raises(ValueError, match="'sigma' parameter"):
         soft_histogram(sc, centres, sigma=0.0)
-    with pytest.raises(ValueError, match="'centres' must have shape \\[K, 6\\]"):
+    with pytest.raises(ValueError, match="'centres' must have shape \\[K, 6\\] to match"):
         soft_histogram(sc, centres[:, :5], sigma=0.3)
     with pytest.raises(ValueError, match="'valid' must have shape"):
         soft_histogram(sc, centres, valid[:, :3], sigma=0.3)
