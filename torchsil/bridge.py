@@ -94,7 +94,14 @@ class _Normal:
             self.cols, self.G, self.FtT = active, Fa.T @ Fa, Fa.T @ self.T
             return self.G, self.FtT
         pos = torch.searchsorted(self.cols, active)  # [k]
-        return self.G[pos][:, pos], self.FtT[pos]
+        G, FtT = self.G[pos][:, pos], self.FtT[pos]
+        if active.numel() < 0.75 * self.cols.numel():  # shrink the cache so later look-ups stay cheap
+            self.cols, self.G, self.FtT = active, G, FtT
+        return G, FtT
+
+    def cached(self, active: Tensor) -> bool:
+        """Whether the Gram matrix of these columns is at hand (no N k^2 product needed)."""
+        return self.cols is not None and bool(torch.isin(active, self.cols).all())
 
 
 def _penalised_lstsq(normal: _Normal, active: Tensor, lam: Tensor, form: str) -> tuple[Tensor, str, str]:
@@ -108,8 +115,9 @@ def _penalised_lstsq(normal: _Normal, active: Tensor, lam: Tensor, form: str) ->
     F, T = normal.F, normal.T
     N = F.shape[0]
     k = active.numel()
-    if form == "auto":
-        form = "direct" if k <= N else "woodbury"
+    if form == "auto":  # cheaper form by flop count; forming the Gram matrix counts once
+        direct = k ** 3 / 3 + (0 if normal.cached(active) else N * k * k)
+        form = "direct" if direct <= N * N * k + N ** 3 / 3 else "woodbury"
     s = lam.rsqrt()  # [k]
     if form == "direct":
         G, FtT = normal.gram(active)
@@ -141,8 +149,9 @@ def fit_bridge(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float = 1e-3, max_it
             ``||w_j|| < prune_tol * max_j ||w_j||`` (max over the bridged columns), and numerically zero ones:
             non-finite or zero weights, or a contribution ``||Phi_j|| ||w_j|| <= 1e-12 ||Y||_F``.
         always_keep: columns never pruned nor bridged (e.g. the x_hat columns of a learned C, or a bias).
-        solver: "auto" (direct ``[k, k]`` normal equations when ``k <= N``, Woodbury ``[N, N]`` when ``k > N``,
-            re-decided every iteration as columns leave), "direct" or "woodbury".
+        solver: "auto" (re-decided every iteration as columns leave: the direct ``[k, k]`` normal equations or
+            the Woodbury ``[N, N]`` form, whichever needs fewer flops, counting the one-off ``N k^2`` of the Gram
+            matrix; in effect Woodbury while ``k`` is well above ``N``), "direct" or "woodbury".
         progress: show a tqdm bar over the iterations.
 
     Returns:
@@ -192,12 +201,20 @@ def fit_bridge(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float = 1e-3, max_it
     lam0 = ridge * torch.where(col_sq > 0, col_sq, floor)  # [P]
     normal = _Normal(F, T)
 
+    t_sq = (T * T).sum()
+
     def objective(active: Tensor, W: Tensor) -> float:
-        """E over the given columns: residual + nu * sum log||w_j|| (bridged) + lam0 ||w_j||^2 (kept)."""
-        R = T - F[:, active] @ W if active.numel() else T
+        """E over the given columns: residual + nu * sum log||w_j|| (bridged) + lam0 ||w_j||^2 (kept).
+        The residual comes from the cached Gram matrix when it covers these columns (k^2 M instead of N k M)."""
+        if active.numel() and normal.cached(active):
+            G, FtT = normal.gram(active)
+            rss = (t_sq - 2.0 * (W * FtT).sum() + (W * (G @ W)).sum()).clamp_min(0.0)
+        else:
+            R = T - F[:, active] @ W if active.numel() else T
+            rss = (R * R).sum()
         norms = W.norm(dim=1)
         bridged = ~always_keep[active]
-        value = (R * R).sum() + (lam0[active][~bridged] * norms[~bridged] ** 2).sum()
+        value = rss + (lam0[active][~bridged] * norms[~bridged] ** 2).sum()
         if bridged.any():
             value = value + nu * torch.log(norms[bridged]).sum()
         return float(value)

@@ -67,6 +67,9 @@ class Dynamics(nn.Module):
         m = self.dim
         check_shape(x_prev, "x_prev", ["*", m])
         check_shape(x_prev2, "x_prev2", ["*", m])
+        for name, t in (("x_prev", x_prev), ("x_prev2", x_prev2)):
+            if t.dtype != self.A.dtype:
+                raise TypeError(f"'{name}' must have the model's dtype {self.A.dtype}, got {t.dtype} instead")
         u = 2.0 * x_prev - x_prev2  # [*, m] constant-velocity extrapolation
         return u + u @ self.A.T + x_prev @ self.B.T
 

@@ -139,6 +139,9 @@ class SparseKernelRegressor(nn.Module):
         """
         b = check_shape(x_hat, "x_hat", ["B", self.state_dim])["B"]
         check_shape(z, "z", [b, self.obs_dim])
+        for name, t in (("x_hat", x_hat), ("z", z)):
+            if t.dtype != self.D.dtype:
+                raise TypeError(f"'{name}' must have the model's dtype {self.D.dtype}, got {t.dtype} instead")
         phi = kernel_activity(x_hat, z, self.x_k, self.z_k, self.beta_x, self.beta_z,
                               self.observation_only)  # [B, p]
         x = phi @ self.D.T + self.bias

@@ -144,7 +144,8 @@ def make_training_pairs(x_seqs: Sequence[Tensor], z_seqs: Sequence[Tensor], dyna
     z_seqs = [s.to(device=device, dtype=dtype) for s in z_seqs]
 
     xh_parts, z_parts, x_parts = [], [], []
-    dyn = dynamics.to(device=device, dtype=dtype)
+    dyn = Dynamics(dynamics.A.to(device=device, dtype=dtype), dynamics.B.to(device=device, dtype=dtype))  # a copy:
+    # Module.to would convert the caller's model in place
     for xs, zs in zip(x_seqs, z_seqs):  # 1. dynamics predictions from the true previous poses
         if xs.shape[0] >= 3:
             with torch.no_grad():

@@ -141,8 +141,7 @@ class KernelRVR:
             Phi = torch.cat([Phi, torch.ones(N, 1, dtype=Phi.dtype, device=Phi.device)], 1)
             always_keep[-1] = True
         if self.nu == "auto":
-            ridge0 = fit_bridge(Phi, Y_t, 0.0, ridge=self.ridge, always_keep=always_keep)
-            self.sigma2_ = _noise_variance(Phi, Y_t, ridge0.weights, self.ridge)
+            self.sigma2_ = _noise_variance(Phi, Y_t, self.ridge)
             self.nu_ = M * self.sigma2_
         else:
             self.nu_ = float(self.nu)
@@ -173,16 +172,25 @@ class KernelRVR:
         return out.cpu().numpy() if isinstance(X, np.ndarray) else out
 
 
-def _noise_variance(Phi: Tensor, Y: Tensor, W: Tensor, ridge: float) -> float:
-    """sigma^2 = RSS / (N - tr H) (per output, averaged) for the step-0 ridge fit W of :func:`fit_bridge`
-    (per-column ridge ``ridge * ||Phi_j||^2``); ``tr H = tr((G + Lam)^-1 G)``."""
+def _noise_variance(Phi: Tensor, Y: Tensor, ridge: float) -> float:
+    """sigma^2 = RSS / (N - tr H) (per output, averaged) of the ridge fit of step 0 of :func:`fit_bridge`
+    (per-column ridge ``lam_j = ridge * ||Phi_j||^2``), with ``tr H = tr((G + Lam)^-1 G)
+    = P - sum_j lam_j [(G + Lam)^-1]_jj`` and the inverse's diagonal from the Cholesky factor."""
     F = Phi.to(torch.float64)
-    N = F.shape[0]
-    G = F.T @ F
+    T = Y.to(torch.float64)
+    N, P = F.shape
+    G = F.T @ F  # [P, P]
     col_sq = G.diagonal()
     lam = ridge * torch.where(col_sq > 0, col_sq, col_sq.mean().clamp_min(1.0))
-    L, info = torch.linalg.cholesky_ex(G + torch.diag(lam))
-    df = float(torch.cholesky_solve(G, L).diagonal().sum()) if int(info) == 0 else float(min(F.shape))
-    R = Y.to(torch.float64) - F @ W.to(torch.float64)
-    rss = float((R * R).sum()) / Y.shape[1]
+    A = G + torch.diag(lam)
+    L, info = torch.linalg.cholesky_ex(A)
+    if int(info) == 0:
+        W = torch.cholesky_solve(F.T @ T, L)
+        L_inv = torch.linalg.solve_triangular(L, torch.eye(P, dtype=F.dtype, device=F.device), upper=False)
+        df = P - float((lam * (L_inv * L_inv).sum(0)).sum())
+    else:  # numerically singular even with the ridge: least squares, every column a degree of freedom
+        W = torch.linalg.lstsq(A, F.T @ T, driver="gelsd" if A.device.type == "cpu" else "gels").solution
+        df = float(min(N, P))
+    R = T - F @ W
+    rss = float((R * R).sum()) / T.shape[1]
     return rss / max(N - df, 1.0)

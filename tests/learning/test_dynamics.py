@@ -84,6 +84,8 @@ def test_exception():
         fit_dynamics([torch.zeros(10, 3)], lam=-1.0)
     with pytest.raises(ValueError, match="'validation'"):
         fit_dynamics([torch.randn(10, 3)], lam=[1e-3, 1e-2])
+    with pytest.raises(TypeError, match="'x_prev'"):
+        dyn(torch.zeros(2, 3), torch.zeros(2, 3))
     with pytest.raises(ValueError, match="3 or more"):
         fit_dynamics([torch.zeros(2, 3)], lam=1e-3)
 

@@ -105,3 +105,9 @@ def test_exception():
     with pytest.raises(ValueError, match="'z_k'"):
         kernel_activity(torch.zeros(1, 4), torch.zeros(1, 5), torch.zeros(2, 4), torch.zeros(2, 6),
                         torch.tensor(1.0), torch.tensor(1.0))
+
+
+def test_dtype_mismatch_names_the_argument():
+    mod = _module()  # float64
+    with pytest.raises(TypeError, match="'x_hat'"):
+        mod(torch.zeros(2, 4), torch.zeros(2, 5, dtype=torch.float64))

@@ -175,3 +175,11 @@ def test_fit_regressor_exception():
         make_training_pairs([x], [z[:-1]], _zero_dynamics(3))
     with pytest.raises(ValueError, match="'extra_x_hat'"):
         make_training_pairs([x], [z], _zero_dynamics(3), extra_x_hat=[x, x])
+
+
+def test_pairs_leave_the_callers_dynamics_alone():
+    """Regression guard: an earlier version called dynamics.to(dtype) and so converted the caller's model."""
+    x, z = ambiguous_sequence(12, 0.0, 0.1)
+    dyn = _zero_dynamics(3)  # float64
+    make_training_pairs([x.float()], [z.float()], dyn)
+    assert dyn.A.dtype == torch.float64
