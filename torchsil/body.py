@@ -29,8 +29,9 @@ Classification rule (rest pose, heights measured along ``skeleton.up``; ``H`` = 
    0.135 statures below the crown, whatever height the skeleton puts its head joint at. The crown is ``T``,
    or higher where ``T`` is below ``1.85 ×`` the hips' height (the stature the legs imply), by at most
    0.135 H (CMU's head end site is mid-skull or at the skull's base, so CMU bodies come out 4–11 % taller
-   than ``Skeleton.height()``). A ``neck`` capsule joins the head base to the chin when the chin is above it. The *neck base* is the last spine point before the head base that is
-   at most 0.01 H above the shoulders' mean height; ``P`` → neck base is ``torso``, neck base → head base
+   than ``Skeleton.height()``). A ``neck`` capsule joins the head base to the chin when the chin is above
+   it. The *neck base* is the last spine point before the head base that is at most 0.01 H above the
+   shoulders' mean height; ``P`` → neck base is ``torso``, neck base → head base
    ``neck``.
 5. **Trunk**: the torso, pelvis and clavicle capsules plus the six capsules between the two hips and two
    shoulder corners share hull id 0 (a corner sits a fifth of the way in along the clavicle's last bone
@@ -41,6 +42,13 @@ Classification rule (rest pose, heights measured along ``skeleton.up``; ``H`` = 
 Bones shorter than 0.005 H are skipped (CMU's zero-offset ``LHipJoint`` and friends), and so are bones on
 no chain: fingers and thumbs off the hand chain, toes beside the foot chain. Sides: the forward direction is
 the mean horizontal ankle→toe direction; ``left = up × forward``.
+
+Typical use (the body fills ``Camera.fill`` of the image, its middle at the centre)::
+
+    body = body_model(motion.skeleton)
+    pts = body_points(motion)
+    masks = render_silhouettes(pts, body, azimuths, up=motion.skeleton.up, height=body.stature,
+                               target=standing_centre(pts, body, motion.skeleton.up))
 
 Implements no paper equation: it stands in for the POSER body used to render the paper's training data.
 """
@@ -419,9 +427,9 @@ def body_model(skeleton, *, build: float = 1.0) -> BodyModel:
         ...                     [0.25, 0, 0], [-0.15, 0, 0], [-0.25, 0, 0]], dtype=torch.float64)
         >>> sk = Skeleton(("hips", "lhip", "lknee", "lankle", "rhip", "rknee", "rankle", "chest", "neck",
         ...                "lshoulder", "lelbow", "rshoulder", "relbow"), (-1, 0, 1, 2, 0, 4, 5, 0, 7, 7, 9, 7, 11),
-        ...               off, ("ZXY",) * 13, {3: torch.tensor([0, 0, 0.15], dtype=torch.float64),
-        ...               6: torch.tensor([0, 0, 0.15], dtype=torch.float64), 8: torch.tensor([0, 0.2, 0], dtype=torch.float64),
-        ...               10: torch.tensor([0.25, 0, 0], dtype=torch.float64), 12: torch.tensor([-0.25, 0, 0], dtype=torch.float64)})
+        ...               off, ("ZXY",) * 13, {j: torch.tensor(e, dtype=torch.float64) for j, e in
+        ...               ((3, [0, 0, 0.15]), (6, [0, 0, 0.15]), (8, [0, 0.2, 0]), (10, [0.25, 0, 0]),
+        ...                (12, [-0.25, 0, 0]))})
         >>> body = body_model(sk)
         >>> body.count("thigh"), body.count("forearm"), body.count("head")
         (2, 2, 1)
