@@ -24,12 +24,12 @@ from .camera import Camera
 from .contour import outline_points_batch
 from .motion import Motion
 from .pose import PoseCodec
-from .render import render_silhouettes
+from .render import render_silhouettes, standing_centre
 
 __all__ = ["SequenceSpec", "SilhouetteSet", "build_silhouette_set", "default_cache_dir", "DATASET_VERSION"]
 
 #: bump when rendering or outline extraction changes, so stale caches are not reused
-DATASET_VERSION = 1
+DATASET_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -143,7 +143,9 @@ def build_silhouette_set(specs: Sequence[SequenceSpec], codec: PoseCodec, *, cam
         az = spec.azimuths()
         body = body_model(m.skeleton, build=build)
         pos = body_points(m)
-        mk = render_silhouettes(pos, body, az, camera=camera, up=m.skeleton.up, height=m.skeleton.height())
+        # framing: the standing body's middle at the image centre, its stature at camera.fill of the height
+        mk = render_silhouettes(pos, body, az, camera=camera, up=m.skeleton.up, height=body.stature,
+                                target=standing_centre(pos, body, m.skeleton.up))
         p, v, e = outline_points_batch(mk, n_points=n_points)
         xs.append(codec.encode(m, az))
         azs.append(az)

@@ -97,13 +97,16 @@ def draw_skeleton_strip(path: Path, codec, x: Tensor, masks: Tensor, azimuth_deg
     """Silhouettes with the recovered skeleton projected over them, side by side, as one PNG."""
     import cv2
 
+    from .body import body_model, body_points
     from .camera import project
+    from .render import standing_centre
 
     frames = [int(f) for f in frames]
     motion = codec.decode(x[frames].double().cpu(), camera_azimuth_deg=azimuth_deg[frames].double().cpu())
     pos = motion.joint_positions()  # [F, J, 3]
-    height = codec.skeleton.height()
-    uv, _ = project(pos, pos[:, 0], azimuth_deg[frames].double().cpu(), camera, codec.skeleton.up, height)
+    body = body_model(codec.skeleton)  # the renders' framing (torchsil.dataset): standing centre, stature
+    target = standing_centre(body_points(motion), body, codec.skeleton.up)
+    uv, _ = project(pos, target, azimuth_deg[frames].double().cpu(), camera, codec.skeleton.up, body.stature)
     tiles = []
     scale = 2
     for i, f in enumerate(frames):
