@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -121,7 +120,7 @@ def test_track_real_video(tiny_model, shared_data, tmp_path, capsys):
     video = shared_data / "video" / "cg_greenscreen_character_walking_short.avi"
     out = tmp_path / "real.bvh"
     rc, err = run_main(capsys, "track", "--model", tiny_model, "--video", video, "--out", out, "--max-height",
-                       "360", "--overlay", tmp_path / "real.mp4", "--quiet")
+                       "240", "--overlay", tmp_path / "real.mp4", "--quiet")
     assert rc == 0, err
     rows = read_csv(out.with_suffix(".csv"))
     assert len(rows) == load_bvh(out).num_frames == count_frames(video) == count_frames(tmp_path / "real.mp4")
@@ -214,8 +213,24 @@ def test_module_entry_point_exit_status(tmp_path):
     _one_line_error(res.returncode, res.stderr, "m.pt")
 
 
-@pytest.mark.skipif(importlib.util.find_spec("torchsil.runtime") is not None,
-                    reason="torchsil.runtime exists: --onnx runs it (exercised with the ONNX export tests)")
-def test_onnx_without_runtime_is_one_line(tiny_model, synthetic_video: SyntheticVideo, tmp_path, capsys):
-    _one_line_error(*run_main(capsys, "track", "--model", tiny_model, "--video", synthetic_video.path, "--out",
-                              tmp_path / "o.bvh", "--onnx", tmp_path, "--quiet"), "torchsil.runtime")
+def test_onnx_matches_torch(tiny_model, synthetic_video: SyntheticVideo, tmp_path_factory, capsys):
+    from torchsil.export import export_onnx
+
+    tmp = tmp_path_factory.mktemp("onnx")
+    export_onnx(tiny_model, tmp / "export")
+    masks = synthetic_video.truth[:16]
+    np.savez(tmp / "masks.npz", masks=masks)
+    common = ["track", "--model", tiny_model, "--masks", tmp / "masks.npz", "--quiet"]
+    rc, err = run_main(capsys, *common, "--out", tmp / "torch.bvh")
+    assert rc == 0, err
+    rc, err = run_main(capsys, *common, "--out", tmp / "onnx.bvh", "--onnx", tmp / "export")
+    assert rc == 0, err
+    a, b = np.load(tmp / "torch.npz"), np.load(tmp / "onnx.npz")
+    assert int(a["start_frame"]) == int(b["start_frame"])
+    np.testing.assert_allclose(b["x"], a["x"], rtol=1e-4, atol=2e-3)  # float32 graphs vs torch
+    np.testing.assert_array_equal(b["coasted"], a["coasted"])
+    assert load_bvh(tmp / "onnx.bvh").num_frames == len(masks)
+    not_export = tmp / "not_export"
+    not_export.mkdir()
+    _one_line_error(*run_main(capsys, *common, "--out", tmp / "x.bvh", "--onnx", not_export), "not_export")
+    _one_line_error(*run_main(capsys, *common, "--out", tmp / "x.bvh", "--onnx", tmp / "missing"), "missing")
