@@ -138,8 +138,9 @@ def fit_bridge(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float = 1e-3, max_it
     Args:
         Phi: the design matrix (one column per candidate basis function).
         Y: the targets, M outputs that share one relevance set.
-        nu: strength of the ``nu log ||w_j||`` prior, in units of squared error (see the module notes:
-            ``nu ~ 2 sigma^2 M``). ``nu = 0`` returns the dense ridge solution of step 0.
+        nu: strength of the ``nu log ||w_j||`` prior, in units of squared error (module notes: the Bayesian
+            scale is ``2 sigma^2 M``; ``KernelRVR(nu="auto")`` uses ``sigma^2 M / 2``, which predicted better).
+            ``nu = 0`` returns the dense ridge solution of step 0.
         ridge: ridge of step 0, relative per column: ``lam0_j = ridge * ||Phi[:, j]||^2`` (a zero column
             gets the mean), i.e. a ridge of ``ridge`` on unit-norm columns. The ``always_keep`` columns keep
             this ridge throughout and are never bridged.

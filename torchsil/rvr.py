@@ -44,10 +44,13 @@ class KernelRVR:
 
     Args:
         gamma: kernel ``exp(-gamma ||x - x'||^2)``; "scale" uses ``1 / (d * X.var())`` (scikit-learn's SVR rule).
-        nu: the ``nu log ||w_j||`` prior strength in squared output units; "auto" uses ``nu = M * sigma2``
+        nu: the ``nu log ||w_j||`` prior strength in squared output units; "auto" uses ``nu = M * sigma2 / 2``
             with ``sigma2 = RSS / (N - tr H)``, the noise variance estimated from the ridge fit of step 0 (H its
-            hat matrix). The Bayesian reading of the bridge objective suggests ``2 sigma2 M``; half of it gave
-            the lower test error on Tipping's sinc (see ``docs/rvm_benchmark.md``).
+            hat matrix). The Bayesian reading of the bridge objective suggests ``2 sigma2 M``, but this MAP fit
+            prunes harder than a marginal-likelihood RVM; measured test RMS (vectors) for nu = f * M * sigma2:
+            sinc, 30 draws: f = 1: 0.0350 (5.5), f = 1/2: 0.0339 (5.9), f = 1/4: 0.0337 (6.4); the A&T-shaped
+            problem of ``benchmarks/bench_rvm.py``: f = 2: 3.10° (107), 1: 2.94° (143), 1/2: 2.77° (194),
+            1/4: 2.68° (278).
         bias: add a constant column that is always kept (the intercept).
         ridge, max_iter, tol, prune_tol: passed to :func:`fit_bridge`.
         device: where to fit; None: the device of ``X`` (CPU for NumPy input).
@@ -65,7 +68,7 @@ class KernelRVR:
     Example:
         >>> x = torch.linspace(-10, 10, 100, dtype=torch.float64)[:, None]
         >>> y = torch.sinc(x[:, 0] / torch.pi)
-        >>> rvr = KernelRVR(gamma=0.1, nu=1e-4).fit(x, y)
+        >>> rvr = KernelRVR(gamma=0.1, nu=1e-4).fit(x, y)  # noise-free: a small nu
         >>> bool((rvr.predict(x) - y).abs().max() < 0.05), rvr.relevance_.numel() < 20
         (True, True)
     """
@@ -142,7 +145,7 @@ class KernelRVR:
             always_keep[-1] = True
         if self.nu == "auto":
             self.sigma2_ = _noise_variance(Phi, Y_t, self.ridge)
-            self.nu_ = M * self.sigma2_
+            self.nu_ = 0.5 * M * self.sigma2_
         else:
             self.nu_ = float(self.nu)
         res = fit_bridge(Phi, Y_t, self.nu_, ridge=self.ridge, max_iter=self.max_iter, tol=self.tol,

@@ -93,6 +93,8 @@ def test_constructor_only_stores_and_fit_validates():
 
 
 def test_auto_nu_tracks_the_noise():
-    """nu="auto" = M * sigma2 with sigma2 estimated from the ridge fit: close to the true 0.1^2."""
-    est = [KernelRVR(gamma=0.1).fit(*sinc_draw(s)).sigma2_ for s in range(4)]
+    """nu="auto" = M * sigma2 / 2 with sigma2 estimated from the ridge fit: close to the true 0.1^2."""
+    fits = [KernelRVR(gamma=0.1).fit(*sinc_draw(s)) for s in range(4)]
+    est = [f.sigma2_ for f in fits]
     assert 0.006 < sum(est) / len(est) < 0.014
+    assert all(f.nu_ == pytest.approx(0.5 * f.sigma2_) for f in fits)

@@ -1,0 +1,194 @@
+"""KernelRVR (bridge training, paper fig. 4) side by side with other RVM regressors.
+
+Run (from the repository root; about 3 minutes on 2 cores)::
+
+    OMP_NUM_THREADS=2 PYTHONPATH=. python benchmarks/bench_rvm.py            # writes docs/rvm_benchmark.md
+    OMP_NUM_THREADS=2 PYTHONPATH=. python benchmarks/bench_rvm.py --quick    # fewer draws / outputs
+
+Peers, used where they install and import (``pip install fastrvm sklearn-rvm``), otherwise listed as skipped:
+- ``fastrvm.RVR``: Tipping & Faul's fast marginal-likelihood RVM (C++ SparseBayes), single output;
+- ``sklearn_rvm.EMRVR``: the original EM re-estimation RVM (Tipping 2001), single output.
+
+Problems:
+1. Tipping's sinc (JMLR 2001, table): 100 points uniform in [-10, 10], y = sin|x|/|x| + N(0, 0.1^2); RMS against
+   the noise-free sinc on 1,000 points, averaged over draws. Gaussian kernel exp(-0.1 (x - x')^2) for everyone.
+2. An A&T-shaped problem (paper §5): 2,000 training examples of 100-D histogram-like inputs (soft histograms that
+   sum to 1) and 55 outputs in degrees, generated from a latent gait phase and heading; 1,000 test examples.
+   Gaussian kernel with gamma = 1 / (100 * Var(z)) ("scale") for everyone. KernelRVR fits all 55 outputs
+   at once with one shared relevance set; the single-output peers fit one model per output, on the first
+   ``--peer-outputs`` outputs only (a full run of 55 would take about an hour for EMRVR); their vectors are
+   counted as the union over the outputs they fitted (and the mean per output), their time as measured and
+   extrapolated linearly to 55 outputs. Errors are RMS in degrees, averaged over the outputs in that row.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from torchsil.rvr import KernelRVR
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def sinc_draw(seed: int, n: int = 100, noise: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-10, 10, n)
+    return x[:, None], np.sinc(x / np.pi) + noise * rng.standard_normal(n)
+
+
+def at_problem(n: int, seed: int, m: int = 55, d: int = 100) -> tuple[np.ndarray, np.ndarray]:
+    """(z [n, d] soft histograms, x [n, m] degrees) from a latent (gait phase, heading) on a torus."""
+    rng = np.random.default_rng(seed)
+    ph, hd = rng.uniform(0, 2 * np.pi, n), rng.uniform(0, 2 * np.pi, n)
+    lat = np.stack([np.cos(ph), np.sin(ph), np.cos(hd), np.sin(hd), np.cos(2 * ph), np.sin(2 * ph)], 1)
+    fixed = np.random.default_rng(1234)  # the same "body" for train and test
+    Wx, Wz = 10.0 * fixed.standard_normal((6, m)), 1.5 * fixed.standard_normal((6, d))
+    x = lat @ Wx + 2.0 * rng.standard_normal((n, m))
+    logits = lat @ Wz + 0.3 * rng.standard_normal((n, d))
+    z = np.exp(logits - logits.max(1, keepdims=True))
+    return z / z.sum(1, keepdims=True), x
+
+
+def _peers() -> tuple[dict, list[str]]:
+    peers, skipped = {}, []
+    try:
+        from fastrvm import RVR
+
+        peers["fastrvm RVR"] = lambda gamma: RVR(kernel="rbf", gamma=gamma, fit_intercept=True)
+    except Exception as e:  # not installed, or its extension does not load
+        skipped.append(f"fastrvm ({type(e).__name__}: {e})")
+    try:
+        from sklearn_rvm import EMRVR
+
+        peers["sklearn-rvm EMRVR"] = lambda gamma: EMRVR(kernel="rbf", gamma=gamma)
+    except Exception as e:
+        skipped.append(f"sklearn-rvm ({type(e).__name__}: {e})")
+    return peers, skipped
+
+
+def _fit_peer(model, X, y):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.fit(X, y)  # sklearn-rvm's fit returns None, so keep the object
+    return model
+
+
+def bench_sinc(draws: int, peers: dict) -> list[dict]:
+    xt = np.linspace(-10, 10, 1000)[:, None]
+    yt = np.sinc(xt[:, 0] / np.pi)
+    rows = {name: dict(err=[], vec=[], t=[]) for name in ["KernelRVR (bridge)", "ridge, full basis", *peers]}
+    X, y = sinc_draw(10_000)  # warm-up: first-call costs (imports, thread pools) are not fit time
+    KernelRVR(gamma=0.1).fit(X, y)
+    for make in peers.values():
+        _fit_peer(make(0.1), X, y)
+    for seed in range(draws):
+        X, y = sinc_draw(seed)
+        for name in rows:
+            t0 = time.perf_counter()
+            if name == "KernelRVR (bridge)":
+                m = KernelRVR(gamma=0.1).fit(X, y)
+                vec = m.relevance_.numel()
+            elif name == "ridge, full basis":
+                m = KernelRVR(gamma=0.1, nu=0.0).fit(X, y)
+                vec = m.relevance_.numel()
+            else:
+                m = _fit_peer(peers[name](0.1), X, y)
+                vec = len(m.relevance_)
+            t = time.perf_counter() - t0
+            rows[name]["err"].append(float(np.sqrt(np.mean((np.asarray(m.predict(xt)) - yt) ** 2))))
+            rows[name]["vec"].append(vec)
+            rows[name]["t"].append(t)
+    out = [dict(method=n, err=np.mean(r["err"]), err_sd=np.std(r["err"]), vec=np.mean(r["vec"]),
+                t=np.mean(r["t"])) for n, r in rows.items()]
+    out.append(dict(method="Tipping 2001, RVM (published)", err=0.0326, err_sd=math.nan, vec=6.7, t=math.nan))
+    out.append(dict(method="Tipping 2001, SVM (published)", err=0.0378, err_sd=math.nan, vec=45.2, t=math.nan))
+    return out
+
+
+def bench_at(peer_outputs: int, emrvr_outputs: int, peers: dict) -> list[dict]:
+    Z, X = at_problem(2000, 0)
+    Zt, Xt = at_problem(1000, 1)
+    gamma = 1.0 / (Z.shape[1] * Z.var())
+    rows = []
+    for name, nu in (("KernelRVR (bridge)", "auto"), ("ridge, full basis", 0.0)):
+        t0 = time.perf_counter()
+        m = KernelRVR(gamma=gamma, nu=nu).fit(torch.as_tensor(Z, dtype=torch.float32),
+                                               torch.as_tensor(X, dtype=torch.float32))
+        t = time.perf_counter() - t0
+        err = np.sqrt(np.mean((m.predict(torch.as_tensor(Zt, dtype=torch.float32)).numpy() - Xt) ** 2, 0))  # [55]
+        rows.append(dict(method=name, outputs="55 (joint)", err=err.mean(), err_sub=err[:peer_outputs].mean(),
+                         vec=m.relevance_.numel(), vec_per=m.relevance_.numel(), t=t, t55=t,
+                         note=f"{m.n_iter_} iterations" + ("" if m.converged_ or nu == 0.0 else ", max_iter")))
+    for name, make in peers.items():
+        k = emrvr_outputs if "EMRVR" in name else peer_outputs
+        if k == 0:
+            continue
+        t0 = time.perf_counter()
+        errs, union, per = [], set(), []
+        for j in range(k):
+            m = _fit_peer(make(gamma), Z, X[:, j])
+            errs.append(float(np.sqrt(np.mean((m.predict(Zt) - Xt[:, j]) ** 2))))
+            union |= set(np.asarray(m.relevance_).tolist())
+            per.append(len(m.relevance_))
+        t = time.perf_counter() - t0
+        rows.append(dict(method=name, outputs=f"first {k}, one model each", err=math.nan, err_sub=np.mean(errs),
+                         vec=len(union), vec_per=np.mean(per), t=t, t55=t * 55 / k,
+                         note="" if k == peer_outputs else f"only {k} output(s): compare with care"))
+    return rows
+
+
+def to_markdown(sinc: list[dict], at: list[dict], skipped: list[str], args, peer_outputs: int) -> str:
+    lines = ["# RVM benchmark: KernelRVR (bridge, paper fig. 4) vs other RVMs", "",
+             f"Produced by `benchmarks/bench_rvm.py` ({'--quick, ' if args.quick else ''}{args.draws} sinc draws, "
+             f"torch {torch.__version__}, {torch.get_num_threads()} torch threads); fit times on this machine's CPU, "
+             f"shared with other jobs (load average {os.getloadavg()[0]:.1f} at the end of the run).",
+             "", "## Tipping's sinc (100 points, noise 0.1, RMS vs true sinc on 1,000 points)", "",
+             "| method | RMS error (mean ± sd over draws) | vectors kept | fit time (s) |", "|---|---|---|---|"]
+    for r in sinc:
+        sd = "" if math.isnan(r["err_sd"]) else f" ± {r['err_sd']:.4f}"
+        t = "" if math.isnan(r["t"]) else f"{r['t']:.3f}"
+        lines.append(f"| {r['method']} | {r['err']:.4f}{sd} | {r['vec']:.1f} | {t} |")
+    lines += ["", "## A&T-shaped problem (2,000 × 100-D histograms → 55 outputs in degrees; 1,000 test)", "",
+              f"| method | outputs fitted | RMS ° (all 55) | RMS ° (first {peer_outputs}) | vectors kept "
+              f"(union) | vectors / output | fit time (s) | time for 55 outputs (s) | note |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for r in at:
+        all55 = "" if math.isnan(r["err"]) else f"{r['err']:.3f}"
+        lines.append(f"| {r['method']} | {r['outputs']} | {all55} | {r['err_sub']:.3f} | {r['vec']} | "
+                     f"{r['vec_per']:.1f} | {r['t']:.1f} | {r['t55']:.0f} | {r['note']} |")
+    lines += ["", "Peers skipped: " + ("; ".join(skipped) if skipped else "none"), "",
+              "Notes: KernelRVR uses nu = 'auto' (M × the ridge noise estimate / 2) and the bias column always kept. "
+              "'ridge, full basis' is step 0 of the bridge algorithm alone (nu = 0, every training point kept). "
+              "Peer times for 55 outputs are extrapolated linearly from the outputs they fitted.", ""]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--draws", type=int, default=10, help="sinc draws to average")
+    ap.add_argument("--peer-outputs", type=int, default=5, help="A&T outputs fitted by fastrvm (one model each)")
+    ap.add_argument("--emrvr-outputs", type=int, default=1, help="A&T outputs fitted by EMRVR (~75 s each)")
+    ap.add_argument("--quick", action="store_true", help="3 draws, 2 fastrvm outputs, no EMRVR on A&T")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "rvm_benchmark.md")
+    args = ap.parse_args()
+    if args.quick:
+        args.draws, args.peer_outputs, args.emrvr_outputs = 3, 2, 0
+    peers, skipped = _peers()
+    sinc = bench_sinc(args.draws, peers)
+    at = bench_at(args.peer_outputs, args.emrvr_outputs, peers)
+    md = to_markdown(sinc, at, skipped, args, args.peer_outputs)
+    print(md)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(md)
+    print(f"saved {args.out}")
+
+
+if __name__ == "__main__":
+    main()
