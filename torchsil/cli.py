@@ -154,6 +154,10 @@ def _mean_pose(codec) -> "Any":
 def training_framing(codec, camera, views: int = 8) -> V.Framing:
     """Framing of the training renders, measured on the codec's mean pose rendered from ``views`` azimuths.
 
+    The renders go through :func:`torchsil.dataset.build_silhouette_set`, the very path training uses, so the
+    framing follows whatever the training renders do (today: the standing body's middle at the image centre and
+    its stature at ``camera.fill`` of the image height).
+
     Args:
         codec: the model's :class:`torchsil.pose.PoseCodec` (skeleton + training means).
         camera: the training :class:`torchsil.camera.Camera`.
@@ -165,15 +169,14 @@ def training_framing(codec, camera, views: int = 8) -> V.Framing:
     """
     import torch
 
-    from .body import body_model, body_points
-    from .render import render_silhouettes
+    from .dataset import SequenceSpec, build_silhouette_set
 
-    motion = codec.decode(_mean_pose(codec).expand(views, -1).contiguous())
-    pts = body_points(motion)
-    az = torch.arange(views, dtype=pts.dtype) * (360.0 / views)
-    masks = render_silhouettes(pts, body_model(codec.skeleton), az, camera=camera, up=codec.skeleton.up,
-                               height=codec.skeleton.height())
-    return V.measure_framing(masks.cpu().numpy())
+    V._check_param("views", views, kind=int, low=1)
+    motion = codec.decode(_mean_pose(codec).expand(views, -1).contiguous(), name="mean pose")
+    az = torch.arange(views, dtype=torch.float64) * (360.0 / views)
+    rendered = build_silhouette_set([SequenceSpec(motion, az)], codec, camera=camera, use_cache=False,
+                                    progress=False)
+    return V.measure_framing(rendered.masks.cpu().numpy())
 
 
 def _x_names(codec) -> list[str]:
@@ -220,20 +223,26 @@ def skeleton_edges(skeleton) -> list[tuple[int, int]]:
 
 
 def project_skeleton(motion, camera) -> np.ndarray:
-    """Pixel positions of every body point in the training camera (root at the image centre, azimuth 0).
+    """Pixel positions of every body point in the training camera at azimuth 0, framed as the training renders.
+
+    The camera looks at :func:`torchsil.render.standing_centre` and scales the body's stature to
+    ``camera.fill``, as :func:`torchsil.dataset.build_silhouette_set` renders training silhouettes.
 
     Shape:
         ``[T, J + E, 2]`` (u, v) continuous pixel coordinates of the normalised image.
     """
     import torch
 
-    from .body import body_points
+    from .body import body_model, body_points
     from .camera import project
+    from .render import standing_centre
 
+    up = motion.skeleton.up
+    body = body_model(motion.skeleton)
     pts = body_points(motion)  # [T, P, 3]
     T = pts.shape[0]
-    uv, _ = project(pts, pts[:, 0], torch.zeros(T, dtype=pts.dtype, device=pts.device), camera,
-                    motion.skeleton.up, motion.skeleton.height())
+    uv, _ = project(pts, standing_centre(pts, body, up), torch.zeros(T, dtype=pts.dtype, device=pts.device),
+                    camera, up, body.stature)
     return uv.cpu().numpy()
 
 

@@ -720,12 +720,11 @@ def normalise_silhouettes(masks: Any, found: Any | None = None, size: int = 128,
 
     Each found silhouette is scaled (same factor in u and v) so that its bounding-box height is ``fill · size``,
     and translated so that its centroid column lies at ``centre[0] · size`` and its bounding-box centre row at
-    ``centre[1] · size`` (default: the image centre). The renderer (:class:`torchsil.camera.Camera`) instead
-    scales a body of *skeleton* height to ``Camera.fill`` at the root's depth and puts the *root* at the image
-    centre; the rendered silhouette is taller than the skeleton (head and foot radii) and its box centre sits a
-    little below the root. :func:`measure_framing` on training renders gives the ``fill`` and ``centre`` that
-    reproduce their median framing (it depends on the body model: for ``Camera(fill=0.8)`` and a walk, fill is
-    about 0.8 and the box centre a few per cent of the image below its centre).
+    ``centre[1] · size`` (default: the image centre). The training renders (:mod:`torchsil.dataset` with
+    :class:`torchsil.camera.Camera`) instead scale a body of fixed *standing* stature to ``Camera.fill`` at the
+    target's depth and aim the camera at a point that moves with the root, so a pose's silhouette height and
+    place vary with the pose. :func:`measure_framing` on training renders gives the ``fill`` and ``centre`` that
+    reproduce their median framing (``torchsil track`` measures it on the model's mean pose).
     Residual difference: in the renders a crouching or striding pose is shorter and sits where its root puts
     it; here every silhouette is exactly ``fill`` tall at the median place. The descriptor is translation
     invariant and its radii scale with the silhouette's height, so what has to match is the rasterisation scale

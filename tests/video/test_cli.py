@@ -128,22 +128,18 @@ def test_track_real_video(tiny_model, shared_data, tmp_path, capsys):
 
 
 def test_training_framing_matches_training_renders(tiny_model):
-    """The mean-pose framing the CLI uses is within a pixel or two of the median framing of real renders."""
-    from torchsil.body import body_model, body_points
+    """The mean-pose framing the CLI uses is within a pixel or two of the median framing of training renders."""
+    from torchsil.dataset import SequenceSpec, build_silhouette_set
     from torchsil.deepmimic import load_deepmimic
-    from torchsil.render import render_silhouettes
 
     payload = read_model_file(tiny_model)
     codec = load_model(tiny_model).codec
     camera = _training_camera(payload)
     fr = training_framing(codec, camera)
-    motion = load_deepmimic("humanoid3d_walk")
-    pts = body_points(motion)[::4]
-    n = pts.shape[0]
-    az = torch.arange(4 * n, dtype=pts.dtype) % 4 * 90.0
-    masks = render_silhouettes(pts.repeat(4, 1, 1), body_model(motion.skeleton), az, camera=camera,
-                               height=motion.skeleton.height())
-    ref = V.measure_framing(masks.numpy())
+    walk = load_deepmimic("humanoid3d_walk")
+    specs = [SequenceSpec(walk, az) for az in (0.0, 90.0, 180.0, 270.0)]
+    rendered = build_silhouette_set(specs, codec, camera=camera, use_cache=False, progress=False)
+    ref = V.measure_framing(rendered.masks.numpy())
     size = camera.image_size[0]
     assert abs(fr.fill - ref.fill) * size <= 3.0
     assert abs(fr.centre_u - ref.centre_u) * size <= 2.0 and abs(fr.centre_v - ref.centre_v) * size <= 2.0
