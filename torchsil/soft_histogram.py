@@ -10,8 +10,13 @@ distance (the softening is what makes that reasonable).
 
 Choice of σ and n_neighbours: :func:`torchsil.descriptor.fit_descriptor` sets σ to ``sigma_scale`` times
 the median distance from a training shape context to its nearest centre, so σ follows the codebook's
-scale; the defaults (``DEFAULT_SIGMA_SCALE``, ``DEFAULT_N_NEIGHBOURS``) come from the study in
-``docs/robustness.md`` (``benchmarks/robustness.py``).
+scale. The defaults, σ = 0.5 × that distance and 5 neighbours, come from the study in ``docs/robustness.md``
+(``benchmarks/robustness.py``, σ ∈ {0.25, 0.5, 1, 2} × 1-20 neighbours on rendered DeepMimic walks): they
+gave the best nearest-neighbour pose retrieval on clean test views at other azimuths (68 % vs 67 % at σ = 1
+and 64 % for hard assignment), retrieval under corruption within a point of the best (38.5 % vs 39.4 %;
+28-34 % at σ ≥ 1 with 5 or more neighbours) and, with 10-20 neighbours, the lowest corruption-to-pose
+distance ratio (0.77-0.79 vs 0.81 for hard assignment). Wider votes blur z; narrower ones tend to hard
+assignment, which the paper's soft voting exists to avoid.
 """
 from __future__ import annotations
 
@@ -24,7 +29,7 @@ from torchsil.shape_context import check_sizes
 __all__ = ["soft_histogram", "SoftHistogram", "squared_distances", "DEFAULT_N_NEIGHBOURS", "DEFAULT_SIGMA_SCALE"]
 
 DEFAULT_N_NEIGHBOURS = 5  # centres each shape context votes into ("the few nearest"); see docs/robustness.md
-DEFAULT_SIGMA_SCALE = 1.0  # σ / median nearest-centre distance of training shape contexts; see docs/robustness.md
+DEFAULT_SIGMA_SCALE = 0.5  # σ / median nearest-centre distance of training shape contexts; see docs/robustness.md
 
 
 def squared_distances(x: Tensor, centres: Tensor) -> Tensor:
@@ -37,9 +42,11 @@ def squared_distances(x: Tensor, centres: Tensor) -> Tensor:
     Returns:
         Tensor[..., K]: squared distances.
     """
-    x2 = (x * x).sum(-1, keepdim=True)  # [..., 1]
+    flat = x.reshape(-1, x.shape[-1])  # [M, D]
     c2 = (centres * centres).sum(-1)  # [K]
-    return (x2 - 2.0 * (x @ centres.T) + c2).clamp(min=0.0)  # [..., K]
+    d2 = torch.addmm(c2[None, :], flat, centres.T, alpha=-2.0)  # [M, K] ‖c‖² − 2 x·c in one pass
+    d2 = d2 + (flat * flat).sum(-1, keepdim=True)
+    return d2.clamp_(min=0.0).reshape(*x.shape[:-1], centres.shape[0])  # [..., K]
 
 
 def _check_settings(sigma, n_neighbours, k: int) -> None:

@@ -8,7 +8,7 @@ import torch
 from torchsil.contour import outline_points_batch
 from torchsil.descriptor import SilhouetteDescriptor, fit_descriptor
 from torchsil.shape_context import shape_context
-from torchsil.soft_histogram import soft_histogram
+from torchsil.soft_histogram import DEFAULT_SIGMA_SCALE, soft_histogram
 
 
 def _rel(a, b):
@@ -29,7 +29,8 @@ def test_smoke(fitted):
     assert torch.allclose(z.sum(1), torch.ones(24))
     for key in ("inertia", "n_iter", "sigma", "median_nn_distance", "n_shape_contexts", "seconds_kmeans"):
         assert key in info
-    assert info["n_shape_contexts"] == 24 * 200 and info["sigma"] == pytest.approx(info["median_nn_distance"])
+    assert info["n_shape_contexts"] == 24 * 200
+    assert info["sigma"] == pytest.approx(DEFAULT_SIGMA_SCALE * info["median_nn_distance"])
 
 
 def test_is_shape_context_then_soft_histogram(fitted):
