@@ -40,6 +40,7 @@ class TrackerConfig:
     patience: int = 3              # consecutive lost frames before re-initialising from the observation-only estimate
     auto_candidates: int = 8       # start frames tried by init="auto" (the best self-consistent track wins)
     n_points: int = 400            # outline points per silhouette
+    heading_radius: float = 0.0    # > 0: project the (cos θ, sin θ) pair (x[:, :2]) back onto this radius each step
 
 
 @dataclass
@@ -107,14 +108,25 @@ class Tracker(nn.Module):
         b = check_shape(x_prev, "x_prev", ["B", self.pose_dim])
         check_shape(x_prev2, "x_prev2", [b["B"], self.pose_dim])
         check_shape(z, "z", [b["B"], "d"])
-        x_hat = self.dynamics(x_prev, x_prev2)
+        x_hat = self._on_heading_circle(self.dynamics(x_prev, x_prev2))
         x, activity = self.regressor(x_hat, z)
+        x = self._on_heading_circle(x)
         if empty is not None:
             check_shape(empty, "empty", [b["B"]])
             keep = empty.to(torch.bool)[:, None]
             x = torch.where(keep, x_hat, x)
             activity = torch.where(keep, torch.zeros_like(activity), activity)
         return x, activity
+
+    def _on_heading_circle(self, x: Tensor) -> Tensor:
+        """Rescale the heading pair to its radius: the regressed (cos θ, sin θ) is not normalised (paper §4), and
+        a pair that shrinks in closed loop makes θ = atan2 unstable and drags the state out of the training region."""
+        r = self.config.heading_radius
+        if r <= 0:
+            return x
+        pair = x[:, :2]
+        pair = pair * (r / pair.norm(dim=1, keepdim=True).clamp_min(1e-6))
+        return torch.cat([pair, x[:, 2:]], dim=1)
 
     def observe(self, z: Tensor) -> tuple[Tensor, Tensor]:
         """The observation-only estimate x = r(z) and its activity: Tensor[B, m], Tensor[B, p_obs]."""
