@@ -146,30 +146,39 @@ def _shape_context_all(points: Tensor, valid: Tensor, n_radial: int, n_angular: 
     zero = torch.zeros((), dtype=points.dtype, device=points.device)
     pen = torch.where(votes, zero, zero + math.inf)  # [B, N] added to d²: +inf sends a pair outside
     u, v = points[..., 0], points[..., 1]  # [B, N]
-    hist = torch.zeros(B, N, width, dtype=points.dtype, device=points.device)
     if block is None:
         bins = _pair_bins(u, v, u, v, pen, loge0, c_r, R, A)  # [B, N, N]
+        hist = torch.zeros(B, N, width, dtype=points.dtype, device=points.device)
         hist = hist.scatter_add(2, bins, torch.ones_like(bins, dtype=points.dtype))  # [B, N, width]
-    else:
-        # blocks small enough to stay in cache: several silhouettes, or a run of rows of one silhouette
-        sils = max(1, block // (N * N))
-        rows = N if sils > 1 else max(1, min(N, block // N))
-        ones = torch.ones(min(sils, B), rows, N, dtype=points.dtype, device=points.device)
-        for b0 in range(0, B, sils):
-            b1 = min(b0 + sils, B)
-            ub, vb, pb, lb = u[b0:b1], v[b0:b1], pen[b0:b1], loge0[b0:b1]
-            for s in range(0, N, rows):
-                e = min(s + rows, N)
-                bins = _pair_bins(ub, vb, ub[:, s:e], vb[:, s:e], pb, lb, c_r, R, A)  # [b, e − s, N]
-                hist[b0:b1, s:e].scatter_add_(2, bins, ones[:b1 - b0, :e - s])
-    # in place on the [B, N, R+1, A+1] counts (fresh [B, N, 60] temporaries would cost more than the pairs)
-    h4 = hist.view(B, N, R + 1, A + 1)
+        return _normalise(hist, votes, valid, R, A)
+    # blocks small enough to stay in cache: several silhouettes, or a run of rows of one silhouette; the
+    # counts of one group of silhouettes are finished before the next group starts (small temporaries)
+    sils = max(1, block // (N * N))
+    rows = N if sils > 1 else max(1, min(N, block // N))
+    ones = torch.ones(min(sils, B), rows, N, dtype=points.dtype, device=points.device)
+    out = torch.empty(B, N, R * A, dtype=points.dtype, device=points.device)
+    for b0 in range(0, B, sils):
+        b1 = min(b0 + sils, B)
+        ub, vb, pb, lb = u[b0:b1], v[b0:b1], pen[b0:b1], loge0[b0:b1]
+        hist = torch.zeros(b1 - b0, N, width, dtype=points.dtype, device=points.device)
+        for s in range(0, N, rows):
+            e = min(s + rows, N)
+            bins = _pair_bins(ub, vb, ub[:, s:e], vb[:, s:e], pb, lb, c_r, R, A)  # [b, e − s, N]
+            hist[:, s:e].scatter_add_(2, bins, ones[:b1 - b0, :e - s])
+        out[b0:b1] = _normalise(hist, votes[b0:b1], valid[b0:b1], R, A)
+    return out
+
+
+def _normalise(hist: Tensor, votes: Tensor, valid: Tensor, R: int, A: int) -> Tensor:
+    """Counts ``[b, N, (R+1)·(A+1)]`` → histograms ``[b, N, R·A]``: wrap, drop self and outside, normalise."""
+    b, N, _ = hist.shape
+    h4 = hist.view(b, N, R + 1, A + 1)  # in place on the counts
     h4[..., 0] += h4[..., A]  # angular column A is angle 2π − ¼ bin ... 2π: bin 0
     # each voting point also met itself (distance 0, which bins as radial 0, angular A // 2): take it out
-    h4[:, :, 0, A // 2] -= votes.to(points.dtype)
-    counts = h4[:, :, :R, :A]  # [B, N, R, A] view without the "outside" ring and the wrap column
-    scale = valid.to(points.dtype) / counts.sum(dim=(2, 3)).clamp(min=1.0)  # [B, N] 1 / points in region
-    return (counts * scale[:, :, None, None]).reshape(B, N, R * A)
+    h4[:, :, 0, A // 2] -= votes.to(hist.dtype)
+    counts = h4[:, :, :R, :A]  # [b, N, R, A] view without the "outside" ring and the wrap column
+    scale = valid.to(hist.dtype) / counts.sum(dim=(2, 3)).clamp(min=1.0)  # [b, N] 1 / points in region
+    return (counts * scale[:, :, None, None]).reshape(b, N, R * A)
 
 
 def shape_context(points: Tensor, valid: Tensor | None = None, *, n_radial: int = N_RADIAL,
@@ -182,7 +191,7 @@ def shape_context(points: Tensor, valid: Tensor | None = None, *, n_radial: int 
 
     - radial ``r = clamp(floor((log d² − log e_0²) · c_r) + 1, 0, R)`` with ``c_r = (R − 1) / log((r_outer /
       r_inner)²)`` (this is bin r of :func:`radial_edges`; r = R means outside the region),
-    - angular ``a = floor((atan2(dy, dx) + π) · A / 2π + ½) mod A`` (atan2 of the negated vector plus π is the
+    - angular ``a = floor((atan2(dy, dx) + π) · A / 2π + ¼) mod A`` (atan2 of the negated vector plus π is the
       angle of j − i in [0, 2π], counter-clockwise from image-right with image-up as up).
 
     Args:
