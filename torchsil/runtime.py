@@ -312,6 +312,8 @@ class OnnxTracker:
     Shape:
         ``step(x_prev [B, m], x_prev2 [B, m], z [B, d], empty [B] | None) → (x [B, m], activity [B, p])``;
         ``track(masks [T, H, W]) → OnnxTrackResult`` with x [T, m].
+
+    ``track`` steps through preallocated IOBinding buffers owned by the instance: use one instance per thread.
     """
 
     def __init__(self, export_dir: str | Path, threads: int = 1, providers: Sequence[str] | None = None):
@@ -388,12 +390,13 @@ class OnnxTracker:
         return x, activity
 
     # ------------------------------------------------------------------ observations
-    def describe(self, masks, batch_size: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    def describe(self, masks, batch_size: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Masks → z and the empty flags (outline points by :mod:`torchsil.outline`, then ``descriptor.onnx``).
 
         Args:
             masks: ndarray[T, H, W] binary silhouettes (nonzero = foreground).
-            batch_size: silhouettes per descriptor run (the graph holds B·N² pairs at once).
+            batch_size: silhouettes per descriptor run. The graph holds B·N² pairs at once, so 1 (its temporaries
+                stay in cache) is the fastest on a CPU: 5.0 ms per 400-point frame against 8.1 ms with 8.
 
         Returns:
             z (ndarray[T, d], zeros for empty masks) and empty (ndarray[T] bool).
@@ -496,7 +499,9 @@ class OnnxTracker:
             score = float(np.log(res.total_activity[seen] + self.dtype.type(1e-30)).mean()) if seen.any() else -1e30
             if score > best_score:
                 best, best_score = res, score
-        assert best is not None
+        if best is None:
+            raise FloatingPointError(f"every start frame tried ({candidates}) gave a non-finite track score: "
+                                     f"the poses or the kernel activity went NaN")
         return best
 
     # ------------------------------------------------------------------ decoding

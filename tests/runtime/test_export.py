@@ -63,7 +63,9 @@ def test_meta_json(export_dir, tracker):
     assert meta["format"] == "torchsil-onnx" and meta["format_version"] == 1
     assert meta["angle_names"] == list(tracker.codec.angle_names) and meta["pose_dim"] == tracker.pose_dim
     assert meta["fps"] == 25.0 and meta["dtype"] == "float32"
-    assert meta["tracker_config"] == {"activity_floor": 1e-4, "patience": 2, "auto_candidates": 4, "n_points": 120}
+    assert meta["tracker_config"] == dict(vars(tracker.config))
+    assert {k: meta["tracker_config"][k] for k in ("activity_floor", "patience", "auto_candidates", "n_points")} == {
+        "activity_floor": 1e-4, "patience": 2, "auto_candidates": 4, "n_points": 120}
     assert meta["versions"]["opset"] == OPSET and meta["versions"]["torch"] == torch.__version__
     assert meta["versions"]["torchsil"] == __version__ and meta["versions"]["onnx"] == onnx.__version__
     # the codec is plain JSON and rebuilds the same codec
