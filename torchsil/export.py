@@ -24,6 +24,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import warnings
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -180,8 +181,12 @@ def _export_graph(module: nn.Module, args: tuple, input_names: list[str], output
     """Export one graph with dynamo, name its dynamic axes, add metadata, check it and save it."""
     import onnx
 
-    program = torch.onnx.export(module.eval(), args, dynamo=True, opset_version=OPSET, input_names=input_names,
-                                output_names=output_names, dynamic_shapes=dynamic_shapes, verbose=False)
+    with warnings.catch_warnings():
+        # torch's own notices while tracing: the axes are named below; a deprecation inside torch.export
+        warnings.filterwarnings("ignore", message=r".*axis name.*will not be used", category=UserWarning)
+        warnings.filterwarnings("ignore", message=r".*LeafSpec.*", category=FutureWarning)
+        program = torch.onnx.export(module.eval(), args, dynamo=True, opset_version=OPSET, input_names=input_names,
+                                    output_names=output_names, dynamic_shapes=dynamic_shapes, verbose=False)
     proto = program.model_proto
     for value in list(proto.graph.input) + list(proto.graph.output):
         for axis, name in enumerate(dim_names.get(value.name, [])):
