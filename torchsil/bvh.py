@@ -348,7 +348,10 @@ def _bvh_text(motion: Motion) -> str:
     def fmt3(v: list[float]) -> str:
         return " ".join(f"{x:.6f}" for x in v)
 
+    order: list[int] = []  # joints in the order the HIERARCHY lists them (depth first): the MOTION column order
+
     def write(j: int, depth: int) -> None:
+        order.append(j)
         ind = "\t" * depth
         out.append(f"{ind}{'ROOT' if j == 0 else 'JOINT'} {sk.joint_names[j]}")
         out.append(f"{ind}{{")
@@ -371,7 +374,7 @@ def _bvh_text(motion: Motion) -> str:
     out.append(f"Frame Time: {motion.frame_time:.10g}")
     root = motion.root_positions.detach().cpu().double().numpy()
     eul = motion.euler_deg.detach().cpu().double().numpy()
-    cols = [root] + [eul[:, j, : len(o)] for j, o in enumerate(sk.rotation_orders) if o]
+    cols = [root] + [eul[:, j, : len(sk.rotation_orders[j])] for j in order if sk.rotation_orders[j]]
     table = np.concatenate(cols, axis=1)
     if not np.isfinite(table).all():
         raise ValueError(f"'motion' must hold finite root positions and angles to be saved, got nan/inf in {motion.name!r}")

@@ -87,7 +87,7 @@ class TrackerStepGraph(nn.Module):
       out of the product, as in :class:`~torchsil.dynamics.Dynamics`, so float32 keeps its precision);
     * eq. 4 as ``φ = exp(min(v @ G + c − (v ∘ v) @ ω, 0))``, ``v = [x̂, z]`` (:func:`_folded_kernel`; the
       torch module clamps each squared distance at 0, this clamps their weighted sum);
-    * eq. 3 as ``x = [φ, x̂] @ [Dᵀ ; Cᵀ] + bias``;
+    * eq. 3 as ``x = [φ, x̂] @ [Dᵀ ; Cᵀ] + bias`` (φ / Σφ in place of φ for a normalised regressor);
     * with ``config.heading_radius > 0``, x̂ and x get their heading pair rescaled to that radius, as in
       ``Tracker.step`` (a branch on a constant, resolved here, not in the graph);
     * the ``empty`` branch of ``Tracker.step`` as a ``where``: empty rows keep x̂ and get activity 0.
@@ -112,6 +112,7 @@ class TrackerStepGraph(nn.Module):
         for name, value in (("P", P), ("G", G), ("c", c), ("omega", omega), ("H", H), ("bias", reg.bias)):
             self.register_buffer(name, value.detach().to(dtype).clone())
         self.heading_radius = float(getattr(tracker.config, "heading_radius", 0.0))
+        self.normalise = bool(reg.normalise)
 
     def _on_heading_circle(self, x: Tensor) -> Tensor:
         """The heading pair x[:, :2] rescaled to ``heading_radius`` (``Tracker._on_heading_circle``); 0: unchanged."""
@@ -126,8 +127,10 @@ class TrackerStepGraph(nn.Module):
         u = 2.0 * x_prev - x_prev2  # [B, m] constant-velocity extrapolation
         x_hat = self._on_heading_circle(u + torch.cat([u, x_prev], 1) @ self.P)  # [B, m]
         v = torch.cat([x_hat, z], 1)  # [B, m+d]
-        phi = torch.exp((v @ self.G + self.c - (v * v) @ self.omega).clamp(max=0.0))  # [B, p]
-        x = self._on_heading_circle(torch.cat([phi, x_hat], 1) @ self.H + self.bias)  # [B, m]
+        log_phi = (v @ self.G + self.c - (v * v) @ self.omega).clamp(max=0.0)  # [B, p]
+        phi = torch.exp(log_phi)
+        basis = torch.softmax(log_phi, dim=1) if self.normalise else phi  # regressor.kernel_basis
+        x = self._on_heading_circle(torch.cat([basis, x_hat], 1) @ self.H + self.bias)  # [B, m]
         keep = empty[:, None]  # [B, 1]
         return torch.where(keep, x_hat, x), torch.where(keep, torch.zeros_like(phi), phi)
 
@@ -150,11 +153,14 @@ class ObservationGraph(nn.Module):
         G, c, omega = _folded_kernel(reg)
         for name, value in (("G", G), ("c", c), ("omega", omega), ("Dt", reg.D.double().T), ("bias", reg.bias)):
             self.register_buffer(name, value.detach().to(dtype).clone())
+        self.normalise = bool(reg.normalise)
 
     def forward(self, z: Tensor) -> tuple[Tensor, Tensor]:
         """x = r(z) and its kernel activity."""
-        phi = torch.exp((z @ self.G + self.c - (z * z) @ self.omega).clamp(max=0.0))  # [B, p_obs]
-        return phi @ self.Dt + self.bias, phi
+        log_phi = (z @ self.G + self.c - (z * z) @ self.omega).clamp(max=0.0)  # [B, p_obs]
+        phi = torch.exp(log_phi)
+        basis = torch.softmax(log_phi, dim=1) if self.normalise else phi  # regressor.kernel_basis
+        return basis @ self.Dt + self.bias, phi
 
 
 def codec_to_json(codec) -> dict:

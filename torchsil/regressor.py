@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from torchsil._checks import check_shape
 
-__all__ = ["SparseKernelRegressor", "kernel_activity"]
+__all__ = ["SparseKernelRegressor", "kernel_activity", "kernel_log_activity"]
 
 
 def _sq_dist(a: Tensor, b: Tensor) -> Tensor:
@@ -22,18 +22,15 @@ def _sq_dist(a: Tensor, b: Tensor) -> Tensor:
     return ((a * a).sum(-1, keepdim=True) + (b * b).sum(-1)[None, :] - 2.0 * (a @ b.T)).clamp_min(0.0)
 
 
-def kernel_activity(x_hat: Tensor, z: Tensor, x_k: Tensor, z_k: Tensor, beta_x: Tensor, beta_z: Tensor,
-                    observation_only: bool = False) -> Tensor:
-    """The basis activations phi_k(x_hat, z) of paper eq. 4.
+def kernel_log_activity(x_hat: Tensor, z: Tensor, x_k: Tensor, z_k: Tensor, beta_x: Tensor, beta_z: Tensor,
+                        observation_only: bool = False) -> Tensor:
+    """log phi_k(x_hat, z) of paper eq. 4: ``-(beta_x ||x_hat - x_k||^2 + beta_z ||z - z_k||^2)``.
 
     Args:
         x_hat: predicted states. z: observations. x_k, z_k: the basis centres.
         beta_x: x-kernel width, a scalar or per-dimension weights [m] (``sum_i beta_i (x_i - x_k,i)^2``).
         beta_z: z-kernel width, a scalar.
         observation_only: K_x == 1 (x_hat and beta_x are ignored).
-
-    Returns:
-        phi [B, p] in [0, 1].
 
     Shape:
         x_hat [B, m], z [B, d], x_k [p, m], z_k [p, d], beta_x [] or [m], beta_z [] -> [B, p].
@@ -45,10 +42,29 @@ def kernel_activity(x_hat: Tensor, z: Tensor, x_k: Tensor, z_k: Tensor, beta_x: 
         check_shape(x_k, "x_k", [dims["p"], m])
     dz = _sq_dist(z, z_k)  # [B, p]
     if observation_only:
-        return torch.exp(-beta_z * dz)
+        return -beta_z * dz
     w = beta_x.sqrt()  # [] or [m]
     dx = _sq_dist(x_hat * w, x_k * w)  # [B, p] weighted distance
-    return torch.exp(-(dx + beta_z * dz))
+    return -(dx + beta_z * dz)
+
+
+def kernel_activity(x_hat: Tensor, z: Tensor, x_k: Tensor, z_k: Tensor, beta_x: Tensor, beta_z: Tensor,
+                    observation_only: bool = False) -> Tensor:
+    """The basis activations phi_k(x_hat, z) of paper eq. 4, in [0, 1]: ``exp`` of :func:`kernel_log_activity`.
+
+    Shape:
+        x_hat [B, m], z [B, d], x_k [p, m], z_k [p, d], beta_x [] or [m], beta_z [] -> [B, p].
+    """
+    return torch.exp(kernel_log_activity(x_hat, z, x_k, z_k, beta_x, beta_z, observation_only))
+
+
+def kernel_basis(log_phi: Tensor, normalise: bool) -> Tensor:
+    """The regression basis from log-activations: phi itself (paper eq. 3), or phi / sum_k phi (normalised).
+
+    Normalised kernels (a normalised RBF network) never all fall silent: far from the training data the nearest
+    relevance vectors still carry the estimate, instead of x collapsing to C x_hat (paper fig. 2's failure).
+    """
+    return torch.softmax(log_phi, dim=-1) if normalise else torch.exp(log_phi)
 
 
 class SparseKernelRegressor(nn.Module):
@@ -61,6 +77,7 @@ class SparseKernelRegressor(nn.Module):
         D: [m, p] kernel weights. C: [m, m] the direct dynamics term (learned full, or s*I; zeros when
             observation_only). bias: [m]. beta_x: scalar or [m] (per-dimension weights). beta_z: scalar.
         observation_only: the paper's pure observation regressor (C = 0, K_x == 1): forward ignores x_hat.
+        normalise: regress on phi / sum_k phi instead of phi (see :func:`kernel_basis`); activity stays phi.
 
     Shape:
         forward: x_hat [B, m], z [B, d] -> (x [B, m], activity [B, p]).
@@ -82,7 +99,7 @@ class SparseKernelRegressor(nn.Module):
     beta_z: Tensor
 
     def __init__(self, x_k: Tensor, z_k: Tensor, D: Tensor, C: Tensor, bias: Tensor, beta_x: Tensor | float,
-                 beta_z: Tensor | float, observation_only: bool = False):
+                 beta_z: Tensor | float, observation_only: bool = False, normalise: bool = False):
         super().__init__()
         dims = check_shape(x_k, "x_k", ["p", "m"])
         check_shape(z_k, "z_k", [dims["p"], "d"])
@@ -103,6 +120,7 @@ class SparseKernelRegressor(nn.Module):
         if bool((beta_x < 0).any()) or bool(beta_z < 0):
             raise ValueError("'beta_x' and 'beta_z' must be >= 0")
         self.observation_only = bool(observation_only)
+        self.normalise = bool(normalise)
         for name, t in (("x_k", x_k), ("z_k", z_k), ("D", D), ("C", C), ("bias", bias), ("beta_x", beta_x),
                         ("beta_z", beta_z)):
             self.register_buffer(name, t.detach().to(dtype=dtype, device=device).clone())
@@ -142,26 +160,30 @@ class SparseKernelRegressor(nn.Module):
         for name, t in (("x_hat", x_hat), ("z", z)):
             if t.dtype != self.D.dtype:
                 raise TypeError(f"'{name}' must have the model's dtype {self.D.dtype}, got {t.dtype} instead")
-        phi = kernel_activity(x_hat, z, self.x_k, self.z_k, self.beta_x, self.beta_z,
-                              self.observation_only)  # [B, p]
-        x = phi @ self.D.T + self.bias
+        log_phi = kernel_log_activity(x_hat, z, self.x_k, self.z_k, self.beta_x, self.beta_z,
+                                      self.observation_only)  # [B, p]
+        basis = kernel_basis(log_phi, self.normalise)
+        phi = torch.exp(log_phi) if self.normalise else basis
+        x = basis @ self.D.T + self.bias
         if not self.observation_only:
             x = x + x_hat @ self.C.T
         return x, phi
 
     def get_extra_state(self) -> dict:
-        return {"observation_only": self.observation_only}
+        return {"observation_only": self.observation_only, "normalise": self.normalise}
 
     def set_extra_state(self, state: dict) -> None:
         self.observation_only = bool(state.get("observation_only", False))
+        self.normalise = bool(state.get("normalise", False))
 
     @classmethod
     def from_state_dict(cls, state: Mapping[str, Tensor]) -> "SparseKernelRegressor":
         """Rebuild a module (any p) from ``state_dict()`` output, e.g. after ``torch.load``."""
         extra = state.get("_extra_state", {})
         return cls(state["x_k"], state["z_k"], state["D"], state["C"], state["bias"], state["beta_x"],
-                   state["beta_z"], observation_only=bool(extra.get("observation_only", False)))
+                   state["beta_z"], observation_only=bool(extra.get("observation_only", False)),
+                   normalise=bool(extra.get("normalise", False)))
 
     def extra_repr(self) -> str:
         return (f"p={self.num_relevance}, m={self.state_dim}, d={self.obs_dim}, "
-                f"observation_only={self.observation_only}")
+                f"observation_only={self.observation_only}, normalise={self.normalise}")

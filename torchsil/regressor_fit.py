@@ -18,7 +18,7 @@ from torch import Tensor
 from torchsil._checks import check_param, check_shape
 from torchsil.bridge import fit_bridge
 from torchsil.dynamics import Dynamics
-from torchsil.regressor import SparseKernelRegressor, kernel_activity
+from torchsil.regressor import SparseKernelRegressor, kernel_basis, kernel_log_activity
 
 __all__ = ["make_training_pairs", "fit_regressor", "kernel_widths_from_data", "local_scatter_neighbours",
            "trajectory_tangents"]
@@ -241,7 +241,8 @@ def kernel_widths_from_data(x: Tensor, z: Tensor) -> tuple[float, float]:
 def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor, beta_z: float, nu: float,
                   C: str | float = "learned", observation_only: bool = False, centres: str | int = "training",
                   seed: int = 0, ridge: float = 1e-3, max_iter: int = 50, tol: float = 1e-4,
-                  prune_tol: float = 1e-4, progress: bool = False) -> tuple[SparseKernelRegressor, dict]:
+                  prune_tol: float = 1e-4, normalise: bool = False,
+                  progress: bool = False) -> tuple[SparseKernelRegressor, dict]:
     """Fit ``x = C x_hat + D phi(x_hat, z) + bias`` (paper eqs. 3-4) with the bridge RVM trainer (fig. 4).
 
     Candidate basis centres are the distinct training examples (x_i, z_i) (the true state and its observation;
@@ -258,6 +259,10 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
         observation_only: the paper's pure observation regressor (C = 0, K_x == 1).
         centres: "training" (all distinct examples) or the most candidates to draw.
         seed: the subset draw. ridge, max_iter, tol, prune_tol, progress: passed to :func:`fit_bridge`.
+        normalise: regress on normalised activations phi / sum phi (:func:`torchsil.regressor.kernel_basis`).
+            The bridge selects the relevance set on the basis normalised over all candidates; the weights are
+            then refitted (ridge, same relative ``ridge``) on the basis normalised over the kept set, which is
+            what the module evaluates.
 
     Returns:
         (module, info) with info keys ``n_candidates``, ``n_relevance``, ``history`` (bridge), ``train_rms``
@@ -315,7 +320,8 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
     P = cand.numel()
     x_c, z_c = x[cand], z[cand]  # [P, m], [P, d]
 
-    phi = kernel_activity(x_hat, z, x_c, z_c, bx, bz, observation_only)  # [N, P]
+    check_param("normalise", normalise, kind=bool)
+    phi = kernel_basis(kernel_log_activity(x_hat, z, x_c, z_c, bx, bz, observation_only), normalise)  # [N, P]
     ones = torch.ones(n, 1, dtype=dtype, device=device)
     learned = (not observation_only) and C == "learned"
     if observation_only:
@@ -335,6 +341,16 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
     is_kernel = res.keep < P
     kept = res.keep[is_kernel]
     W = res.weights  # [k, m]
+    if normalise and kept.numel() > 0:  # refit on the basis the module evaluates: normalised over the kept set
+        basis = kernel_basis(kernel_log_activity(x_hat, z, x_c[kept], z_c[kept], bx, bz, observation_only), True)
+        Phi_k = torch.cat([basis] + cols[1:], 1).double()  # [N, k]: same column order as res.keep
+        G = Phi_k.T @ Phi_k
+        G = G + ridge * torch.diag(G.diagonal().clamp_min(1e-12))
+        W = torch.linalg.solve(G, Phi_k.T @ target.double()).to(dtype)
+    if not bool(torch.isfinite(W).all()):
+        raise FloatingPointError(
+            f"fit_regressor: the bridge weights are not finite (beta_x={float(bx.mean()):.3g}, beta_z={float(beta_z):.3g}, "
+            f"nu={float(nu):.3g}): the kernels are too narrow for the data; widen them (smaller beta)")
     D = W[is_kernel].T.contiguous()  # [m, p]
     bias = W[res.keep == Phi.shape[1] - 1][0]
     if learned:
@@ -342,7 +358,8 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
         Cmat = W[rows].T.contiguous()  # rows come ascending: x_hat dimension order
     else:
         Cmat = s * torch.eye(m, dtype=dtype, device=device)
-    module = SparseKernelRegressor(x_c[kept], z_c[kept], D, Cmat, bias, bx, bz, observation_only=observation_only)
+    module = SparseKernelRegressor(x_c[kept], z_c[kept], D, Cmat, bias, bx, bz, observation_only=observation_only,
+                                   normalise=normalise)
     with torch.no_grad():
         pred, _ = module(x_hat, z)
     train_rms = float(((pred - x) ** 2).mean().sqrt())

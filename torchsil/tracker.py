@@ -15,6 +15,7 @@ ONNX and runs in a plain loop anywhere. :meth:`Tracker.track` runs a whole seque
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Sequence
 
@@ -29,7 +30,23 @@ from .dynamics import Dynamics
 from .pose import PoseCodec
 from .regressor import SparseKernelRegressor
 
-__all__ = ["Tracker", "TrackerConfig", "TrackResult"]
+__all__ = ["Tracker", "TrackerConfig", "TrackResult", "on_heading_circle"]
+
+
+def on_heading_circle(x: Tensor, radius: float) -> Tensor:
+    """Rescale the heading pair x[:, :2] to ``radius`` (``radius <= 0``: x unchanged).
+
+    The regressed (cos θ, sin θ) is not normalised (paper §4); a pair that shrinks in closed loop makes
+    θ = atan2 unstable and drags the state out of the training region, so the tracker keeps it on its circle.
+
+    Shape:
+        x [B, m] -> [B, m].
+    """
+    if radius <= 0:
+        return x
+    pair = x[:, :2]
+    pair = pair * (radius / pair.norm(dim=1, keepdim=True).clamp_min(1e-6))
+    return torch.cat([pair, x[:, 2:]], dim=1)
 
 
 @dataclass
@@ -119,14 +136,7 @@ class Tracker(nn.Module):
         return x, activity
 
     def _on_heading_circle(self, x: Tensor) -> Tensor:
-        """Rescale the heading pair to its radius: the regressed (cos θ, sin θ) is not normalised (paper §4), and
-        a pair that shrinks in closed loop makes θ = atan2 unstable and drags the state out of the training region."""
-        r = self.config.heading_radius
-        if r <= 0:
-            return x
-        pair = x[:, :2]
-        pair = pair * (r / pair.norm(dim=1, keepdim=True).clamp_min(1e-6))
-        return torch.cat([pair, x[:, 2:]], dim=1)
+        return on_heading_circle(x, self.config.heading_radius)
 
     def observe(self, z: Tensor) -> tuple[Tensor, Tensor]:
         """The observation-only estimate x = r(z) and its activity: Tensor[B, m], Tensor[B, p_obs]."""
@@ -215,15 +225,18 @@ class Tracker(nn.Module):
                 raise ValueError("'z' has no two consecutive non-empty frames: nothing to start tracking from")
             k = min(self.config.auto_candidates, len(usable))
             candidates = [usable[int(i)] for i in np.linspace(0, len(usable) - 1, k).round()]
-        best, best_score = None, -float("inf")
+        best, best_score = None, -math.inf
         for s in candidates:
             init = torch.stack([obs_x[s], obs_x[min(s + 1, T - 1)]])
             res = self._run(z, empty, init, s, reinit=reinit)
             # self-consistency, no ground truth: how well the joint model's kernels explain the whole track
-            score = float(torch.log(res.total_activity[~res.coasted] + 1e-30).mean()) if (~res.coasted).any() else -1e30
-            if score > best_score:
+            seen = ~res.coasted.to(z.device)
+            score = float(torch.log(res.total_activity[seen] + 1e-30).mean()) if bool(seen.any()) else -1e30
+            if math.isfinite(score) and score > best_score:
                 best, best_score = res, score
-        assert best is not None
+        if best is None:
+            raise FloatingPointError(f"every start frame tried ({candidates}) gave a non-finite track score: "
+                                     "the model produces NaN/inf poses on this input")
         return best
 
     # ------------------------------------------------------------------ helpers

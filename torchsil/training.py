@@ -35,18 +35,18 @@ from .camera import Camera
 from .data_sources import load_motion
 from .dataset import SequenceSpec, SilhouetteSet, build_silhouette_set
 from .descriptor import fit_descriptor
-from .dynamics import Dynamics, fit_dynamics
+from .dynamics import DEFAULT_LAMBDAS, Dynamics, fit_dynamics
 from .model_io import save_model
 from .pose import PoseCodec, angle_error, per_angle_error
 from .regressor import SparseKernelRegressor
-from .regressor_fit import fit_regressor, kernel_widths_from_data, make_training_pairs
-from .tracker import Tracker, TrackerConfig
+from .regressor_fit import fit_regressor, make_training_pairs
+from .tracker import Tracker, TrackerConfig, on_heading_circle
 
 __all__ = ["TrainConfig", "train", "DEFAULT_TRAIN", "DEFAULT_VAL", "DEFAULT_TEST"]
 
 #: training clips (pybullet's DeepMimic data): straight walks, a run and turning walks both ways
 DEFAULT_TRAIN = ("humanoid3d_walk:x4", "humanoid3d_run:x6", "walker/0walk_forward:x4",
-                 "walker/turn_left0:x12", "walker/turn_right0:x4")
+                 "walker/turn_left0:x12", "walker/turn_right0:x12")
 #: validation: a turning walk from the training distribution (a different clip), ~1 full turn
 DEFAULT_VAL = "walker/turn_right1:x7"
 #: test: a different turning walk, ~1.1 turns relative to the camera (the paper's spiral walk)
@@ -66,16 +66,20 @@ class TrainConfig:
     image_size: int = 128                  # rendered silhouettes are image_size x image_size
     n_points: int = 400                    # outline points per silhouette (paper: 400-500)
     codebook_k: int = 100                  # shape-context centres (paper: 100)
-    dynamics_lams: Sequence[float] = (1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)  # λ grid for the dynamics (eq. 2)
-    beta_x_scales: Sequence[float] = (0.25, 1.0, 4.0)   # multipliers of the nearest-neighbour β_x
-    beta_z_scales: Sequence[float] = (0.25, 1.0, 4.0)   # multipliers of the nearest-neighbour β_z
-    nus: Sequence[float] = (0.1, 1.0, 10.0)             # bridge sparsity weights ν
-    dampings: Sequence[str | float] = ("learned", 1.0, 0.98, 0.9)  # C: learned, or s·I
+    dynamics_lams: Sequence[float] | None = None  # λ grid for the dynamics (eq. 2; relative units, None: fit_dynamics' own)
+    normalised_kernels: bool = True        # regress on φ/Σφ (never all silent) instead of φ (paper eq. 3)
+    beta_x_scales: Sequence[float] = (0.3, 1.0, 3.0)     # multipliers of β_x0 = 1 / mean ||x̂ - x||² of the dynamics
+    heading_weights: Sequence[float] = (1.0, 10.0, 30.0)  # extra β_x weight on the heading pair (front/back key)
+    beta_z_scales: Sequence[float] = (10.0, 30.0, 100.0)  # multipliers of β_z0 = 1 / median pairwise ||z - z'||²
+    obs_beta_z_scales: Sequence[float] = (3.0, 10.0, 30.0)  # the same, for the observation-only RVM
+    nus: Sequence[float] = (3e3, 3e4, 3e5)               # bridge sparsity weights ν (squared degrees)
+    dampings: Sequence[str | float] = (0.0, "learned", 0.5)  # C: s·I with these s, or learned
+    sparsity_tolerance: float = 0.05       # take the largest ν whose validation error is within this of the best
     n_jitter: int = 2                      # artificial x̂ samples per training state (METHOD.md §4)
-    jitter_scale: float = 1.0              # their spread, × local scatter
-    tangent_scale: float = 2.0             # extra spread along the trajectory tangent
+    jitter_scale: float = 2.0              # their spread, × local scatter
+    tangent_scale: float = 4.0             # extra spread along the trajectory tangent
     closed_loop_rounds: int = 1            # refits on the tracker's own states on the training sequences
-    max_centres: int = 2000                # candidate basis functions offered to the bridge (subsampled)
+    max_centres: int = 1000                # candidate basis functions offered to the bridge (subsampled)
     autoinit_stride: int = 10              # start frames tried when measuring automatic initialisation
     sweep_damping: bool = False            # also sweep s in [0, 1] on the test set (paper fig. 3)
     seed: int = 0
@@ -94,6 +98,7 @@ class TrainConfig:
         check_param("closed_loop_rounds", self.closed_loop_rounds, kind=int, low=0)
         check_param("max_centres", self.max_centres, kind=int, low=10)
         check_param("autoinit_stride", self.autoinit_stride, kind=int, low=1)
+        check_param("sparsity_tolerance", self.sparsity_tolerance, low=0.0)
         for s in self.dampings:
             if s != "learned":
                 check_param("dampings", s, kind=(int, float), low=0.0, high=1.0)
@@ -134,8 +139,33 @@ def _closed_loop_x_hat(tracker: Tracker, z: Tensor, x_true: Tensor) -> Tensor:
     res = tracker.track_observations(z, init=x_true[:2], reinit=False)
     xs = res.x
     x_hat = x_true.clone()
-    x_hat[2:] = tracker.dynamics(xs[1:-1], xs[:-2])
+    x_hat[2:] = on_heading_circle(tracker.dynamics(xs[1:-1], xs[:-2]), tracker.config.heading_radius)
     return x_hat
+
+
+def reference_widths(x_seqs: Sequence[Tensor], z: Tensor, dynamics: Dynamics, *, seed: int = 0,
+                     max_rows: int = 2000) -> tuple[float, float]:
+    """Kernel width scales: β_x0 = 1 / mean ||x̂ - x||² of the dynamics' one-step predictions on the training
+    sequences, β_z0 = 1 / median pairwise ||z - z'||² (on at most ``max_rows`` descriptors).
+
+    METHOD.md §8: the nearest-neighbour rule is dominated by the next frame of a densely sampled sequence and
+    gives kernels far too narrow for closed-loop errors; these scales are what the CV grids multiply.
+    """
+    err = torch.cat([(dynamics(x[1:-1], x[:-2]) - x[2:]).pow(2).sum(1) for x in x_seqs if x.shape[0] >= 3])
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.randperm(z.shape[0], generator=g)[:max_rows].to(z.device)
+    d2 = torch.cdist(z[idx].double(), z[idx].double()).pow(2)
+    return 1.0 / float(err.double().mean()), 1.0 / float(d2[d2 > 0].median())
+
+
+def _sparsest_within(trials: list, tolerance: float):
+    """Of (error, sparsity key, ...) tuples: the one with the largest key among those whose error is within
+    ``tolerance`` (relative) of the best (a one-standard-error-like rule that prefers fewer relevance vectors)."""
+    finite = [t for t in trials if math.isfinite(t[0])]
+    if not finite:
+        raise FloatingPointError("every setting tried failed (non-finite validation error)")
+    best = min(t[0] for t in finite)
+    return max((t for t in finite if t[0] <= best * (1 + tolerance)), key=lambda t: t[1])
 
 
 def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[Tracker, dict]:
@@ -193,91 +223,113 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
 
     # 5. dynamics ------------------------------------------------------------------------------
     with timer.stage("fit dynamics"):
-        dynamics, dyn_info = fit_dynamics(xs_train, lam=list(cfg.dynamics_lams), validation=[x_val])
+        lam = list(cfg.dynamics_lams) if cfg.dynamics_lams is not None else DEFAULT_LAMBDAS
+        dynamics, dyn_info = fit_dynamics(xs_train, lam=lam, validation=[x_val])
         dynamics = dynamics.to(dev)
 
-    # 6. observation-only regressor -------------------------------------------------------------
-    beta_x0, beta_z0 = kernel_widths_from_data(x_train, z_train)
+    # kernel width scales: β_x0 from the dynamics' one-step errors (the x-kernel must tolerate them),
+    # β_z0 from the median pairwise descriptor distance; the CV grids multiply these
+    beta_x0, beta_z0 = reference_widths(xs_train, z_train, dynamics, seed=cfg.seed)
+    heading_radius = codec.heading_scale
     cv_rows: list[dict] = []
 
     def val_error(x_est: Tensor) -> float:
         return angle_error(x_est, x_val)
 
+    # 6. observation-only regressor -------------------------------------------------------------
     with timer.stage("fit observation-only RVM"):
-        best_obs = None
-        for bz in tqdm(cfg.beta_z_scales, desc="cv obs-only", disable=not progress):
+        obs_trials = []
+        for bz in tqdm(cfg.obs_beta_z_scales, desc="cv obs-only", disable=not progress):
             for nu in cfg.nus:
-                reg, info = fit_regressor(x_train.new_zeros(x_train.shape), z_train, x_train, beta_x=0.0,
-                                          beta_z=beta_z0 * bz, nu=nu, C=0.0, observation_only=True,
-                                          centres=cfg.max_centres, seed=cfg.seed)
-                reg = reg.to(dev)
-                err = val_error(reg(x_val.new_zeros(x_val.shape), z_val)[0])
-                cv_rows.append({"model": "observation_only", "beta_z_scale": bz, "nu": nu,
-                                "n_relevance": reg.num_relevance, "val_error_deg": round(err, 4)})
-                if best_obs is None or err < best_obs[0]:
-                    best_obs = (err, reg, {"beta_z_scale": bz, "nu": nu, "n_relevance": reg.num_relevance,
-                                           "n_candidates": info["n_candidates"]})
-        obs_regressor = best_obs[1]
+                try:
+                    reg, info = fit_regressor(x_train.new_zeros(x_train.shape), z_train, x_train, beta_x=0.0,
+                                              beta_z=beta_z0 * bz, nu=nu, C=0.0, observation_only=True,
+                                              centres=cfg.max_centres, seed=cfg.seed, normalise=cfg.normalised_kernels)
+                    reg = reg.to(dev)
+                    err = val_error(reg(x_val.new_zeros(x_val.shape), z_val)[0])
+                except FloatingPointError:
+                    reg, info, err = None, {"n_candidates": cfg.max_centres}, math.inf
+                row = {"model": "observation_only", "beta_z_scale": bz, "nu": nu,
+                       "n_relevance": reg.num_relevance if reg is not None else 0, "val_error_deg": round(err, 4)}
+                cv_rows.append(row)
+                obs_trials.append((err, nu, reg, dict(row, n_candidates=info["n_candidates"])))
+        _, _, obs_regressor, obs_info = _sparsest_within(obs_trials, cfg.sparsity_tolerance)
 
     # 7. joint regressor -----------------------------------------------------------------------
-    tracker_cfg = TrackerConfig(n_points=cfg.n_points)
+    tracker_cfg = TrackerConfig(n_points=cfg.n_points, heading_radius=heading_radius)
 
     def make_tracker(reg: SparseKernelRegressor) -> Tracker:
         return Tracker(descriptor, dynamics, reg, obs_regressor, codec=codec, config=tracker_cfg)
 
-    def fit_joint(params: dict, extra: list[Tensor] | None, centres: int):
+    def beta_x_of(params: dict) -> Tensor:
+        bx = torch.full((codec.dim,), beta_x0 * params["beta_x_scale"], device=dev, dtype=f32)
+        bx[:2] *= params["heading_weight"]
+        return bx
+
+    def fit_joint(params: dict, extra: list[Tensor] | None):
         xh, zz, xx = make_training_pairs(xs_train, zs_train, dynamics, n_jitter=cfg.n_jitter,
                                          jitter_scale=cfg.jitter_scale, tangent_scale=cfg.tangent_scale,
                                          seed=cfg.seed, extra_x_hat=extra)
-        reg, info = fit_regressor(xh, zz, xx, beta_x=beta_x0 * params["beta_x_scale"],
-                                  beta_z=beta_z0 * params["beta_z_scale"], nu=params["nu"], C=params["C"],
-                                  centres=centres, seed=cfg.seed)
+        xh = on_heading_circle(xh, heading_radius)  # training inputs on the states' manifold
+        reg, info = fit_regressor(xh, zz, xx, beta_x=beta_x_of(params), beta_z=beta_z0 * params["beta_z_scale"],
+                                  nu=params["nu"], C=params["C"], centres=cfg.max_centres, seed=cfg.seed,
+                                  normalise=cfg.normalised_kernels)
+        info["n_pairs"] = int(xh.shape[0])
         return reg.to(dev), info
 
     def closed_loop_val(reg: SparseKernelRegressor) -> float:
         res = make_tracker(reg).track_observations(z_val, init=x_val[:2], reinit=False)
         return val_error(res.x)
 
+    def trial_row(trial: dict, reg, err: float) -> dict:
+        return {"model": "joint", **{k: str(x) if k == "C" else x for k, x in trial.items()},
+                "n_relevance": reg.num_relevance if reg is not None else 0, "val_error_deg": round(err, 4)}
+
     with timer.stage("fit joint regressor (cross-validation)"):
-        params = {"beta_x_scale": 1.0, "beta_z_scale": best_obs[2]["beta_z_scale"], "nu": best_obs[2]["nu"],
+        params = {"beta_x_scale": 1.0, "heading_weight": cfg.heading_weights[0],
+                  "beta_z_scale": cfg.beta_z_scales[len(cfg.beta_z_scales) // 2], "nu": cfg.nus[len(cfg.nus) // 2],
                   "C": cfg.dampings[0]}
-        best = None
-        sweeps = [("beta_z_scale", cfg.beta_z_scales), ("beta_x_scale", cfg.beta_x_scales), ("nu", cfg.nus),
-                  ("C", cfg.dampings)]
+        sweeps = [("beta_z_scale", cfg.beta_z_scales), ("beta_x_scale", cfg.beta_x_scales),
+                  ("heading_weight", cfg.heading_weights), ("C", cfg.dampings), ("nu", cfg.nus)]
         seen: dict = {}
         bar = tqdm(total=sum(len(v) for _, v in sweeps), desc="cv joint", disable=not progress)
         for key, values in sweeps:  # coordinate-wise search, each axis around the best so far
+            trials = []
             for v in values:
                 trial = dict(params, **{key: v})
                 sig = json.dumps(trial, sort_keys=True, default=str)
                 if sig not in seen:
-                    reg, info = fit_joint(trial, None, cfg.max_centres)
-                    err = closed_loop_val(reg)
+                    try:
+                        reg, info = fit_joint(trial, None)
+                        err = closed_loop_val(reg)
+                    except FloatingPointError:
+                        reg, info, err = None, {}, math.inf
                     seen[sig] = (err, reg, info)
-                    cv_rows.append({"model": "joint", **{k: str(x) if k == "C" else x for k, x in trial.items()},
-                                    "n_relevance": reg.num_relevance, "val_error_deg": round(err, 4)})
-                err = seen[sig][0]
-                if best is None or err < best[0]:
-                    best = (err, dict(trial))
+                    cv_rows.append(trial_row(trial, reg, err))
+                trials.append((seen[sig][0], v if key == "nu" else 0.0, trial, None))
                 bar.update(1)
-            params = dict(best[1])
+            if key == "nu":  # sparsity: the largest ν within tolerance of the best validation error
+                params = dict(_sparsest_within(trials, cfg.sparsity_tolerance)[2])
+            else:
+                params = dict(min(trials, key=lambda t: t[0])[2])
         bar.close()
-        chosen = dict(best[1])
-        regressor, reg_info = seen[json.dumps(chosen, sort_keys=True, default=str)][1:]
+        chosen = dict(params)
+        best_err, regressor, reg_info = seen[json.dumps(chosen, sort_keys=True, default=str)]
+        if regressor is None:
+            raise FloatingPointError("every joint-regressor setting failed; widen the kernel grids")
 
     with timer.stage("closed-loop refits"):
-        loop_rows = [{"round": 0, "val_error_deg": round(best[0], 4), "n_relevance": regressor.num_relevance}]
+        loop_rows = [{"round": 0, "val_error_deg": round(best_err, 4), "n_relevance": regressor.num_relevance}]
         for r in range(cfg.closed_loop_rounds):
-            tracker = make_tracker(regressor)
-            extra = [_closed_loop_x_hat(tracker, z, x) for z, x in zip(zs_train, xs_train)]
-            cand, cand_info = fit_joint(chosen, extra, cfg.max_centres)
+            extra = [_closed_loop_x_hat(make_tracker(regressor), z, x) for z, x in zip(zs_train, xs_train)]
+            cand, cand_info = fit_joint(chosen, extra)
             err = closed_loop_val(cand)
             loop_rows.append({"round": r + 1, "val_error_deg": round(err, 4), "n_relevance": cand.num_relevance})
-            if err < loop_rows[0]["val_error_deg"] and err <= min(row["val_error_deg"] for row in loop_rows):
-                regressor, reg_info = cand, cand_info
-        # track-loss floor: well below the activity the tracker sees on its own validation track
+            if err < best_err:  # keep a refit only when it tracks the validation sequence better
+                regressor, reg_info, best_err = cand, cand_info, err
+        # track-loss floor: far below the activity the tracker sees on its own validation track
         act = make_tracker(regressor).track_observations(z_val, init=x_val[:2], reinit=False).total_activity
-        tracker_cfg.activity_floor = float(torch.quantile(act, 0.01)) * 1e-3
+        tracker_cfg.activity_floor = float(torch.quantile(act.double(), 0.01)) * 1e-3
     tracker = make_tracker(regressor)
 
     # 8. evaluation ----------------------------------------------------------------------------
@@ -310,7 +362,7 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     if cfg.sweep_damping:
         with timer.stage("damping sweep (fig. 3)"):
             for s in tqdm([0.0, 0.5, 0.8, 0.9, 0.95, 0.98, 1.0], desc="sweep s", disable=not progress):
-                reg, _ = fit_joint(dict(chosen, C=s), None, cfg.max_centres)
+                reg, _ = fit_joint(dict(chosen, C=s), None)
                 res = make_tracker(reg).track_observations(z_test, init=x_test[:2], reinit=True)
                 sweep_rows.append({"s": s, "test_error_deg": round(angle_error(res.x, x_test), 3),
                                    "n_relevance": reg.num_relevance})
@@ -337,11 +389,11 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         "val": {"error_deg_joint": round(angle_error(val_joint.x, x_val), 3)},
         "n_relevance": regressor.num_relevance,
         "n_candidates": int(reg_info["n_candidates"]),
-        "observation_only": {"n_relevance": obs_regressor.num_relevance, **best_obs[2]},
+        "observation_only": obs_info,
         "autoinit": {"success_rate": round(success_rate, 3), "rule": rule, "starts": auto_rows,
                      "auto_full_error_deg": round(angle_error(auto_full.x, x_test), 3),
                      "auto_full_start_frame": auto_full.start_frame},
-        "hyperparameters": {"beta_x": float(regressor.beta_x.mean()), "beta_z": float(regressor.beta_z),
+        "hyperparameters": {"beta_x": regressor.beta_x.tolist(), "beta_z": float(regressor.beta_z),
                             "beta_x0": float(beta_x0), "beta_z0": float(beta_z0),
                             **{k: (str(v) if k == "C" else v) for k, v in chosen.items()},
                             "dynamics_lam": dyn_info["lam"], "activity_floor": tracker_cfg.activity_floor},

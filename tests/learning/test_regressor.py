@@ -83,7 +83,7 @@ def test_no_relevance_vectors():
 def test_state_dict_round_trip():
     mod = _module(per_dim=True, observation_only=True)
     state = mod.state_dict()
-    assert state["_extra_state"] == {"observation_only": True}
+    assert state["_extra_state"] == {"observation_only": True, "normalise": False}
     back = SparseKernelRegressor.from_state_dict(state)
     assert back.observation_only and back.num_relevance == mod.num_relevance
     x_hat, z = torch.randn(4, 4, dtype=torch.float64), torch.rand(4, 5, dtype=torch.float64)
@@ -111,3 +111,28 @@ def test_dtype_mismatch_names_the_argument():
     mod = _module()  # float64
     with pytest.raises(TypeError, match="'x_hat'"):
         mod(torch.zeros(2, 4), torch.zeros(2, 5, dtype=torch.float64))
+
+
+def test_normalised_basis_matches_loop_reference():
+    """normalise=True regresses on phi / sum phi: checked against a per-basis loop."""
+    g = torch.Generator().manual_seed(5)
+    p, m, d = 7, 3, 4
+    x_k, z_k = torch.randn(p, m, generator=g, dtype=torch.float64), torch.rand(p, d, generator=g, dtype=torch.float64)
+    D, C = torch.randn(m, p, generator=g, dtype=torch.float64), 0.5 * torch.eye(m, dtype=torch.float64)
+    bias = torch.randn(m, generator=g, dtype=torch.float64)
+    mod = SparseKernelRegressor(x_k, z_k, D, C, bias, 0.3, 2.0, normalise=True)
+    x_hat, z = 4 * torch.randn(5, m, generator=g, dtype=torch.float64), torch.rand(5, d, generator=g, dtype=torch.float64)
+    x, act = mod(x_hat, z)
+    for b in range(5):
+        phi = [math.exp(-0.3 * float(((x_hat[b] - x_k[k]) ** 2).sum()) - 2.0 * float(((z[b] - z_k[k]) ** 2).sum()))
+               for k in range(p)]
+        total = sum(phi)
+        ref = 0.5 * x_hat[b] + bias + sum(D[:, k] * (phi[k] / total) for k in range(p))
+        torch.testing.assert_close(x[b], ref)
+        torch.testing.assert_close(act[b], torch.tensor(phi, dtype=torch.float64))
+    # far from every centre the unnormalised basis falls silent, the normalised one still answers
+    far = mod(x_hat + 1e3, z)[0]
+    assert torch.isfinite(far).all()
+    back = SparseKernelRegressor.from_state_dict(mod.state_dict())
+    assert back.normalise
+    torch.testing.assert_close(back(x_hat, z)[0], x)

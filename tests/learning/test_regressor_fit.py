@@ -183,3 +183,18 @@ def test_pairs_leave_the_callers_dynamics_alone():
     dyn = _zero_dynamics(3)  # float64
     make_training_pairs([x.float()], [z.float()], dyn)
     assert dyn.A.dtype == torch.float64
+
+
+def test_fit_regressor_normalised_refits_on_the_kept_set():
+    """With normalise=True the returned module reproduces the weights' own least-squares fit on its basis."""
+    from torchsil.regressor_fit import fit_regressor
+    g = torch.Generator().manual_seed(2)
+    n, m, d = 300, 2, 3
+    z = torch.rand(n, d, generator=g, dtype=torch.float64)
+    x = torch.stack([torch.sin(4 * z[:, 0]), z[:, 1] ** 2], 1) * 10
+    x_hat = x + 0.5 * torch.randn(n, m, generator=g, dtype=torch.float64)
+    reg, info = fit_regressor(x_hat, z, x, beta_x=0.01, beta_z=10.0, nu=1.0, C=0.0, centres=80, normalise=True)
+    assert reg.normalise and 0 < reg.num_relevance <= 80
+    pred, act = reg(x_hat, z)
+    assert float((pred - x).pow(2).mean().sqrt()) == pytest.approx(info["train_rms"], rel=1e-6)
+    assert info["train_rms"] < 0.5 * float(x.std())

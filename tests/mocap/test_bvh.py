@@ -245,3 +245,19 @@ class TestRealFiles:
             pa, pb = walk.parents[a], run.parents[b]
             assert (pa < 0 and pb < 0) or walk.joint_names[pa] == run.joint_names[pb]
             torch.testing.assert_close(walk.offsets[a], run.offsets[b], atol=1e-3, rtol=0)
+
+
+def test_save_non_depth_first_skeleton_round_trips(tmp_path):
+    """Regression: MOTION columns must follow the HIERARCHY's depth-first order, not the joint index order
+    (the DeepMimic humanoid lists right_hip before the chest's children are done)."""
+    from torchsil.deepmimic import load_deepmimic
+    from torchsil.bvh import load_bvh, save_bvh
+    m = load_deepmimic("humanoid3d_walk")
+    back = load_bvh(save_bvh(m, tmp_path / "dm.bvh"))
+    assert sorted(back.skeleton.joint_names) == sorted(m.skeleton.joint_names)
+    pos_a, pos_b = m.joint_positions(), back.joint_positions()
+    for j, name in enumerate(m.skeleton.joint_names):
+        k = back.skeleton.joint_names.index(name)
+        n = len(m.skeleton.rotation_orders[j])
+        assert torch.allclose(back.euler_deg[:, k, :n], m.euler_deg[:, j, :n], atol=1e-5), name
+        assert torch.allclose(pos_b[:, k], pos_a[:, j], atol=1e-5), name

@@ -76,8 +76,6 @@ def test_track_synthetic_video_end_to_end(tiny_model, synthetic_video: Synthetic
     cv2.imwrite(str(artifacts / "cli_synthetic_overlay_frame.png"), frame)
 
 
-@pytest.mark.xfail(strict=True, reason="torchsil.bvh._bvh_text writes the HIERARCHY depth first but the MOTION "
-                   "columns in joint-index order; the DeepMimic humanoid's index order is not depth first")
 def test_track_bvh_reads_back_as_tracked_poses(tiny_model, synthetic_video: SyntheticVideo, synthetic_run):
     out = synthetic_run["out"]
     codec = load_model(tiny_model).codec
