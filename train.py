@@ -32,6 +32,8 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     p.add_argument("--heading-weights", type=float, nargs="+", default=list(d.heading_weights),
                    help="extra x-kernel weights on the heading pair to try")
     p.add_argument("--obs-beta-z-scales", type=float, nargs="+", default=list(d.obs_beta_z_scales))
+    p.add_argument("--obs-nus", type=float, nargs="+", default=list(d.obs_nus),
+                   help="bridge sparsity weights to try for the observation-only RVM")
     p.add_argument("--beta-x-scales", type=float, nargs="+", default=list(d.beta_x_scales))
     p.add_argument("--beta-z-scales", type=float, nargs="+", default=list(d.beta_z_scales))
     p.add_argument("--dampings", nargs="+", default=[str(s) for s in d.dampings],
@@ -50,7 +52,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     return TrainConfig(train=a.train, val=a.val, test=a.test, out=a.out, fps=a.fps, views=a.views, seed=a.seed,
                        device=a.device, n_points=a.n_points, codebook_k=a.codebook_k, nus=a.nus,
                        beta_x_scales=a.beta_x_scales, beta_z_scales=a.beta_z_scales, dampings=dampings,
-                       heading_weights=a.heading_weights, obs_beta_z_scales=a.obs_beta_z_scales,
+                       heading_weights=a.heading_weights, obs_beta_z_scales=a.obs_beta_z_scales, obs_nus=a.obs_nus,
                        n_jitter=a.n_jitter, closed_loop_rounds=a.closed_loop_rounds, max_centres=a.max_centres,
                        sweep_damping=a.sweep_damping)
 

@@ -68,17 +68,20 @@ class TrainConfig:
     codebook_k: int = 100                  # shape-context centres (paper: 100)
     dynamics_lams: Sequence[float] | None = None  # λ grid for the dynamics (eq. 2; relative units, None: fit_dynamics' own)
     normalised_kernels: bool = True        # regress on φ/Σφ (never all silent) instead of φ (paper eq. 3)
-    beta_x_scales: Sequence[float] = (0.3, 1.0, 3.0)     # multipliers of β_x0 = 1 / mean ||x̂ - x||² of the dynamics
+    beta_x_scales: Sequence[float] = (0.1, 0.3, 1.0)     # multipliers of β_x0 = 1 / mean ||x̂ - x||² of the dynamics
     heading_weights: Sequence[float] = (1.0, 10.0, 30.0)  # extra β_x weight on the heading pair (front/back key)
-    beta_z_scales: Sequence[float] = (10.0, 30.0, 100.0)  # multipliers of β_z0 = 1 / median pairwise ||z - z'||²
+    beta_z_scales: Sequence[float] = (30.0, 100.0, 300.0)  # multipliers of β_z0 = 1 / median pairwise ||z - z'||²
     obs_beta_z_scales: Sequence[float] = (3.0, 10.0, 30.0)  # the same, for the observation-only RVM
-    nus: Sequence[float] = (3e3, 3e4, 3e5)               # bridge sparsity weights ν (squared degrees)
+    nus: Sequence[float] = (3e4, 6e4, 1e5)               # bridge sparsity weights ν of the joint regressor (squared degrees)
+    obs_nus: Sequence[float] = (3e2, 3e3, 3e4)           # the same, for the observation-only RVM
     dampings: Sequence[str | float] = (0.0, "learned", 0.5)  # C: s·I with these s, or learned
     sparsity_tolerance: float = 0.05       # take the largest ν whose validation error is within this of the best
     n_jitter: int = 2                      # artificial x̂ samples per training state (METHOD.md §4)
     jitter_scale: float = 2.0              # their spread, × local scatter
     tangent_scale: float = 4.0             # extra spread along the trajectory tangent
-    closed_loop_rounds: int = 1            # refits on the tracker's own states on the training sequences
+    closed_loop_rounds: int = 2            # refits on the tracker's own states on the training sequences
+    val_starts: int = 4                    # validation windows, each tracked from its own true first two poses
+    val_window: int = 130                  # frames per validation window
     max_centres: int = 1000                # candidate basis functions offered to the bridge (subsampled)
     autoinit_stride: int = 10              # start frames tried when measuring automatic initialisation
     sweep_damping: bool = False            # also sweep s in [0, 1] on the test set (paper fig. 3)
@@ -98,6 +101,8 @@ class TrainConfig:
         check_param("closed_loop_rounds", self.closed_loop_rounds, kind=int, low=0)
         check_param("max_centres", self.max_centres, kind=int, low=10)
         check_param("autoinit_stride", self.autoinit_stride, kind=int, low=1)
+        check_param("val_starts", self.val_starts, kind=int, low=1)
+        check_param("val_window", self.val_window, kind=int, low=3)
         check_param("sparsity_tolerance", self.sparsity_tolerance, low=0.0)
         for s in self.dampings:
             if s != "learned":
@@ -240,7 +245,7 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     with timer.stage("fit observation-only RVM"):
         obs_trials = []
         for bz in tqdm(cfg.obs_beta_z_scales, desc="cv obs-only", disable=not progress):
-            for nu in cfg.nus:
+            for nu in cfg.obs_nus:
                 try:
                     reg, info = fit_regressor(x_train.new_zeros(x_train.shape), z_train, x_train, beta_x=0.0,
                                               beta_z=beta_z0 * bz, nu=nu, C=0.0, observation_only=True,
@@ -277,9 +282,19 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         info["n_pairs"] = int(xh.shape[0])
         return reg.to(dev), info
 
+    val_starts = [int(s) for s in torch.linspace(0, len(x_val) - cfg.val_window, cfg.val_starts).round().tolist()] \
+        if len(x_val) > cfg.val_window else [0]
+
     def closed_loop_val(reg: SparseKernelRegressor) -> float:
-        res = make_tracker(reg).track_observations(z_val, init=x_val[:2], reinit=False)
-        return val_error(res.x)
+        """Closed-loop tracking error on the validation sequence, averaged over several windows each started
+        from its true first two poses: one long track is decided by its worst moment, several are an estimate."""
+        tracker = make_tracker(reg)
+        errs = []
+        for s in val_starts:
+            e = min(s + cfg.val_window, len(x_val))
+            res = tracker.track_observations(z_val[s:e], init=x_val[s:s + 2], reinit=False)
+            errs.append(angle_error(res.x, x_val[s:e]))
+        return float(sum(errs) / len(errs))
 
     def trial_row(trial: dict, reg, err: float) -> dict:
         return {"model": "joint", **{k: str(x) if k == "C" else x for k, x in trial.items()},
@@ -289,14 +304,16 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         params = {"beta_x_scale": 1.0, "heading_weight": cfg.heading_weights[0],
                   "beta_z_scale": cfg.beta_z_scales[len(cfg.beta_z_scales) // 2], "nu": cfg.nus[len(cfg.nus) // 2],
                   "C": cfg.dampings[0]}
-        sweeps = [("beta_z_scale", cfg.beta_z_scales), ("beta_x_scale", cfg.beta_x_scales),
-                  ("heading_weight", cfg.heading_weights), ("C", cfg.dampings), ("nu", cfg.nus)]
+        # the kernel widths jointly (they trade off, paper §4.2), then each other axis around the best so far
+        sweeps = [(("beta_x_scale", "beta_z_scale"), [(a, b) for a in cfg.beta_x_scales for b in cfg.beta_z_scales]),
+                  (("heading_weight",), [(v,) for v in cfg.heading_weights]), (("C",), [(v,) for v in cfg.dampings]),
+                  (("nu",), [(v,) for v in cfg.nus])]
         seen: dict = {}
         bar = tqdm(total=sum(len(v) for _, v in sweeps), desc="cv joint", disable=not progress)
-        for key, values in sweeps:  # coordinate-wise search, each axis around the best so far
+        for keys, values in sweeps:
             trials = []
             for v in values:
-                trial = dict(params, **{key: v})
+                trial = dict(params, **dict(zip(keys, v)))
                 sig = json.dumps(trial, sort_keys=True, default=str)
                 if sig not in seen:
                     try:
@@ -306,9 +323,9 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
                         reg, info, err = None, {}, math.inf
                     seen[sig] = (err, reg, info)
                     cv_rows.append(trial_row(trial, reg, err))
-                trials.append((seen[sig][0], v if key == "nu" else 0.0, trial, None))
+                trials.append((seen[sig][0], trial["nu"], trial, None))
                 bar.update(1)
-            if key == "nu":  # sparsity: the largest ν within tolerance of the best validation error
+            if keys == ("nu",):  # sparsity: the largest ν within tolerance of the best validation error
                 params = dict(_sparsest_within(trials, cfg.sparsity_tolerance)[2])
             else:
                 params = dict(min(trials, key=lambda t: t[0])[2])
@@ -320,9 +337,11 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
 
     with timer.stage("closed-loop refits"):
         loop_rows = [{"round": 0, "val_error_deg": round(best_err, 4), "n_relevance": regressor.num_relevance}]
-        for r in range(cfg.closed_loop_rounds):
-            extra = [_closed_loop_x_hat(make_tracker(regressor), z, x) for z, x in zip(zs_train, xs_train)]
+        current = regressor
+        for r in range(cfg.closed_loop_rounds):  # each round trains on the states the previous round's tracker visits
+            extra = [_closed_loop_x_hat(make_tracker(current), z, x) for z, x in zip(zs_train, xs_train)]
             cand, cand_info = fit_joint(chosen, extra)
+            current = cand
             err = closed_loop_val(cand)
             loop_rows.append({"round": r + 1, "val_error_deg": round(err, 4), "n_relevance": cand.num_relevance})
             if err < best_err:  # keep a refit only when it tracks the validation sequence better
