@@ -104,7 +104,8 @@ def tiny_model(tmp_path_factory) -> Path:
     os.environ["TORCHSIL_CACHE"] = str(out / "cache")
     try:
         train(TrainConfig(train=["humanoid3d_walk:x2"], val="walker/turn_right1:x2", test="walker/turn_left1:x2",
-                          views=4, nus=[1.0], beta_x_scales=[1.0], beta_z_scales=[1.0], dampings=["learned"],
+                          views=4, nus=[3e4], obs_nus=[3e3], beta_x_scales=[0.1], beta_z_scales=[30.0],
+                          heading_weights=[10.0], obs_beta_z_scales=[3.0], dampings=[0.0],
                           closed_loop_rounds=0, max_centres=300, out=str(out)), progress=False)
     finally:
         if old is None:
