@@ -2,18 +2,25 @@
 
 Every public function checks its inputs with these helpers so that a bad argument fails at once with a
 message that names the argument, what was expected and what was given.
+
+This module does not import torch at import time (only :func:`check_tensor` / :func:`check_shape` need it,
+and only when called), so the torch-free modules (:mod:`torchsil.video`, :mod:`torchsil.runtime`) share
+:func:`check_param` with the rest.
 """
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["check_shape", "check_tensor", "check_param", "check_probability"]
 
 
 def check_tensor(x: Any, name: str) -> torch.Tensor:
     """Raise ``TypeError`` unless ``x`` is a ``torch.Tensor``; return it."""
+    import torch
+
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"'{name}' must be a torch.Tensor, got {type(x).__name__} instead")
     return x
@@ -29,6 +36,7 @@ def check_shape(x: Any, name: str, shape: Sequence[str | int]) -> dict[str, int]
         the symbol → size bindings, so a caller can check several arguments against each other.
 
     Example:
+        >>> import torch
         >>> check_shape(torch.zeros(4, 3), "points", ["N", 3])
         {'N': 4}
     """

@@ -18,6 +18,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from ._checks import check_param
+
 __all__ = ["sample_outline", "outline_points_array", "DEFAULT_N_POINTS"]
 
 DEFAULT_N_POINTS = 400  # the follow-up PAMI paper samples 400-500 edge points per silhouette
@@ -46,21 +48,11 @@ def _as_mask_array(mask, name: str, ndim: int) -> tuple[np.ndarray, Any]:
     return np.ascontiguousarray(arr != 0, dtype=np.uint8), device
 
 
-def _check_number(name: str, value: Any, kind: tuple[type, ...], low: float, high: float | None = None) -> None:
-    """The message template of :func:`torchsil._checks.check_param`, without its torch import."""
-    type_names = " or ".join(k.__name__ for k in kind)
-    if isinstance(value, bool) or not isinstance(value, kind):
-        raise TypeError(f"The '{name}' parameter must be a {type_names}, got {value!r} instead")
-    if value != value or value < low or (high is not None and value > high):
-        hi = "inf)" if high is None else f"{high}]"
-        raise ValueError(f"The '{name}' parameter must be a {type_names} in [{low}, {hi}, got {value!r} instead")
-
-
 def _check_rules(n_points, min_area, min_contour_length, min_contour_fraction) -> None:
-    _check_number("n_points", n_points, (int,), 1)
-    _check_number("min_area", min_area, (int,), 1)
-    _check_number("min_contour_length", min_contour_length, (int, float), 0.0)
-    _check_number("min_contour_fraction", min_contour_fraction, (int, float), 0.0, 1.0)
+    check_param("n_points", n_points, kind=int, low=1)
+    check_param("min_area", min_area, kind=int, low=1)
+    check_param("min_contour_length", min_contour_length, kind=(int, float), low=0.0)
+    check_param("min_contour_fraction", min_contour_fraction, kind=(int, float), low=0.0, high=1.0)
 
 
 def _sample_outline(mask_u8: np.ndarray, n_points: int, min_area: int, min_contour_length: float,

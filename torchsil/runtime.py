@@ -29,6 +29,7 @@ from typing import Any, Sequence
 import numpy as np
 import onnxruntime as ort
 
+from torchsil._checks import check_param
 from torchsil.outline import outline_points_array
 
 __all__ = ["OnnxTracker", "OnnxTrackResult", "PoseDecoder", "RuntimeFormatError", "RUNTIME_FORMAT"]
@@ -80,12 +81,7 @@ def _check_array(x: Any, name: str, shape: Sequence[str | int], bound: dict | No
 
 
 def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"The '{name}' parameter must be a int, got {value!r} instead")
-    if value < low or (high is not None and value > high):
-        hi = "inf)" if high is None else f"{high}]"
-        raise ValueError(f"The '{name}' parameter must be a int in [{low}, {hi}, got {value!r} instead")
-    return int(value)
+    return int(check_param(name, value, kind=(int, np.integer), low=low, high=high))
 
 
 # ---------------------------------------------------------------------- pose decoding (numpy port of pose.py)

@@ -22,9 +22,8 @@ The paper's last experiment (Agarwal & Triggs 2004, §5, fig. 6) tracks a real v
 5. :func:`normalise_silhouettes` frames each silhouette as the renderer frames training silhouettes.
 6. :func:`load_masks` reads masks somebody else segmented (a folder of PNGs or an ``.npz``).
 
-This module uses numpy and OpenCV only and never imports torch: the torch-free ONNX runtime uses it too. For that
-reason it carries its own two small argument checks (:func:`_check_array`, :func:`_check_param`) with the same
-message templates as :mod:`torchsil._checks`, which imports torch.
+This module uses numpy and OpenCV only and never imports torch: the torch-free ONNX runtime uses it too. Scalar
+arguments are checked with :func:`torchsil._checks.check_param` (torch-free), arrays with :func:`_check_array`.
 """
 from __future__ import annotations
 
@@ -36,6 +35,8 @@ from typing import Any, Sequence
 
 import cv2
 import numpy as np
+
+from ._checks import check_param as _check_param
 
 __all__ = [
     "VideoError",
@@ -61,30 +62,8 @@ class VideoError(ValueError):
 
 
 # --------------------------------------------------------------------------------------------------------------
-# argument checks (torch-free twins of torchsil._checks: same message templates)
+# argument checks (check_param is torchsil._checks', which is torch-free; arrays are checked here)
 # --------------------------------------------------------------------------------------------------------------
-
-def _check_param(name: str, value: Any, *, kind: type | tuple[type, ...] = (int, float),
-                 low: float | None = None, high: float | None = None,
-                 low_open: bool = False, high_open: bool = False, choices: Sequence[Any] | None = None) -> Any:
-    """Validate a scalar against a type, a range and/or choices ("The 'x' parameter must be ..., got ... instead")."""
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    type_names = " or ".join(k.__name__ for k in kinds)
-    if choices is not None:
-        if value not in choices:
-            raise ValueError(f"The '{name}' parameter must be one of {list(choices)}, got {value!r} instead")
-        return value
-    if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
-        raise TypeError(f"The '{name}' parameter must be a {type_names}, got {value!r} instead")
-    lo = "-inf" if low is None else low
-    hi = "inf" if high is None else high
-    interval = f"{'(' if low_open or low is None else '['}{lo}, {hi}{')' if high_open or high is None else ']'}"
-    bad = (low is not None and (value < low or (low_open and value == low))) or (
-        high is not None and (value > high or (high_open and value == high)))
-    if bad or value != value:  # NaN fails every comparison
-        raise ValueError(f"The '{name}' parameter must be a {type_names} in {interval}, got {value!r} instead")
-    return value
-
 
 def _check_array(x: Any, name: str, shape: Sequence[str | int], dtypes: Sequence[type] | None = None
                  ) -> dict[str, int]:
