@@ -52,29 +52,37 @@ MAX_BATCH = 1 << 16  # upper bound of the dynamic batch dimension (a bound, not 
 MAX_POINTS = 1 << 14  # upper bound of the descriptor's dynamic number of points
 
 
-def _kernel_centres(reg: SparseKernelRegressor) -> tuple[Tensor, Tensor]:
-    """Centres and per-dimension weights of paper eq. 4 for one broadcast difference.
+def _folded_kernel(reg: SparseKernelRegressor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Constants of paper eq. 4 folded for one matrix product, in float64, about the centres' mean.
 
-    With ``u = [x̂, z]`` (or ``u = z`` for the observation-only regressor), ``V_k = [x_k, z_k]`` and
-    ``ω = [β_x (per dimension), β_z, …, β_z]``, the exponent of φ_k is ``−Σ_j ω_j (u_j − V_k,j)²``: computed from
-    the differences, as :func:`torchsil.regressor.kernel_log_activity` does at small batch, not from the expansion
-    ``u·G + c − ω·u²``, whose float32 cancellation (|x| ~ 60°) perturbs the normalised weights by ~1e-3.
+    With ``u = [x̂, z]`` (or ``u = z`` for the observation-only regressor), ``V_k = [x_k, z_k]``, the weights
+    ``ω = [β_x (per dimension), β_z, …, β_z]`` and ``μ`` the mean of the V_k, the exponent of φ_k is
+
+        −Σ_j ω_j (u_j − V_k,j)² = u'·G_k + c_k − Σ_j ω_j u'_j²,   u' = u − μ,
+
+    with ``G = 2 ω ∘ (V − μ)ᵀ`` and ``c_k = −Σ_j ω_j (V_k,j − μ_j)²``. Centring keeps the three terms small, so
+    float32 loses little to their cancellation; one matrix product instead of a [B, p, n] broadcast keeps the
+    step at microseconds.
 
     Returns:
-        V [p, m+d] (or [p, d]), ω [m+d] (or [d]), in float64.
+        μ [n], G [n, p], c [p], ω [n, 1] with n = m + d (or d).
     """
     z_k = reg.z_k.double()
     w_z = reg.beta_z.double().expand(z_k.shape[1])
     if reg.observation_only:
-        return z_k, w_z
-    x_k = reg.x_k.double()
-    beta_x = reg.beta_x.double().expand(x_k.shape[1])  # [m]
-    return torch.cat([x_k, z_k], 1), torch.cat([beta_x, w_z])
+        V, omega = z_k, w_z
+    else:
+        x_k = reg.x_k.double()
+        V, omega = torch.cat([x_k, z_k], 1), torch.cat([reg.beta_x.double().expand(x_k.shape[1]), w_z])
+    mu = V.mean(0)
+    Vc = V - mu
+    return mu, 2.0 * omega[:, None] * Vc.T, -(omega * Vc * Vc).sum(1), omega[:, None]
 
 
-def _log_activity(u: Tensor, V: Tensor, omega: Tensor) -> Tensor:
-    """``−Σ_j ω_j (u_j − V_k,j)²``: u [B, n], V [p, n], ω [n] → [B, p]."""
-    return -((u[:, None, :] - V[None]) ** 2) @ omega
+def _log_activity(u: Tensor, mu: Tensor, G: Tensor, c: Tensor, omega: Tensor) -> Tensor:
+    """log φ from the folded constants (:func:`_folded_kernel`): u [B, n] → [B, p], at most 0."""
+    uc = u - mu
+    return (uc @ G + c - (uc * uc) @ omega).clamp(max=0.0)
 
 
 class TrackerStepGraph(nn.Module):
@@ -85,7 +93,7 @@ class TrackerStepGraph(nn.Module):
 
     * eq. 2 as ``u = 2 x_prev − x_prev2``, ``x̂ = u + [u, x_prev] @ [Aᵀ ; Bᵀ]`` (the constant-velocity part stays
       out of the product, as in :class:`~torchsil.dynamics.Dynamics`, so float32 keeps its precision);
-    * eq. 4 as ``φ = exp(−((v − V_k)² @ ω))``, ``v = [x̂, z]`` (:func:`_kernel_centres`);
+    * eq. 4 as ``φ = exp(min(v'·G + c − (v' ∘ v') @ ω, 0))``, ``v' = [x̂, z] − μ`` (:func:`_folded_kernel`);
     * eq. 3 as ``x = [φ, x̂] @ [Dᵀ ; Cᵀ] + bias`` (φ / Σφ in place of φ for a normalised regressor);
     * with ``config.heading_radius > 0``, x̂ and x get their heading pair rescaled to that radius, as in
       ``Tracker.step`` (a branch on a constant, resolved here, not in the graph);
@@ -106,9 +114,10 @@ class TrackerStepGraph(nn.Module):
         reg, dyn = tracker.regressor, tracker.dynamics
         dtype = reg.x_k.dtype
         P = torch.cat([dyn.A.double().T, dyn.B.double().T], 0)  # [2m, m]
-        V, omega = _kernel_centres(reg)
+        mu, G, c, omega = _folded_kernel(reg)
         H = torch.cat([reg.D.double().T, reg.C.double().T], 0)  # [p+m, m]
-        for name, value in (("P", P), ("V", V), ("omega", omega), ("H", H), ("bias", reg.bias)):
+        for name, value in (("P", P), ("mu", mu), ("G", G), ("c", c), ("omega", omega), ("H", H),
+                            ("bias", reg.bias)):
             self.register_buffer(name, value.detach().to(dtype).clone())
         self.heading_radius = float(getattr(tracker.config, "heading_radius", 0.0))
         self.normalise = bool(reg.normalise)
@@ -126,7 +135,7 @@ class TrackerStepGraph(nn.Module):
         u = 2.0 * x_prev - x_prev2  # [B, m] constant-velocity extrapolation
         x_hat = self._on_heading_circle(u + torch.cat([u, x_prev], 1) @ self.P)  # [B, m]
         v = torch.cat([x_hat, z], 1)  # [B, m+d]
-        log_phi = _log_activity(v, self.V, self.omega)  # [B, p]
+        log_phi = _log_activity(v, self.mu, self.G, self.c, self.omega)  # [B, p]
         phi = torch.exp(log_phi)
         basis = torch.softmax(log_phi, dim=1) if self.normalise else phi  # regressor.kernel_basis
         x = self._on_heading_circle(torch.cat([basis, x_hat], 1) @ self.H + self.bias)  # [B, m]
@@ -137,7 +146,8 @@ class TrackerStepGraph(nn.Module):
 class ObservationGraph(nn.Module):
     """Export-only form of :meth:`Tracker.observe`, the observation-only regressor (C = 0, K_x ≡ 1; paper §6).
 
-    ``φ = exp(−((z − z_k)² @ ω))``, ``x = φ @ Dᵀ + bias`` (φ/Σφ for a normalised regressor; :func:`_kernel_centres`).
+    ``φ = exp(min(z'·G + c − (z' ∘ z') @ ω, 0))``, ``z' = z − μ``, ``x = φ @ Dᵀ + bias`` (φ/Σφ for a normalised
+    regressor; :func:`_folded_kernel`).
 
     Shape:
         ``forward(z [B, d]) → (x [B, m], activity [B, p_obs])``.
@@ -149,14 +159,15 @@ class ObservationGraph(nn.Module):
         if not reg.observation_only:
             raise ValueError("the tracker's 'observation_regressor' must be observation_only (C = 0, K_x = 1)")
         dtype = reg.z_k.dtype
-        V, omega = _kernel_centres(reg)
-        for name, value in (("V", V), ("omega", omega), ("Dt", reg.D.double().T), ("bias", reg.bias)):
+        mu, G, c, omega = _folded_kernel(reg)
+        for name, value in (("mu", mu), ("G", G), ("c", c), ("omega", omega), ("Dt", reg.D.double().T),
+                            ("bias", reg.bias)):
             self.register_buffer(name, value.detach().to(dtype).clone())
         self.normalise = bool(reg.normalise)
 
     def forward(self, z: Tensor) -> tuple[Tensor, Tensor]:
         """x = r(z) and its kernel activity."""
-        log_phi = _log_activity(z, self.V, self.omega)  # [B, p_obs]
+        log_phi = _log_activity(z, self.mu, self.G, self.c, self.omega)  # [B, p_obs]
         phi = torch.exp(log_phi)
         basis = torch.softmax(log_phi, dim=1) if self.normalise else phi  # regressor.kernel_basis
         return basis @ self.Dt + self.bias, phi
