@@ -70,8 +70,8 @@ def read_model_file(path: str | Path) -> dict:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # pickle / zip errors of every kind: not a model file
-        raise ModelFormatError(f"{path} is not a torchsil model file (torch.load failed: {e.__class__.__name__}: "
-                               f"{str(e).splitlines()[0] if str(e) else ''})") from e
+        raise ModelFormatError(f"{path} is not a torchsil model file (torch.load could not read it: "
+                               f"{e.__class__.__name__})") from e
     if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
         raise ModelFormatError(f"{path} is not a torchsil model file (expected format '{MODEL_FORMAT}')")
     if payload.get("format_version") != MODEL_FORMAT_VERSION:
