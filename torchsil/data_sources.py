@@ -11,8 +11,10 @@ from pathlib import Path
 from .bvh import load_bvh
 from .deepmimic import default_clips, load_deepmimic
 from .motion import Motion
+from .rotations import euler_to_matrix, matrix_to_euler_continuous
+from .skeleton import Skeleton
 
-__all__ = ["load_motion", "parse_spec"]
+__all__ = ["load_motion", "parse_spec", "align_to_skeleton"]
 
 _REPEAT = re.compile(r"^(?P<src>.+?):x(?P<n>\d+)$")
 
@@ -54,3 +56,44 @@ def load_motion(spec: str, *, fps: float | None = 30.0) -> Motion:
     if fps is not None and abs(motion.fps - fps) > 1e-6:
         motion = motion.resample(fps)
     return motion
+
+
+def align_to_skeleton(motion: Motion, skeleton: Skeleton) -> Motion:
+    """The same motion with its joints in ``skeleton``'s order (and rotation channel orders), so that motions from
+    files that list one hierarchy in different orders (GAMES-105 does) share one :class:`PoseCodec`.
+
+    Offsets stay the motion's own (another subject's bone lengths render as that subject); only the joint order
+    and, where a joint's channel order differs, its Euler angles (re-expressed in ``skeleton``'s order) change.
+
+    Raises:
+        ValueError: the joint names or the hierarchy (parent of each joint, by name) differ; the message lists
+            the first differences.
+    """
+    src = motion.skeleton
+    if src.joint_names == skeleton.joint_names and src.rotation_orders == skeleton.rotation_orders:
+        return motion
+    a, b = set(src.joint_names), set(skeleton.joint_names)
+    if a != b:
+        raise ValueError(f"motion '{motion.name}' has joints {sorted(a - b)[:5]} that the first training motion "
+                         f"lacks and lacks {sorted(b - a)[:5]}; all motions must share one skeleton")
+    perm = [src.joint_names.index(n) for n in skeleton.joint_names]  # new index -> old index
+    def parent_name(sk: Skeleton, j: int) -> str | None:
+        return sk.joint_names[sk.parents[j]] if sk.parents[j] >= 0 else None
+    wrong = [n for j, n in enumerate(skeleton.joint_names) if parent_name(src, perm[j]) != parent_name(skeleton, j)]
+    if wrong:
+        raise ValueError(f"motion '{motion.name}' has another hierarchy than the first training motion "
+                         f"(joints with another parent: {wrong[:5]}); all motions must share one skeleton")
+    old_to_new = {old: new for new, old in enumerate(perm)}
+    offsets = src.offsets[perm]
+    sites = {old_to_new[j]: o for j, o in src.end_sites.items()}
+    euler = motion.euler_deg[:, perm].clone()
+    for j in range(len(perm)):
+        o_src, o_dst = src.rotation_orders[perm[j]], skeleton.rotation_orders[j]
+        if o_src != o_dst:
+            if len(o_dst) != 3:
+                raise ValueError(f"motion '{motion.name}': joint '{skeleton.joint_names[j]}' has channels "
+                                 f"'{o_src}', the first training motion '{o_dst}'; cannot re-express")
+            R = euler_to_matrix(euler[:, j, : len(o_src)], o_src)
+            euler[:, j] = matrix_to_euler_continuous(R, o_dst)
+    sk = Skeleton(skeleton.joint_names, skeleton.parents, offsets, skeleton.rotation_orders, sites, src.up)
+    return Motion(sk, motion.root_positions, euler, motion.frame_time, motion.name, motion.loop)

@@ -64,8 +64,11 @@ def plot_activity(path: Path, activity: Tensor, fps: float = 30.0) -> None:
     a = activity.detach().double().cpu().numpy()  # [T, p]
     fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     t_end = a.shape[0] / fps
-    axes[0].imshow(a.T, aspect="auto", cmap="gray_r", interpolation="nearest", extent=(0, t_end, a.shape[1], 0),
-                   vmax=max(float(np.quantile(a, 0.995)), 1e-12))
+    if a.shape[1] == 0:  # the bridge pruned every basis function: a valid, kernel-free model
+        axes[0].text(0.5, 0.5, "no relevance vectors kept", ha="center", va="center", transform=axes[0].transAxes)
+    else:
+        axes[0].imshow(a.T, aspect="auto", cmap="gray_r", interpolation="nearest", extent=(0, t_end, a.shape[1], 0),
+                       vmax=max(float(np.quantile(a, 0.995)), 1e-12))
     axes[0].set_ylabel("relevance vector")
     axes[1].semilogy(np.arange(a.shape[0]) / fps, a.sum(1) + 1e-30, color="k", lw=1)
     axes[1].set_ylabel("total activity")

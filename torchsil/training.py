@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 from . import __version__
 from ._checks import check_param
 from .camera import Camera
-from .data_sources import load_motion
+from .data_sources import align_to_skeleton, load_motion
 from .dataset import SequenceSpec, SilhouetteSet, build_silhouette_set
 from .descriptor import fit_descriptor
 from .dynamics import DEFAULT_LAMBDAS, Dynamics, fit_dynamics
@@ -193,6 +193,9 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         train_motions = [load_motion(s, fps=cfg.fps) for s in tqdm(cfg.train, desc="load", disable=not progress)]
         val_motion = load_motion(cfg.val, fps=cfg.fps)
         test_motion = load_motion(cfg.test, fps=cfg.fps)
+        first = train_motions[0].skeleton  # files may list one hierarchy in different joint orders
+        train_motions = [align_to_skeleton(m, first) for m in train_motions]
+        val_motion, test_motion = align_to_skeleton(val_motion, first), align_to_skeleton(test_motion, first)
         codec = PoseCodec.from_motions(train_motions)
         for name, m in (("val", val_motion), ("test", test_motion)):
             if m.skeleton.joint_names != codec.skeleton.joint_names:

@@ -133,3 +133,23 @@ def test_codec_round_trips_through_plain_data():
     again = PoseCodec.from_dict(codec.to_dict())
     assert again.skeleton == codec.skeleton and again.channels == codec.channels
     assert torch.equal(again.encode(m, 30.0), codec.encode(m, 30.0))
+
+
+def test_align_to_skeleton_reorders_joints_by_name(shared_data):
+    """GAMES-105 files list one hierarchy in different joint orders: aligned, they share a codec and their
+    joint positions are unchanged."""
+    from torchsil.bvh import load_bvh
+    from torchsil.data_sources import align_to_skeleton
+    walk = load_bvh(shared_data / "mocap" / "games105_walk_forward.bvh")
+    run = load_bvh(shared_data / "mocap" / "games105_run_forward.bvh")
+    assert walk.skeleton.joint_names != run.skeleton.joint_names
+    aligned = align_to_skeleton(run, walk.skeleton)
+    assert aligned.skeleton.joint_names == walk.skeleton.joint_names
+    pos, pos_a = run.joint_positions(), aligned.joint_positions()
+    for j, name in enumerate(aligned.skeleton.joint_names):
+        assert torch.allclose(pos_a[:, j], pos[:, run.skeleton.joint_names.index(name)], atol=1e-9), name
+    codec = PoseCodec.from_motions([walk, aligned])
+    assert codec.encode(aligned).shape == (aligned.num_frames, codec.dim)
+    cmu = load_bvh(shared_data / "mocap" / "cmu_131_03_start_hop_stop.bvh")
+    with pytest.raises(ValueError, match="share one skeleton"):
+        align_to_skeleton(cmu, walk.skeleton)
