@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["check_shape", "check_tensor", "check_param", "check_probability"]
+__all__ = ["check_shape", "match_shape", "check_tensor", "check_param", "check_probability"]
 
 
 def check_tensor(x: Any, name: str) -> torch.Tensor:
@@ -41,8 +41,29 @@ def check_shape(x: Any, name: str, shape: Sequence[str | int]) -> dict[str, int]
         {'N': 4}
     """
     check_tensor(x, name)
+    return match_shape(tuple(x.shape), name, shape)
+
+
+def match_shape(actual: Sequence[int], name: str, shape: Sequence[str | int],
+                bound: dict[str, int] | None = None) -> dict[str, int]:
+    """The shape matching behind :func:`check_shape`, on a plain size tuple (numpy arrays, torch-free callers).
+
+    Args:
+        actual: the sizes to check.
+        name: the argument's name for the message.
+        shape: the symbolic shape (``"*"`` first: any leading dimensions).
+        bound: symbols already bound (e.g. by another argument); they must match, and are shown in the message.
+
+    Returns:
+        the bindings, ``bound`` included.
+
+    Example:
+        >>> match_shape((5, 2), "points", ["N", 2], {"N": 5})
+        {'N': 5}
+    """
     spec = list(shape)
-    actual = tuple(x.shape)
+    actual = tuple(actual)  # no int(): under torch.export the sizes are symbolic and must stay so
+    bound = dict(bound or {})
     leading = spec and spec[0] == "*"
     if leading:
         spec = spec[1:]
@@ -51,10 +72,9 @@ def check_shape(x: Any, name: str, shape: Sequence[str | int]) -> dict[str, int]
     else:
         ok_len = len(actual) == len(spec)
         tail = actual
-    want = "[" + ", ".join(str(s) for s in shape) + "]"
+    want = "[" + ", ".join(str(bound.get(s, s)) if isinstance(s, str) else str(s) for s in shape) + "]"
     if not ok_len:
         raise ValueError(f"'{name}' must have shape {want}, got {list(actual)} instead")
-    bound: dict[str, int] = {}
     for sym, size in zip(spec, tail):
         if isinstance(sym, int):
             if size != sym:

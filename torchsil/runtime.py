@@ -29,7 +29,7 @@ from typing import Any, Sequence
 import numpy as np
 import onnxruntime as ort
 
-from torchsil._checks import check_param
+from torchsil._checks import check_param, match_shape
 from torchsil.outline import outline_points_array
 
 __all__ = ["OnnxTracker", "OnnxTrackResult", "PoseDecoder", "RuntimeFormatError", "RUNTIME_FORMAT"]
@@ -58,19 +58,7 @@ def _check_array(x: Any, name: str, shape: Sequence[str | int], bound: dict | No
             x = np.asarray(x)
         else:
             raise TypeError(f"'{name}' must be a numpy array, got {type(x).__name__} instead")
-    bound = dict(bound or {})
-    want = "[" + ", ".join(str(bound.get(s, s)) if isinstance(s, str) else str(s) for s in shape) + "]"
-    if x.ndim != len(shape):
-        raise ValueError(f"'{name}' must have shape {want}, got {list(x.shape)} instead")
-    for sym, size in zip(shape, x.shape):
-        if isinstance(sym, int):
-            if size != sym:
-                raise ValueError(f"'{name}' must have shape {want}, got {list(x.shape)} instead")
-        elif sym in bound and bound[sym] != size:
-            raise ValueError(f"'{name}' must have shape {want} (dimension {sym} = {bound[sym]}), "
-                             f"got {list(x.shape)} instead")
-        else:
-            bound[sym] = size
+    bound = match_shape(x.shape, name, shape, bound)
     if dtype is not None:
         if dtype is bool and x.dtype != np.bool_ and not np.issubdtype(x.dtype, np.integer):
             raise TypeError(f"'{name}' must hold booleans, got dtype {x.dtype} instead")

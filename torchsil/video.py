@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 
 from ._checks import check_param as _check_param
+from ._checks import match_shape
 
 __all__ = [
     "VideoError",
@@ -70,19 +71,7 @@ def _check_array(x: Any, name: str, shape: Sequence[str | int], dtypes: Sequence
     """Check that ``x`` is a numpy array of symbolic shape ``shape`` (as ``check_shape``) and one of ``dtypes``."""
     if not isinstance(x, np.ndarray):
         raise TypeError(f"'{name}' must be a numpy.ndarray, got {type(x).__name__} instead")
-    want = "[" + ", ".join(str(s) for s in shape) + "]"
-    if x.ndim != len(shape):
-        raise ValueError(f"'{name}' must have shape {want}, got {list(x.shape)} instead")
-    bound: dict[str, int] = {}
-    for sym, size in zip(shape, x.shape):
-        if isinstance(sym, int):
-            if size != sym:
-                raise ValueError(f"'{name}' must have shape {want}, got {list(x.shape)} instead")
-        elif sym in bound and bound[sym] != size:
-            raise ValueError(f"'{name}' must have shape {want} (dimension {sym} = {bound[sym]}), "
-                             f"got {list(x.shape)} instead")
-        else:
-            bound[sym] = size
+    bound = match_shape(x.shape, name, shape)
     if dtypes is not None and x.dtype.type not in tuple(dtypes):
         names = " or ".join(np.dtype(d).name for d in dtypes)
         raise TypeError(f"'{name}' must have dtype {names}, got {x.dtype.name} instead")
