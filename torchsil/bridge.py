@@ -182,7 +182,6 @@ def fit_bridge(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float = 1e-3, max_it
     check_param("prune_tol", prune_tol, kind=(int, float), low=0.0, high=1.0, high_open=True)
     check_param("solver", solver, choices=("auto", "direct", "woodbury"))
     N, P = Phi.shape
-    M = Y.shape[1]
     device = Phi.device
     if always_keep is None:
         always_keep = torch.zeros(P, dtype=torch.bool, device=device)

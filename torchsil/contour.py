@@ -21,7 +21,6 @@ Coordinates are pixels ``(u, v) = (column, row)``, row 0 at the top of the image
 """
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import Tensor
 

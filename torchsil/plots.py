@@ -5,7 +5,6 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
-import torch
 from torch import Tensor
 
 __all__ = ["plot_report", "plot_tracks", "plot_activity", "plot_damping_sweep", "draw_skeleton_strip"]

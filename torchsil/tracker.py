@@ -16,9 +16,7 @@ ONNX and runs in a plain loop anywhere. :meth:`Tracker.track` runs a whole seque
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
-from typing import Sequence
-
+from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 from torch import Tensor, nn
@@ -181,8 +179,11 @@ class Tracker(nn.Module):
         check_shape(init, "init", [2, self.pose_dim])
         return self._run(z, empty, init.to(z), 0, reinit=reinit)
 
-    def _run(self, z: Tensor, empty: Tensor, init: Tensor, start: int, *, reinit: bool) -> TrackResult:
-        """Forward from frames (start, start+1) given as ``init``, backward from (start+1, start)."""
+    def _run(self, z: Tensor, empty: Tensor, init: Tensor, start: int, *, reinit: bool,
+             obs_x: Tensor | None = None) -> TrackResult:
+        """Forward from frames (start, start+1) given as ``init``, backward from (start+1, start).
+
+        ``obs_x``: the observation-only estimates of every frame (used on track loss), when already computed."""
         T, m = z.shape[0], self.pose_dim
         p = self.regressor.num_relevance
         xs = z.new_zeros(T, m)
@@ -191,7 +192,8 @@ class Tracker(nn.Module):
         coast = empty.detach().cpu().clone()
         s1 = min(start + 1, T - 1)
         xs[start], xs[s1] = init[0], init[1]
-        obs_x, _ = self.observe(z)  # observation-only estimates, used on track loss
+        if obs_x is None:
+            obs_x, _ = self.observe(z)  # observation-only estimates, used on track loss
         empty_cpu = coast.tolist()
         for direction in (1, -1):
             if direction == 1:
@@ -215,7 +217,7 @@ class Tracker(nn.Module):
 
     def _track_auto(self, z: Tensor, empty: Tensor, *, start_frame: int | None, reinit: bool) -> TrackResult:
         T = z.shape[0]
-        obs_x, obs_a = self.observe(z)
+        obs_x, _ = self.observe(z)
         if start_frame is not None:
             check_param("start_frame", start_frame, kind=int, low=0, high=T - 2)
             candidates = [start_frame]
@@ -228,7 +230,7 @@ class Tracker(nn.Module):
         best, best_score = None, -math.inf
         for s in candidates:
             init = torch.stack([obs_x[s], obs_x[min(s + 1, T - 1)]])
-            res = self._run(z, empty, init, s, reinit=reinit)
+            res = self._run(z, empty, init, s, reinit=reinit, obs_x=obs_x)
             # self-consistency, no ground truth: how well the joint model's kernels explain the whole track
             seen = ~res.coasted.to(z.device)
             score = float(torch.log(res.total_activity[seen] + 1e-30).mean()) if bool(seen.any()) else -1e30

@@ -21,7 +21,7 @@ import json
 import math
 import platform
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Sequence
 
@@ -274,11 +274,16 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         bx[:2] *= params["heading_weight"]
         return bx
 
-    def fit_joint(params: dict, extra: list[Tensor] | None):
+    def training_pairs(extra: list[Tensor] | None) -> tuple[Tensor, Tensor, Tensor]:
         xh, zz, xx = make_training_pairs(xs_train, zs_train, dynamics, n_jitter=cfg.n_jitter,
                                          jitter_scale=cfg.jitter_scale, tangent_scale=cfg.tangent_scale,
                                          seed=cfg.seed, extra_x_hat=extra)
-        xh = on_heading_circle(xh, heading_radius)  # training inputs on the states' manifold
+        return on_heading_circle(xh, heading_radius), zz, xx  # training inputs on the states' manifold
+
+    base_pairs = training_pairs(None)  # the same for every CV trial; only closed-loop refits add states
+
+    def fit_joint(params: dict, extra: list[Tensor] | None):
+        xh, zz, xx = base_pairs if extra is None else training_pairs(extra)
         reg, info = fit_regressor(xh, zz, xx, beta_x=beta_x_of(params), beta_z=beta_z0 * params["beta_z_scale"],
                                   nu=params["nu"], C=params["C"], centres=cfg.max_centres, seed=cfg.seed,
                                   normalise=cfg.normalised_kernels)

@@ -1,7 +1,6 @@
 """Training pairs (METHOD.md §4), kernel widths, and fit_regressor on an ambiguous synthetic problem."""
 from __future__ import annotations
 
-import math
 
 import pytest
 import torch
