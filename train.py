@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from torchsil.training import DEFAULT_TEST, DEFAULT_TRAIN, DEFAULT_VAL, TrainConfig, summary_table, train
+from torchsil.training.pipeline import DEFAULT_TEST, DEFAULT_TRAIN, DEFAULT_VAL, TrainConfig, summary_table, train
 
 
 def parse_args(argv: list[str] | None = None) -> TrainConfig:

@@ -6,7 +6,7 @@ Run from the repository root:
     PYTHONPATH=. python benchmarks/bench_descriptor.py --threads 1 2 4 --batch 128 --repeats 5
     PYTHONPATH=. python benchmarks/bench_descriptor.py --device cuda    # the same stages on a GPU
 
-Masks are DeepMimic walk frames rendered by :mod:`torchsil.render` at 8 azimuths; the codebook (K = 100) is
+Masks are DeepMimic walk frames rendered by :mod:`torchsil.render.silhouettes` at 8 azimuths; the codebook (K = 100) is
 fitted on them first. Each stage is timed ``--repeats`` times on one batch and the fastest run is reported
 (the machine is shared, so the minimum is the least disturbed measurement). Stages:
 
@@ -23,12 +23,12 @@ import time
 
 import torch
 
-from torchsil.body import body_model, body_points
-from torchsil.camera import Camera
-from torchsil.contour import outline_points_batch
-from torchsil.deepmimic import load_deepmimic
-from torchsil.descriptor import fit_descriptor
-from torchsil.render import render_silhouettes, standing_centre
+from torchsil.render.body import body_model, body_points
+from torchsil.render.camera import Camera
+from torchsil.descriptors.contour import outline_points_batch
+from torchsil.mocap.deepmimic import load_deepmimic
+from torchsil.descriptors.descriptor import fit_descriptor
+from torchsil.render.silhouettes import render_silhouettes, standing_centre
 
 
 def rendered_masks(count: int, size: int) -> torch.Tensor:

@@ -92,9 +92,9 @@ def identity_session(m: int) -> ort.InferenceSession:
 
 def test_masks(payload: dict, codec, frames: int) -> tuple[np.ndarray, torch.Tensor]:
     """The model's test sequence rendered as in training (camera, image size, n_points), first ``frames``."""
-    from torchsil.camera import Camera
-    from torchsil.data_sources import load_motion
-    from torchsil.dataset import SequenceSpec, build_silhouette_set
+    from torchsil.render.camera import Camera
+    from torchsil.mocap.sources import load_motion
+    from torchsil.render.dataset import SequenceSpec, build_silhouette_set
 
     cfg = payload.get("train_config") or {}
     motion = load_motion(cfg.get("test", "walker/turn_left1:x7"), fps=float(cfg.get("fps", 30.0)))
@@ -115,9 +115,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, help="also write the numbers here")
     args = p.parse_args(argv)
 
-    from torchsil.export import export_onnx
-    from torchsil.model_io import load_model, read_model_file
-    from torchsil.runtime import OnnxTracker, _BoundStep
+    from torchsil.deploy.onnx_export import export_onnx
+    from torchsil.tracking.model_io import load_model, read_model_file
+    from torchsil.runtime.onnx_tracker import OnnxTracker, _BoundStep
 
     torch.set_num_threads(1)
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)
@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     rows["ORT IOBinding (track loop)"] = best_of(lambda: bound(x1[0], x2[0], z[0], False), args.steps, args.repeats)
     rows["ORT Identity graph (session cost)"] = best_of(lambda: ident.run(["b"], {"a": x1}), args.steps, args.repeats)
     prof_step = profile_us(onnx_dir / "tracker_step.onnx", feeds, ["x", "activity"], args.steps)
-    from torchsil.outline import outline_points_array
+    from torchsil.runtime.outline import outline_points_array
 
     pts, val, _ = outline_points_array(masks[:20], trk.config.n_points)
     prof_desc = profile_us(onnx_dir / "descriptor.onnx", {"points": pts[:1], "valid": val[:1]}, ["z"], 20)

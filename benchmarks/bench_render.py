@@ -12,10 +12,10 @@ import time
 
 import torch
 
-from torchsil.body import body_model, body_points
-from torchsil.camera import Camera
-from torchsil.deepmimic import load_deepmimic
-from torchsil.render import render_silhouettes
+from torchsil.render.body import body_model, body_points
+from torchsil.render.camera import Camera
+from torchsil.mocap.deepmimic import load_deepmimic
+from torchsil.render.silhouettes import render_silhouettes
 
 
 def main() -> None:

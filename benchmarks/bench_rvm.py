@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchsil.rvr import KernelRVR
+from torchsil.learning.rvr import KernelRVR
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -14,11 +14,11 @@ import cv2
 import numpy as np
 import torch
 
-from torchsil.body import body_model, body_points
-from torchsil.camera import Camera
-from torchsil.corrupt import corrupt_silhouettes
-from torchsil.deepmimic import load_deepmimic
-from torchsil.render import render_silhouettes, standing_centre
+from torchsil.render.body import body_model, body_points
+from torchsil.render.camera import Camera
+from torchsil.render.corrupt import corrupt_silhouettes
+from torchsil.mocap.deepmimic import load_deepmimic
+from torchsil.render.silhouettes import render_silhouettes, standing_centre
 
 AZIMUTHS = (0.0, 60.0, 120.0, 180.0)  # degrees; DeepMimic faces +x, so 90 is the front view
 CORRUPTIONS = (("holes", 0.15), ("shadow", 0.3), ("ragged", 0.15), ("bar", 0.15))

@@ -7,11 +7,11 @@ silhouettes' shape contexts and the 20-setting study):
     PYTHONPATH=. python benchmarks/robustness.py --out /tmp/r.md --max-samples 20000
 
 Data: the DeepMimic walk (``humanoid3d_walk``, 39 frames at 30 fps, one gait cycle) rendered by
-:mod:`torchsil.render` at 128 × 128. The codebook (K = 100) is fitted on the 39 frames at 12 azimuths
+:mod:`torchsil.render.silhouettes` at 128 × 128. The codebook (K = 100) is fitted on the 39 frames at 12 azimuths
 (0°, 30°, …); the measurements use the 39 frames at 8 other azimuths (15°, 60°, 105°, …, 330°).
 
 Measure: the relative distance ``‖z' − z‖ / ‖z‖`` (median and 90th percentile over the 312 test silhouettes)
-for each corruption of :func:`torchsil.corrupt.corrupt_silhouettes` at strengths 0.1 / 0.3 / 0.5 (the changed
+for each corruption of :func:`torchsil.render.corrupt.corrupt_silhouettes` at strengths 0.1 / 0.3 / 0.5 (the changed
 area as a fraction of the body's), against the same distance between neighbouring frames (1 frame apart at
 30 fps, same view), 5 frames apart, 10° of camera azimuth, and against resampling the outline (N = 400 vs
 399 points: the floor below which differences are sampling noise).
@@ -30,15 +30,15 @@ from pathlib import Path
 
 import torch
 
-from torchsil.body import body_model, body_points
-from torchsil.camera import Camera
-from torchsil.contour import outline_points_batch
-from torchsil.corrupt import corrupt_silhouettes
-from torchsil.deepmimic import load_deepmimic
-from torchsil.descriptor import fit_descriptor
-from torchsil.render import render_silhouettes, standing_centre
-from torchsil.shape_context import shape_context
-from torchsil.soft_histogram import DEFAULT_N_NEIGHBOURS, DEFAULT_SIGMA_SCALE, soft_histogram
+from torchsil.render.body import body_model, body_points
+from torchsil.render.camera import Camera
+from torchsil.descriptors.contour import outline_points_batch
+from torchsil.render.corrupt import corrupt_silhouettes
+from torchsil.mocap.deepmimic import load_deepmimic
+from torchsil.descriptors.descriptor import fit_descriptor
+from torchsil.render.silhouettes import render_silhouettes, standing_centre
+from torchsil.descriptors.shape_context import shape_context
+from torchsil.descriptors.soft_histogram import DEFAULT_N_NEIGHBOURS, DEFAULT_SIGMA_SCALE, soft_histogram
 
 MODES = ("holes", "shadow", "ragged", "bar")
 STRENGTHS = (0.1, 0.3, 0.5)
@@ -172,7 +172,7 @@ points, 5 × 12 shape contexts (radii 0.02-0.25 of the silhouette height), K = 1
 walk (39 frames × 12 azimuths, {info['n_samples']} shape contexts), σ = {DEFAULT_SIGMA_SCALE:g} × the median
 nearest-centre distance ({median_nn:.4f}), {DEFAULT_N_NEIGHBOURS} neighbours. Test: the same 39 frames at 8 other
 azimuths (312 silhouettes, 128 × 128); corruption strength = changed area / body area
-(`torchsil.corrupt.corrupt_silhouettes`, seed {args.seed}).
+(`torchsil.render.corrupt.corrupt_silhouettes`, seed {args.seed}).
 
 Relative distance ‖z′ − z‖ / ‖z‖ from the clean silhouette's z, with pose and view changes for scale:
 

@@ -29,8 +29,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from torchsil.export import export_onnx
-    from torchsil.model_io import ModelFormatError
+    from torchsil.deploy.onnx_export import export_onnx
+    from torchsil.tracking.model_io import ModelFormatError
 
     if not args.verbose:
         logging.getLogger("torch.onnx").setLevel(logging.ERROR)  # e.g. "torchvision is not installed"

@@ -1,7 +1,7 @@
 """``python -m torchsil track ...``: see :mod:`torchsil.cli`."""
 import sys
 
-from .cli import main
+from torchsil.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

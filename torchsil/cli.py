@@ -4,8 +4,8 @@
     python -m torchsil track --model runs/default/model.pt --masks masks/ --out walk.bvh
     python -m torchsil track --model runs/default/model.pt --video walk.mp4 --out walk.bvh --onnx runs/default/onnx
 
-Pipeline: read the video → background subtraction with shadow suppression (:mod:`torchsil.video`) → silhouettes
-reframed as the training renders are framed → :meth:`torchsil.tracker.Tracker.track` (or the ONNX runtime) →
+Pipeline: read the video → background subtraction with shadow suppression (:mod:`torchsil.runtime.video`) → silhouettes
+reframed as the training renders are framed → :meth:`torchsil.tracking.tracker.Tracker.track` (or the ONNX runtime) →
 ``codec.decode`` → BVH on the model's skeleton. Next to ``--out X.bvh`` it writes ``X.npz`` (pose vectors,
 kernel activity, flags) and ``X.csv`` (one row per input frame). Every input frame gives one output frame: frames
 without a silhouette coast on the dynamics and are flagged (``found = 0``, ``coasted = 1``).
@@ -28,7 +28,7 @@ from typing import Any, Sequence
 import cv2
 import numpy as np
 
-from . import video as V
+from torchsil.runtime import video as V
 
 __all__ = ["main", "build_parser", "track_command", "training_framing", "TrackInput", "CLIError"]
 
@@ -104,18 +104,18 @@ def load_input(video: Path | None, masks: Path | None, *, fps: float | None = No
 
     Args:
         video: a video file (exclusive with ``masks``).
-        masks: a folder of mask PNGs or an ``.npz`` (see :func:`torchsil.video.load_masks`).
+        masks: a folder of mask PNGs or an ``.npz`` (see :func:`torchsil.runtime.video.load_masks`).
         fps: frame rate override (default: the video's, 30 for masks).
         max_frames: keep only the first frames.
         max_height: downscale taller videos to this height first (``None``: full size).
-        background: ``"median"`` or ``"mog2"`` (:func:`torchsil.video.extract_silhouettes`).
+        background: ``"median"`` or ``"mog2"`` (:func:`torchsil.runtime.video.extract_silhouettes`).
         progress: tqdm bar over frames.
 
     Returns:
         a :class:`TrackInput` with one entry per input frame.
 
     Raises:
-        torchsil.video.VideoError: unreadable or empty input.
+        torchsil.runtime.video.VideoError: unreadable or empty input.
     """
     if (video is None) == (masks is None):
         raise ValueError("exactly one of 'video' and 'masks' must be given")
@@ -134,7 +134,7 @@ def load_input(video: Path | None, masks: Path | None, *, fps: float | None = No
 
 def _training_camera(payload: dict):
     """The camera the model's training silhouettes were rendered with (train_config['image_size'], defaults else)."""
-    from .camera import Camera
+    from torchsil.render.camera import Camera
 
     size = int((payload.get("train_config") or {}).get("image_size", 128))
     return Camera(image_size=(size, size))
@@ -154,22 +154,22 @@ def _mean_pose(codec) -> "Any":
 def training_framing(codec, camera, views: int = 8) -> V.Framing:
     """Framing of the training renders, measured on the codec's mean pose rendered from ``views`` azimuths.
 
-    The renders go through :func:`torchsil.dataset.build_silhouette_set`, the very path training uses, so the
+    The renders go through :func:`torchsil.render.dataset.build_silhouette_set`, the very path training uses, so the
     framing follows whatever the training renders do (today: the standing body's middle at the image centre and
     its stature at ``camera.fill`` of the image height).
 
     Args:
-        codec: the model's :class:`torchsil.pose.PoseCodec` (skeleton + training means).
-        camera: the training :class:`torchsil.camera.Camera`.
+        codec: the model's :class:`torchsil.mocap.pose.PoseCodec` (skeleton + training means).
+        camera: the training :class:`torchsil.render.camera.Camera`.
         views: evenly spaced azimuths.
 
     Returns:
-        :func:`torchsil.video.measure_framing` of those renders: the ``fill`` and ``centre`` with which
-        :func:`torchsil.video.normalise_silhouettes` frames video silhouettes like the training silhouettes.
+        :func:`torchsil.runtime.video.measure_framing` of those renders: the ``fill`` and ``centre`` with which
+        :func:`torchsil.runtime.video.normalise_silhouettes` frames video silhouettes like the training silhouettes.
     """
     import torch
 
-    from .dataset import SequenceSpec, build_silhouette_set
+    from torchsil.render.dataset import SequenceSpec, build_silhouette_set
 
     V._check_param("views", views, kind=int, low=1)
     motion = codec.decode(_mean_pose(codec).expand(views, -1).contiguous(), name="mean pose")
@@ -215,7 +215,7 @@ def _held_transforms(transforms: np.ndarray) -> np.ndarray:
 
 
 def skeleton_edges(skeleton) -> list[tuple[int, int]]:
-    """Bones as point-index pairs over :func:`torchsil.body.body_points` (joints, then sorted end sites)."""
+    """Bones as point-index pairs over :func:`torchsil.render.body.body_points` (joints, then sorted end sites)."""
     edges = [(p, j) for j, p in enumerate(skeleton.parents) if p >= 0]
     J = skeleton.num_joints
     edges += [(j, J + k) for k, j in enumerate(sorted(skeleton.end_sites))]
@@ -225,17 +225,17 @@ def skeleton_edges(skeleton) -> list[tuple[int, int]]:
 def project_skeleton(motion, camera) -> np.ndarray:
     """Pixel positions of every body point in the training camera at azimuth 0, framed as the training renders.
 
-    The camera looks at :func:`torchsil.render.standing_centre` and scales the body's stature to
-    ``camera.fill``, as :func:`torchsil.dataset.build_silhouette_set` renders training silhouettes.
+    The camera looks at :func:`torchsil.render.silhouettes.standing_centre` and scales the body's stature to
+    ``camera.fill``, as :func:`torchsil.render.dataset.build_silhouette_set` renders training silhouettes.
 
     Shape:
         ``[T, J + E, 2]`` (u, v) continuous pixel coordinates of the normalised image.
     """
     import torch
 
-    from .body import body_model, body_points
-    from .camera import project
-    from .render import standing_centre
+    from torchsil.render.body import body_model, body_points
+    from torchsil.render.camera import project
+    from torchsil.render.silhouettes import standing_centre
 
     up = motion.skeleton.up
     body = body_model(motion.skeleton)
@@ -252,7 +252,7 @@ def write_overlay(path: Path, inp: TrackInput, uv_norm: np.ndarray, transforms: 
     """Overlay video: the frame (or the mask in grey), the silhouette tinted, the tracked skeleton projected.
 
     The skeleton is projected into the normalised image by the training camera and mapped back to the frame by
-    the inverse of the frame's normalisation (:func:`torchsil.video.normalisation_transforms`); frames without a
+    the inverse of the frame's normalisation (:func:`torchsil.runtime.video.normalisation_transforms`); frames without a
     silhouette use the nearest frame's mapping and are drawn in grey.
     """
     fourcc = _OVERLAY_FOURCC.get(path.suffix.lower())
@@ -321,8 +321,8 @@ def track_command(args: argparse.Namespace) -> int:
     """Run ``track`` (see the module docstring); return the exit status."""
     import torch
 
-    from .bvh import save_bvh
-    from .model_io import ModelFormatError, load_model, read_model_file
+    from torchsil.mocap.bvh import save_bvh
+    from torchsil.tracking.model_io import ModelFormatError, load_model, read_model_file
 
     quiet = bool(args.quiet)
     out: Path = args.out
@@ -340,7 +340,7 @@ def track_command(args: argparse.Namespace) -> int:
     onnx_tracker = None
     if args.onnx is not None:
         try:
-            from .runtime import OnnxTracker
+            from torchsil.runtime import OnnxTracker
         except ImportError as err:
             raise CLIError(f"--onnx needs torchsil.runtime, which cannot be imported here: {err}")
         if not args.onnx.is_dir():

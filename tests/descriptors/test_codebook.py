@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchsil.codebook import assign, fit_codebook
+from torchsil.descriptors.codebook import assign, fit_codebook
 
 
 def _blobs(seed=0, n=200, dtype=torch.float64):

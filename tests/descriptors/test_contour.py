@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.contour import EmptySilhouetteError, outline_points, outline_points_batch
+from torchsil.descriptors.contour import EmptySilhouetteError, outline_points, outline_points_batch
 
 
 def _rect(h=128, w=128, box=(30, 20, 70, 100)):

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.contour import outline_points_batch
-from torchsil.descriptor import SilhouetteDescriptor, fit_descriptor
-from torchsil.shape_context import shape_context
-from torchsil.soft_histogram import DEFAULT_SIGMA_SCALE, soft_histogram
+from torchsil.descriptors.contour import outline_points_batch
+from torchsil.descriptors.descriptor import SilhouetteDescriptor, fit_descriptor
+from torchsil.descriptors.shape_context import shape_context
+from torchsil.descriptors.soft_histogram import DEFAULT_SIGMA_SCALE, soft_histogram
 
 
 def _rel(a, b):

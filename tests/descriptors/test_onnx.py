@@ -15,9 +15,9 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from torchsil.contour import outline_points_batch
-from torchsil.descriptor import SilhouetteDescriptor
-from torchsil.shape_context import R_OUTER
+from torchsil.descriptors.contour import outline_points_batch
+from torchsil.descriptors.descriptor import SilhouetteDescriptor
+from torchsil.descriptors.shape_context import R_OUTER
 
 OPSET = 18  # pinned: the opset the deployment runtime is tested with
 

@@ -6,8 +6,8 @@ import math
 import pytest
 import torch
 
-from torchsil.contour import outline_points_batch
-from torchsil.shape_context import (ANGULAR_OFFSET, R_INNER, R_OUTER, ShapeContext, radial_edges, shape_context,
+from torchsil.descriptors.contour import outline_points_batch
+from torchsil.descriptors.shape_context import (ANGULAR_OFFSET, R_INNER, R_OUTER, ShapeContext, radial_edges, shape_context,
                                     silhouette_height)
 
 

@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from torchsil.soft_histogram import SoftHistogram, soft_histogram
+from torchsil.descriptors.soft_histogram import SoftHistogram, soft_histogram
 
 
 def soft_histogram_loop(sc, centres, valid, sigma, n):

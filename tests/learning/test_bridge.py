@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from torchsil.bridge import fit_bridge
+from torchsil.learning.bridge import fit_bridge
 
 
 def _problem(N=200, P=40, M=3, support=(3, 17, 29), noise=0.01, seed=0, dtype=torch.float64):
@@ -185,7 +185,7 @@ def test_progress_bar_and_history_keys(capsys):
 
 
 def test_solver_fallbacks():
-    from torchsil.bridge import _spd_solve
+    from torchsil.learning.bridge import _spd_solve
     b = torch.tensor([[1.0], [1.0]], dtype=torch.float64)
     x, how = _spd_solve(torch.eye(2, dtype=torch.float64) * 2, b)
     assert how == "cholesky" and torch.allclose(x, b / 2)

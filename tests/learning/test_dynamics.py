@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from torchsil.dynamics import Dynamics, fit_dynamics
+from torchsil.learning.dynamics import Dynamics, fit_dynamics
 
 
 def _known_model(m: int, seed: int = 0, dtype=torch.float64) -> tuple[torch.Tensor, torch.Tensor]:

@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from torchsil.regressor import SparseKernelRegressor, kernel_activity
+from torchsil.learning.regressor import SparseKernelRegressor, kernel_activity
 
 
 def _module(p=6, m=4, d=5, per_dim=False, observation_only=False, seed=0, dtype=torch.float64, device="cpu"):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchsil.dynamics import Dynamics, fit_dynamics
-from torchsil.regressor_fit import (fit_regressor, kernel_widths_from_data, local_scatter_neighbours,
+from torchsil.learning.dynamics import Dynamics, fit_dynamics
+from torchsil.learning.regressor_fit import (fit_regressor, kernel_widths_from_data, local_scatter_neighbours,
                                     make_training_pairs, trajectory_tangents)
 
 _G = torch.Generator().manual_seed(1234)
@@ -186,7 +186,7 @@ def test_pairs_leave_the_callers_dynamics_alone():
 
 def test_fit_regressor_normalised_refits_on_the_kept_set():
     """With normalise=True the returned module reproduces the weights' own least-squares fit on its basis."""
-    from torchsil.regressor_fit import fit_regressor
+    from torchsil.learning.regressor_fit import fit_regressor
     g = torch.Generator().manual_seed(2)
     n, m, d = 300, 2, 3
     z = torch.rand(n, d, generator=g, dtype=torch.float64)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.rvr import KernelRVR, gaussian_kernel
+from torchsil.learning.rvr import KernelRVR, gaussian_kernel
 
 
 def sinc_draw(seed: int, n: int = 100, noise: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchsil.bvh import BVHError, guess_up_axis, load_bvh, save_bvh
-from torchsil.rotations import euler_to_matrix
+from torchsil.mocap.bvh import BVHError, guess_up_axis, load_bvh, save_bvh
+from torchsil.mocap.rotations import euler_to_matrix
 
 TINY = """HIERARCHY
 ROOT Hips
@@ -250,8 +250,8 @@ class TestRealFiles:
 def test_save_non_depth_first_skeleton_round_trips(tmp_path):
     """Regression: MOTION columns must follow the HIERARCHY's depth-first order, not the joint index order
     (the DeepMimic humanoid lists right_hip before the chest's children are done)."""
-    from torchsil.deepmimic import load_deepmimic
-    from torchsil.bvh import load_bvh, save_bvh
+    from torchsil.mocap.deepmimic import load_deepmimic
+    from torchsil.mocap.bvh import load_bvh, save_bvh
     m = load_deepmimic("humanoid3d_walk")
     back = load_bvh(save_bvh(m, tmp_path / "dm.bvh"))
     assert sorted(back.skeleton.joint_names) == sorted(m.skeleton.joint_names)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.deepmimic import (JOINTS, ROTATION_ORDERS, default_clips, humanoid_skeleton, load_deepmimic,
+from torchsil.mocap.deepmimic import (JOINTS, ROTATION_ORDERS, default_clips, humanoid_skeleton, load_deepmimic,
                                 motions_dir)
-from torchsil.rotations import heading_tilt
+from torchsil.mocap.rotations import heading_tilt
 
 WALKS = ["humanoid3d_walk", "walker/0walk_forward", "walker/turn_left0", "walker/turn_left1",
          "walker/turn_right0", "walker/turn_right1"]

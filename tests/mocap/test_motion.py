@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.motion import Motion
-from torchsil.rotations import euler_to_matrix, heading_tilt, rotation_about
-from torchsil.skeleton import Skeleton
+from torchsil.mocap.motion import Motion
+from torchsil.mocap.rotations import euler_to_matrix, heading_tilt, rotation_about
+from torchsil.mocap.skeleton import Skeleton
 
 
 def _ref_rot(angles, order):
@@ -179,7 +179,7 @@ class TestResample:
         a0 = torch.tensor([30.0, -20.0, 10.0], dtype=torch.float64)
         R0 = euler_to_matrix(a0, "ZXY")
         half = rotation_about("x", torch.tensor(35.0, dtype=torch.float64))
-        from torchsil.rotations import matrix_to_euler
+        from torchsil.mocap.rotations import matrix_to_euler
         a1 = matrix_to_euler(half @ half @ R0, "ZXY")
         m = Motion(sk, torch.zeros(2, 3, dtype=torch.float64), torch.stack((a0, a1))[:, None], 1.0)
         r = m.resample(2.0)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.rotations import (TAIT_BRYAN_ORDERS, axis_angle_to_matrix, euler_to_matrix, heading_tilt,
+from torchsil.mocap.rotations import (TAIT_BRYAN_ORDERS, axis_angle_to_matrix, euler_to_matrix, heading_tilt,
                                 matrix_to_axis_angle, matrix_to_euler, matrix_to_euler_continuous,
                                 matrix_to_quat, quat_multiply, quat_slerp, quat_to_matrix, rotation_about,
                                 unwrap_degrees)

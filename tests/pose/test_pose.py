@@ -3,10 +3,10 @@ import math
 import pytest
 import torch
 
-from torchsil.motion import Motion
-from torchsil.pose import PoseCodec, angle_error, per_angle_error, wrap_degrees
-from torchsil.rotations import euler_to_matrix, rotation_about
-from torchsil.skeleton import Skeleton
+from torchsil.mocap.motion import Motion
+from torchsil.mocap.pose import PoseCodec, angle_error, per_angle_error, wrap_degrees
+from torchsil.mocap.rotations import euler_to_matrix, rotation_about
+from torchsil.mocap.skeleton import Skeleton
 
 
 def _skeleton(up="y"):
@@ -66,7 +66,7 @@ def test_heading_is_camera_relative_and_continuous():
     # turn the whole body by alpha about the vertical, and the camera with it: same relative pose
     alpha = 70.0
     R = rotation_about("y", torch.tensor(alpha, dtype=torch.float64)) @ euler_to_matrix(m.euler_deg[:, 0], "ZYX")
-    from torchsil.rotations import matrix_to_euler_continuous
+    from torchsil.mocap.rotations import matrix_to_euler_continuous
     e = m.euler_deg.clone()
     e[:, 0] = matrix_to_euler_continuous(R, "ZYX")
     turned = Motion(m.skeleton, m.root_positions, e, m.frame_time)
@@ -127,7 +127,7 @@ def test_exceptions():
 
 
 def test_codec_round_trips_through_plain_data():
-    from torchsil.deepmimic import load_deepmimic
+    from torchsil.mocap.deepmimic import load_deepmimic
     m = load_deepmimic("humanoid3d_walk")
     codec = PoseCodec.from_motions([m])
     again = PoseCodec.from_dict(codec.to_dict())
@@ -138,8 +138,8 @@ def test_codec_round_trips_through_plain_data():
 def test_align_to_skeleton_reorders_joints_by_name(shared_data):
     """GAMES-105 files list one hierarchy in different joint orders: aligned, they share a codec and their
     joint positions are unchanged."""
-    from torchsil.bvh import load_bvh
-    from torchsil.data_sources import align_to_skeleton
+    from torchsil.mocap.bvh import load_bvh
+    from torchsil.mocap.sources import align_to_skeleton
     walk = load_bvh(shared_data / "mocap" / "games105_walk_forward.bvh")
     run = load_bvh(shared_data / "mocap" / "games105_run_forward.bvh")
     assert walk.skeleton.joint_names != run.skeleton.joint_names

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.body import KINDS, RADII, BodyModel, body_model, body_points
-from torchsil.camera import Camera
-from torchsil.render import render_silhouettes, standing_centre
-from torchsil.skeleton import Skeleton
+from torchsil.render.body import KINDS, RADII, BodyModel, body_model, body_points
+from torchsil.render.camera import Camera
+from torchsil.render.silhouettes import render_silhouettes, standing_centre
+from torchsil.mocap.skeleton import Skeleton
 
 F64 = torch.float64
 BVH_FILES = ["cmu_131_03_start_hop_stop", "cmu_141_16_wave_hello", "cmu_walk_trial_unidentified",
@@ -30,11 +30,11 @@ _CACHE: dict[str, object] = {}
 def load(name: str, shared: Path | None):
     if name not in _CACHE:
         if name == "deepmimic_walk":
-            from torchsil.deepmimic import load_deepmimic
+            from torchsil.mocap.deepmimic import load_deepmimic
 
             _CACHE[name] = load_deepmimic("humanoid3d_walk")
         else:
-            from torchsil.bvh import load_bvh
+            from torchsil.mocap.bvh import load_bvh
 
             _CACHE[name] = load_bvh(shared / "mocap" / f"{name}.bvh")
     return _CACHE[name]

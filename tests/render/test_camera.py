@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from torchsil.camera import Camera, camera_frame, focal_length_px, horizontal_axes, project
+from torchsil.render.camera import Camera, camera_frame, focal_length_px, horizontal_axes, project
 
 
 def rotate_about_up(points: torch.Tensor, alpha_deg: float, up: str, centre: torch.Tensor) -> torch.Tensor:

@@ -4,14 +4,14 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchsil.body import body_model, body_points
-from torchsil.corrupt import MODES, corrupt_silhouettes
-from torchsil.render import render_silhouettes, standing_centre
+from torchsil.render.body import body_model, body_points
+from torchsil.render.corrupt import MODES, corrupt_silhouettes
+from torchsil.render.silhouettes import render_silhouettes, standing_centre
 
 
 @pytest.fixture(scope="module")
 def masks():
-    from torchsil.deepmimic import load_deepmimic
+    from torchsil.mocap.deepmimic import load_deepmimic
 
     m = load_deepmimic("humanoid3d_walk")
     body = body_model(m.skeleton)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.body import BodyModel, body_model, body_points
-from torchsil.camera import Camera, horizontal_axes
-from torchsil.render import capsule_row_spans, fill_row_spans, project_capsules, render_silhouettes
-from torchsil.skeleton import Skeleton
+from torchsil.render.body import BodyModel, body_model, body_points
+from torchsil.render.camera import Camera, horizontal_axes
+from torchsil.render.silhouettes import capsule_row_spans, fill_row_spans, project_capsules, render_silhouettes
+from torchsil.mocap.skeleton import Skeleton
 
 F64 = torch.float64
 
@@ -123,7 +123,7 @@ def planar_t_pose() -> Skeleton:
 
 @pytest.fixture(scope="module")
 def walk():
-    from torchsil.deepmimic import load_deepmimic
+    from torchsil.mocap.deepmimic import load_deepmimic
 
     motion = load_deepmimic("humanoid3d_walk")
     sk = motion.skeleton
@@ -219,7 +219,7 @@ class TestRenderSilhouettes:
         cam = Camera()
         a, b, ra, rb, vis = project_capsules(pts[:2], body, torch.tensor([0.0, 90.0]), camera=cam, up=sk.up,
                                              height=sk.height())
-        from torchsil.camera import project
+        from torchsil.render.camera import project
 
         uv, depth = project(body.expand_points(pts[:2]), pts[:2, 0], torch.tensor([0.0, 90.0]), cam, sk.up,
                             sk.height())

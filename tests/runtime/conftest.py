@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.camera import Camera
-from torchsil.dataset import SequenceSpec, build_silhouette_set
-from torchsil.deepmimic import load_deepmimic
-from torchsil.descriptor import SilhouetteDescriptor
-from torchsil.dynamics import Dynamics
-from torchsil.pose import PoseCodec
-from torchsil.regressor import SparseKernelRegressor, kernel_activity
-from torchsil.regressor_fit import kernel_widths_from_data
-from torchsil.shape_context import shape_context
-from torchsil.tracker import Tracker, TrackerConfig
+from torchsil.render.camera import Camera
+from torchsil.render.dataset import SequenceSpec, build_silhouette_set
+from torchsil.mocap.deepmimic import load_deepmimic
+from torchsil.descriptors.descriptor import SilhouetteDescriptor
+from torchsil.learning.dynamics import Dynamics
+from torchsil.mocap.pose import PoseCodec
+from torchsil.learning.regressor import SparseKernelRegressor, kernel_activity
+from torchsil.learning.regressor_fit import kernel_widths_from_data
+from torchsil.descriptors.shape_context import shape_context
+from torchsil.tracking.tracker import Tracker, TrackerConfig
 
 N_POINTS = 120  # outline points (small: the descriptor graph is B·N² pairs)
 IMAGE = 96
@@ -83,8 +83,8 @@ def tracker(scene):
 @pytest.fixture(scope="session")
 def export_dir(tracker, tmp_path_factory):
     """The tracker saved as model.pt (fps 25 in its train_config) and exported from that file, as the CLI does."""
-    from torchsil.export import export_onnx
-    from torchsil.model_io import save_model
+    from torchsil.deploy.onnx_export import export_onnx
+    from torchsil.tracking.model_io import save_model
 
     folder = tmp_path_factory.mktemp("onnx_export")
     model = save_model(tracker, folder / "model.pt", train_config={"fps": 25.0})

@@ -13,9 +13,9 @@ import pytest
 import torch
 
 from torchsil import __version__
-from torchsil.export import OPSET, ObservationGraph, TrackerStepGraph, codec_to_json, export_onnx
-from torchsil.model_io import ModelFormatError
-from torchsil.pose import PoseCodec
+from torchsil.deploy.onnx_export import OPSET, ObservationGraph, TrackerStepGraph, codec_to_json, export_onnx
+from torchsil.tracking.model_io import ModelFormatError
+from torchsil.mocap.pose import PoseCodec
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -24,7 +24,7 @@ def _angle_diff(onnx_tracker, x_onnx, tracker, x_torch) -> float:
     the arc it spans on the heading circle of radius ``heading_scale``.
 
     x holds the heading as ``heading_scale·(cos θ, sin θ)`` so that a unit of x is a degree of turning
-    (torchsil.pose). Where a regressed pair is much shorter than heading_scale (the tracker unsure of the
+    (torchsil.mocap.pose). Where a regressed pair is much shorter than heading_scale (the tracker unsure of the
     heading) atan2 magnifies any difference in x by heading_scale / |pair|; scaling the heading difference by
     |pair| / heading_scale measures it in those degree units, like every other angle.
     """
@@ -47,7 +47,7 @@ def test_describe_matches_torch(onnx_tracker, tracker, scene, n_points):
     masks = scene["masks"][15:24]  # batch 9, with the two blank frames
     z, empty = onnx_tracker.describe(masks, batch_size=4)  # runs of 4, 4, 1: batch sizes other than the export's
     if n_points is not None:  # a different number of points through the same graph
-        from torchsil.outline import outline_points_array
+        from torchsil.runtime.outline import outline_points_array
 
         pts, val, empty = outline_points_array(masks, n_points)
         (z,) = onnx_tracker.sessions["descriptor"].run(["z"], {"points": pts, "valid": val})
@@ -139,7 +139,7 @@ def tracker_f64(tracker, tmp_path_factory):
     import copy
     import warnings
 
-    from torchsil.export import export_onnx
+    from torchsil.deploy.onnx_export import export_onnx
 
     t64 = copy.deepcopy(tracker).double()
     out = tmp_path_factory.mktemp("onnx_f64")

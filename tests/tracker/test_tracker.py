@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.deepmimic import load_deepmimic
-from torchsil.descriptor import SilhouetteDescriptor
-from torchsil.dynamics import Dynamics
-from torchsil.model_io import ModelFormatError, load_model, save_model
-from torchsil.pose import PoseCodec
-from torchsil.regressor import SparseKernelRegressor
-from torchsil.tracker import Tracker, TrackerConfig
+from torchsil.mocap.deepmimic import load_deepmimic
+from torchsil.descriptors.descriptor import SilhouetteDescriptor
+from torchsil.learning.dynamics import Dynamics
+from torchsil.tracking.model_io import ModelFormatError, load_model, save_model
+from torchsil.mocap.pose import PoseCodec
+from torchsil.learning.regressor import SparseKernelRegressor
+from torchsil.tracking.tracker import Tracker, TrackerConfig
 
 M, D_OBS, P = 29, 10, 6
 

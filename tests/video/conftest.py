@@ -41,10 +41,10 @@ def textured_background(rng: np.random.Generator) -> np.ndarray:
 
 def render_walk() -> tuple[np.ndarray, float]:
     """Side-on DeepMimic walk (3 cycles, every 2nd frame) through a fixed camera: person crosses the frame."""
-    from torchsil.body import body_model, body_points
-    from torchsil.camera import Camera
-    from torchsil.deepmimic import load_deepmimic
-    from torchsil.render import render_silhouettes
+    from torchsil.render.body import body_model, body_points
+    from torchsil.render.camera import Camera
+    from torchsil.mocap.deepmimic import load_deepmimic
+    from torchsil.render.silhouettes import render_silhouettes
 
     motion = load_deepmimic("humanoid3d_walk", repeat=3)
     pts = body_points(motion)[::2]  # [T, P, 3]
@@ -97,7 +97,7 @@ def tiny_model(tmp_path_factory) -> Path:
     """A tiny tracker trained on one walk (about 15 s on 2 CPU cores), dataset cache kept in a temp folder."""
     import os
 
-    from torchsil.training import TrainConfig, train
+    from torchsil.training.pipeline import TrainConfig, train
 
     out = tmp_path_factory.mktemp("tiny_model")
     old = os.environ.get("TORCHSIL_CACHE")

@@ -12,10 +12,10 @@ import pytest
 import torch
 
 from conftest import ABSENT, SyntheticVideo
-from torchsil import video as V
-from torchsil.bvh import load_bvh
+from torchsil.runtime import video as V
+from torchsil.mocap.bvh import load_bvh
 from torchsil.cli import main, training_framing, _training_camera
-from torchsil.model_io import load_model, read_model_file
+from torchsil.tracking.model_io import load_model, read_model_file
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -127,8 +127,8 @@ def test_track_real_video(tiny_model, shared_data, tmp_path, capsys):
 
 def test_training_framing_matches_training_renders(tiny_model):
     """The mean-pose framing the CLI uses is within a pixel or two of the median framing of training renders."""
-    from torchsil.dataset import SequenceSpec, build_silhouette_set
-    from torchsil.deepmimic import load_deepmimic
+    from torchsil.render.dataset import SequenceSpec, build_silhouette_set
+    from torchsil.mocap.deepmimic import load_deepmimic
 
     payload = read_model_file(tiny_model)
     codec = load_model(tiny_model).codec
@@ -208,7 +208,7 @@ def test_module_entry_point_exit_status(tmp_path):
 
 
 def test_onnx_matches_torch(tiny_model, synthetic_video: SyntheticVideo, tmp_path_factory, capsys):
-    from torchsil.export import export_onnx
+    from torchsil.deploy.onnx_export import export_onnx
 
     tmp = tmp_path_factory.mktemp("onnx")
     export_onnx(tiny_model, tmp / "export")

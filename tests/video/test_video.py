@@ -1,4 +1,4 @@
-"""torchsil.video: reading, background subtraction with shadows, person component, framing, mask folders."""
+"""torchsil.runtime.video: reading, background subtraction with shadows, person component, framing, mask folders."""
 from __future__ import annotations
 
 import subprocess
@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from conftest import ABSENT, SyntheticVideo
-from torchsil import video as V
+from torchsil.runtime import video as V
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -110,7 +110,7 @@ def ref_normalise(mask: np.ndarray, size: int, fill: float, centre=(0.5, 0.5), s
 # ------------------------------------------------------------------------------------------------ tests
 
 def test_import_is_torch_free():
-    code = "import sys, torchsil.video; assert 'torch' not in sys.modules, sorted(m for m in sys.modules if 'torch' in m)"
+    code = "import sys, torchsil.runtime.video; assert 'torch' not in sys.modules, sorted(m for m in sys.modules if 'torch' in m)"
     res = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
                          env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
     assert res.returncode == 0, res.stderr
@@ -316,10 +316,10 @@ def test_normalise_found_and_inputs(device):
 
 def test_normalise_matches_renderer_framing():
     """Normalising a high-resolution render reproduces the training renders' framing (measure_framing)."""
-    from torchsil.body import body_model, body_points
-    from torchsil.camera import Camera
-    from torchsil.deepmimic import load_deepmimic
-    from torchsil.render import render_silhouettes
+    from torchsil.render.body import body_model, body_points
+    from torchsil.render.camera import Camera
+    from torchsil.mocap.deepmimic import load_deepmimic
+    from torchsil.render.silhouettes import render_silhouettes
 
     motion = load_deepmimic("humanoid3d_walk")
     pts = body_points(motion)[::3]

@@ -1,0 +1,8 @@
+"""What is learned (paper §3-4): the dynamical model, the bridge RVM and the sparse kernel regressor.
+
+``dynamics``       :func:`fit_dynamics` + :class:`Dynamics` (eq. 2)
+``bridge``         :func:`fit_bridge`: group-sparse RVM by quadratic bridges (fig. 4)
+``rvr``            :class:`KernelRVR`: a general Gaussian-kernel RVM regressor on top of the bridge
+``regressor``      :class:`SparseKernelRegressor` (eqs. 3-4), relevance vectors as buffers
+``regressor_fit``  training pairs (dynamics predictions + jitter) and :func:`fit_regressor`
+"""

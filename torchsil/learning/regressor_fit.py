@@ -1,0 +1,369 @@
+"""Training the sparse kernel correction model (METHOD.md §4, paper §4.2-4.3).
+
+- :func:`make_training_pairs`: ((x_hat, z) -> x) examples: dynamics predictions from the true previous poses,
+  Gaussian samples around every training state (local scatter + extra variance along the trajectory tangent),
+  and optionally the tracker's own closed-loop predictions (METHOD.md §8, "closed-loop drift").
+- :func:`fit_regressor`: the design matrix [phi(all candidates), x_hat, 1] and the bridge trainer (fig. 4),
+  giving a :class:`~torchsil.learning.regressor.SparseKernelRegressor`.
+- :func:`kernel_widths_from_data`: starting kernel widths from nearest-neighbour distances (METHOD.md §8).
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+from torchsil._checks import check_param, check_shape
+from torchsil.learning.bridge import fit_bridge
+from torchsil.learning.dynamics import Dynamics
+from torchsil.learning.regressor import SparseKernelRegressor, kernel_basis, kernel_log_activity
+
+__all__ = ["make_training_pairs", "fit_regressor", "kernel_widths_from_data", "local_scatter_neighbours",
+           "trajectory_tangents"]
+
+
+def _check_seq_list(seqs, name: str, width: str | int) -> list[Tensor]:
+    """A non-empty list of floating [T_i, width] tensors; a symbolic width must agree across the list."""
+    if isinstance(seqs, Tensor) or not isinstance(seqs, Sequence) or len(seqs) == 0:
+        raise TypeError(f"'{name}' must be a non-empty list of [T, {width}] tensors")
+    w = width
+    for i, s in enumerate(seqs):
+        check_shape(s, f"{name}[{i}]", ["T", w])
+        w = s.shape[1]  # later entries must match the first
+        if not s.is_floating_point():
+            raise TypeError(f"'{name}[{i}]' must be floating point, got {s.dtype} instead")
+    return list(seqs)
+
+
+def trajectory_tangents(x_seqs: Sequence[Tensor]) -> Tensor:
+    """Per-frame velocity along each trajectory: (x_{t+1} - x_{t-1}) / 2, one-sided at the ends, 0 for T = 1.
+
+    Args:
+        x_seqs: pose sequences.
+
+    Returns:
+        the tangents of all frames, concatenated in sequence order.
+
+    Shape:
+        list of [T_i, m] -> [sum T_i, m].
+    """
+    x_seqs = _check_seq_list(x_seqs, "x_seqs", "m")
+    out = []
+    for s in x_seqs:
+        if s.shape[0] < 2:
+            out.append(torch.zeros_like(s))
+            continue
+        t = torch.empty_like(s)
+        t[1:-1] = 0.5 * (s[2:] - s[:-2])
+        t[0] = s[1] - s[0]
+        t[-1] = s[-1] - s[-2]
+        out.append(t)
+    return torch.cat(out, 0)
+
+
+def local_scatter_neighbours(x: Tensor, k: int, chunk: int = 2048) -> Tensor:
+    """Indices of the k nearest other training states of every state (Euclidean; the state itself excluded).
+
+    Args:
+        x: states. k: neighbours per state (clipped to N - 1). chunk: rows per distance block (memory).
+
+    Returns:
+        neighbour indices.
+
+    Shape:
+        x [N, m] -> [N, min(k, N - 1)] long.
+    """
+    n = check_shape(x, "x", ["N", "m"])["N"]
+    check_param("k", k, kind=int, low=1)
+    check_param("chunk", chunk, kind=int, low=1)
+    k = min(k, n - 1)
+    sq = (x * x).sum(1)  # [N]
+    out = []
+    for a in range(0, n, chunk):
+        xa = x[a:a + chunk]
+        d2 = sq[a:a + chunk, None] + sq[None, :] - 2.0 * (xa @ x.T)  # [c, N]
+        rows = torch.arange(a, a + xa.shape[0], device=x.device)
+        d2[rows - a, rows] = math.inf
+        out.append(d2.topk(k, dim=1, largest=False).indices)
+    return torch.cat(out, 0) if out else torch.zeros(0, k, dtype=torch.long, device=x.device)
+
+
+def make_training_pairs(x_seqs: Sequence[Tensor], z_seqs: Sequence[Tensor], dynamics: Dynamics, *,
+                        n_jitter: int = 1, jitter_scale: float = 1.0, tangent_scale: float = 2.0,
+                        n_neighbors: int = 16, seed: int = 0,
+                        extra_x_hat: Sequence[Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """Training pairs ((x_hat, z) -> x) for the correction model (METHOD.md §4, paper §4.3).
+
+    1. Dynamics predictions: x_hat_t = dynamics(x_{t-1}, x_{t-2}) from the true poses, t = 2..T-1 of each
+       sequence, paired with (z_t, x_t).
+    2. ``n_jitter`` artificial samples around every training state x_i (all frames), paired with (z_i, x_i)::
+
+           x_hat = x_i + jitter_scale * sum_k e_k (x_{n_k} - mean_n) / sqrt(K) + tangent_scale * e_0 tau_i
+
+       with e ~ N(0, 1), n_k the K = ``n_neighbors`` nearest training states of x_i (any sequence) and
+       tau_i = (x_{i+1} - x_{i-1}) / 2 the trajectory tangent. So x_hat ~ N(x_i, Sigma_i) with
+       ``Sigma_i = jitter_scale^2 * LocalCov_i + tangent_scale^2 * tau_i tau_i^T``: the local scatter of the
+       training examples plus a standard deviation of ``tangent_scale`` frames of motion along the trajectory,
+       so that phase lag is seen and corrected.
+    3. ``extra_x_hat``: further inputs aligned with ``x_seqs`` (e.g. the closed-loop tracker's own predictions on
+       the training sequences, METHOD.md §8), paired with (z_t, x_t); rows with non-finite values are skipped.
+
+    Args:
+        x_seqs: true pose sequences. z_seqs: their descriptors (same T each). dynamics: the eq. 2 model.
+        n_jitter: jittered copies per state (0: none). jitter_scale, tangent_scale: see above (>= 0).
+        n_neighbors: K of the local scatter. seed: the jitter's random generator.
+        extra_x_hat: optional list like ``x_seqs``.
+
+    Returns:
+        (x_hat, z, x), concatenated in the order 1, 2 (copy by copy), 3, in the dtype and device of ``x_seqs``.
+
+    Shape:
+        x_seqs: list of [T_i, m], z_seqs: list of [T_i, d] -> x_hat [N, m], z [N, d], x [N, m].
+    """
+    x_seqs = _check_seq_list(x_seqs, "x_seqs", "m")
+    z_seqs = _check_seq_list(z_seqs, "z_seqs", "d")
+    if len(z_seqs) != len(x_seqs):
+        raise ValueError(f"'z_seqs' must hold one sequence per x sequence ({len(x_seqs)}), got {len(z_seqs)} instead")
+    m, d = x_seqs[0].shape[1], z_seqs[0].shape[1]
+    for i, (xs, zs) in enumerate(zip(x_seqs, z_seqs)):
+        check_shape(xs, f"x_seqs[{i}]", ["T", m])
+        check_shape(zs, f"z_seqs[{i}]", [xs.shape[0], d])
+    if not isinstance(dynamics, Dynamics):
+        raise TypeError(f"'dynamics' must be a torchsil.learning.dynamics.Dynamics, got {type(dynamics).__name__} instead")
+    if dynamics.dim != m:
+        raise ValueError(f"'dynamics' must act on m = {m} dimensions, got m = {dynamics.dim} instead")
+    check_param("n_jitter", n_jitter, kind=int, low=0)
+    check_param("jitter_scale", jitter_scale, kind=(int, float), low=0.0)
+    check_param("tangent_scale", tangent_scale, kind=(int, float), low=0.0)
+    check_param("n_neighbors", n_neighbors, kind=int, low=1)
+    check_param("seed", seed, kind=int)
+    dtype, device = x_seqs[0].dtype, x_seqs[0].device
+    x_seqs = [s.to(device=device, dtype=dtype) for s in x_seqs]
+    z_seqs = [s.to(device=device, dtype=dtype) for s in z_seqs]
+
+    xh_parts, z_parts, x_parts = [], [], []
+    dyn = Dynamics(dynamics.A.to(device=device, dtype=dtype), dynamics.B.to(device=device, dtype=dtype))  # a copy:
+    # Module.to would convert the caller's model in place
+    for xs, zs in zip(x_seqs, z_seqs):  # 1. dynamics predictions from the true previous poses
+        if xs.shape[0] >= 3:
+            with torch.no_grad():
+                xh_parts.append(dyn(xs[1:-1], xs[:-2]))
+            z_parts.append(zs[2:])
+            x_parts.append(xs[2:])
+
+    X = torch.cat(x_seqs, 0)  # [N0, m]
+    Z = torch.cat(z_seqs, 0)  # [N0, d]
+    if n_jitter > 0:  # 2. local scatter + tangent jitter
+        n0 = X.shape[0]
+        tau = trajectory_tangents(x_seqs)  # [N0, m]
+        gen = torch.Generator(device="cpu").manual_seed(seed)
+        if n0 > 1 and jitter_scale > 0:
+            nb = local_scatter_neighbours(X, n_neighbors)  # [N0, K]
+            dev = X[nb] - X[nb].mean(1, keepdim=True)  # [N0, K, m] centred neighbour scatter
+        else:
+            dev = X.new_zeros(n0, 1, m)
+        K = dev.shape[1]
+        for _ in range(n_jitter):
+            e = torch.randn(n0, K, generator=gen, dtype=torch.float64).to(device=device, dtype=dtype)
+            e0 = torch.randn(n0, 1, generator=gen, dtype=torch.float64).to(device=device, dtype=dtype)
+            local = (e[:, :, None] * dev).sum(1) / math.sqrt(K)  # [N0, m] ~ N(0, LocalCov)
+            xh_parts.append(X + jitter_scale * local + tangent_scale * e0 * tau)
+            z_parts.append(Z)
+            x_parts.append(X)
+
+    if extra_x_hat is not None:  # 3. e.g. the closed-loop tracker's own predictions
+        extra = _check_seq_list(extra_x_hat, "extra_x_hat", m)
+        if len(extra) != len(x_seqs):
+            raise ValueError(f"'extra_x_hat' must hold one sequence per x sequence ({len(x_seqs)}), "
+                             f"got {len(extra)} instead")
+        for i, (eh, xs, zs) in enumerate(zip(extra, x_seqs, z_seqs)):
+            check_shape(eh, f"extra_x_hat[{i}]", [xs.shape[0], m])
+            eh = eh.to(device=device, dtype=dtype)
+            ok = torch.isfinite(eh).all(1)
+            xh_parts.append(eh[ok])
+            z_parts.append(zs[ok])
+            x_parts.append(xs[ok])
+
+    if not xh_parts:
+        raise ValueError("no training pairs: the sequences are shorter than 3 frames and n_jitter = 0")
+    return torch.cat(xh_parts, 0), torch.cat(z_parts, 0), torch.cat(x_parts, 0)
+
+
+def _nn_sq_dist(v: Tensor, chunk: int = 2048) -> Tensor:
+    """Squared distance of each row to its nearest *distinct* other row (duplicates ignored), [N]."""
+    n = v.shape[0]
+    sq = (v * v).sum(1)
+    scale = float(sq.max()) if n else 0.0
+    out = []
+    for a in range(0, n, chunk):
+        va = v[a:a + chunk]
+        d2 = (sq[a:a + chunk, None] + sq[None, :] - 2.0 * (va @ v.T)).clamp_min(0.0)  # [c, N]
+        d2 = torch.where(d2 <= 1e-12 * max(scale, 1e-300), torch.full_like(d2, math.inf), d2)
+        out.append(d2.min(1).values)
+    return torch.cat(out, 0)
+
+
+def kernel_widths_from_data(x: Tensor, z: Tensor) -> tuple[float, float]:
+    """Starting kernel widths from nearest-neighbour distances (METHOD.md §8), one per space.
+
+    ``beta = 1 / median_i min_{j: v_j != v_i} ||v_i - v_j||^2``: the kernel of a training example falls to
+    e^-1 at the typical spacing of the training set, so neighbouring kernels overlap and the basis covers the
+    data without averaging over far-away (e.g. wrong-heading) examples, as the median pairwise distance would.
+    These are *starting* values for a cross-validation grid (paper: tolerance ~2x on beta_x, ~4x on beta_z),
+    which is the caller's job, and the grid should be wide: the x-kernel must also span the training jitter
+    (the typical |x_hat - x|) and yet separate the ambiguous branches. On a densely sampled trajectory the
+    nearest neighbour is the next frame, and in ``tests/learning/test_regressor_fit.py`` (a curve sampled
+    every 0.03 rad) this rule gave beta_x ~ 100 where ~0.002 was needed to correct a 2-frame lag.
+
+    Args:
+        x: training states. z: training observations (same N).
+
+    Returns:
+        (beta_x, beta_z) as Python floats; inf where every row is identical.
+
+    Shape:
+        x [N, m], z [N, d], N >= 2.
+    """
+    n = check_shape(x, "x", ["N", "m"])["N"]
+    check_shape(z, "z", [n, "d"])
+    if n < 2:
+        raise ValueError(f"'x' must hold at least 2 examples, got {n} instead")
+    betas = []
+    for v in (x, z):
+        nn_d2 = _nn_sq_dist(v.to(torch.float64))
+        nn_d2 = nn_d2[torch.isfinite(nn_d2)]
+        betas.append(1.0 / float(nn_d2.median()) if nn_d2.numel() else math.inf)
+    return betas[0], betas[1]
+
+
+def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor, beta_z: float, nu: float,
+                  C: str | float = "learned", observation_only: bool = False, centres: str | int = "training",
+                  seed: int = 0, ridge: float = 1e-3, max_iter: int = 50, tol: float = 1e-4,
+                  prune_tol: float = 1e-4, normalise: bool = False,
+                  progress: bool = False) -> tuple[SparseKernelRegressor, dict]:
+    """Fit ``x = C x_hat + D phi(x_hat, z) + bias`` (paper eqs. 3-4) with the bridge RVM trainer (fig. 4).
+
+    Candidate basis centres are the distinct training examples (x_i, z_i) (the true state and its observation;
+    distinct z_i only when observation_only), all of them or a seeded random subset of ``centres`` of them.
+    The design matrix is ``[phi(x_hat, z; all candidates), x_hat (learned C only), 1]``; the x_hat and constant
+    columns are always kept (with the fixed relative ridge), the kernel columns are pruned by the bridges.
+
+    Args:
+        x_hat, z, x: training pairs (see :func:`make_training_pairs`).
+        beta_x: x-kernel width, scalar or per-dimension [m]. beta_z: z-kernel width.
+        nu: the bridge prior strength (squared state units; ~ 2 sigma^2 m for residual sigma per angle).
+        C: "learned" (full regularised C), "identity" (s = 1, a differential update) or a float s in [0, 1]
+            (C = s I: fits the residual x - s x_hat).
+        observation_only: the paper's pure observation regressor (C = 0, K_x == 1).
+        centres: "training" (all distinct examples) or the most candidates to draw.
+        seed: the subset draw. ridge, max_iter, tol, prune_tol, progress: passed to :func:`fit_bridge`.
+        normalise: regress on normalised activations phi / sum phi (:func:`torchsil.learning.regressor.kernel_basis`).
+            The bridge selects the relevance set on the basis normalised over all candidates; the weights are
+            then refitted (ridge, same relative ``ridge``) on the basis normalised over the kept set, which is
+            what the module evaluates.
+
+    Returns:
+        (module, info) with info keys ``n_candidates``, ``n_relevance``, ``history`` (bridge), ``train_rms``
+        (RMS of module(x_hat, z) - x over all pairs and dimensions), ``n_iter``, ``converged``, ``C_mode``,
+        ``beta_x``, ``beta_z``, ``nu``.
+
+    Shape:
+        x_hat [N, m], z [N, d], x [N, m].
+    """
+    dims = check_shape(x_hat, "x_hat", ["N", "m"])
+    check_shape(z, "z", [dims["N"], "d"])
+    check_shape(x, "x", [dims["N"], dims["m"]])
+    n, m = dims["N"], dims["m"]
+    if n < 1:
+        raise ValueError("'x_hat' must hold at least one training pair")
+    dtype, device = x.dtype, x.device
+    if not x.is_floating_point():
+        raise TypeError(f"'x' must be floating point, got {x.dtype} instead")
+    x_hat, z = x_hat.to(device=device, dtype=dtype), z.to(device=device, dtype=dtype)
+    check_param("observation_only", observation_only, kind=bool)
+    if isinstance(beta_x, Tensor):
+        bx = beta_x.to(device=device, dtype=dtype)
+        if bx.ndim == 1:
+            check_shape(bx, "beta_x", [m])
+        elif bx.ndim != 0:
+            raise ValueError(f"'beta_x' must be a float or a [{m}] tensor, got shape {list(bx.shape)} instead")
+        if bool((bx < 0).any()) or not bool(torch.isfinite(bx).all()):
+            raise ValueError("'beta_x' must be finite and >= 0")
+    else:
+        check_param("beta_x", beta_x, kind=(int, float), low=0.0)
+        bx = torch.tensor(float(beta_x), dtype=dtype, device=device)
+    check_param("beta_z", beta_z, kind=(int, float), low=0.0)
+    check_param("nu", nu, kind=(int, float), low=0.0)
+    if isinstance(C, str):
+        check_param("C", C, choices=("learned", "identity"))
+    else:
+        check_param("C", C, kind=(int, float), low=0.0, high=1.0)
+    if isinstance(centres, str):
+        check_param("centres", centres, choices=("training",))
+    else:
+        check_param("centres", centres, kind=int, low=1)
+    check_param("seed", seed, kind=int)
+    bz = torch.tensor(float(beta_z), dtype=dtype, device=device)
+
+    # candidate centres: distinct training examples
+    key = z if observation_only else torch.cat([x, z], 1)
+    _, inverse = torch.unique(key, dim=0, return_inverse=True)
+    first = torch.full((int(inverse.max()) + 1,), n, dtype=torch.long, device=device)
+    first = first.scatter_reduce(0, inverse, torch.arange(n, device=device), reduce="amin")  # [U]
+    cand = first.sort().values
+    if not isinstance(centres, str) and centres < cand.numel():
+        gen = torch.Generator(device="cpu").manual_seed(seed)
+        pick = torch.randperm(cand.numel(), generator=gen)[:centres].to(device)
+        cand = cand[pick.sort().values]
+    P = cand.numel()
+    x_c, z_c = x[cand], z[cand]  # [P, m], [P, d]
+
+    check_param("normalise", normalise, kind=bool)
+    phi = kernel_basis(kernel_log_activity(x_hat, z, x_c, z_c, bx, bz, observation_only), normalise)  # [N, P]
+    ones = torch.ones(n, 1, dtype=dtype, device=device)
+    learned = (not observation_only) and C == "learned"
+    if observation_only:
+        s, c_mode = 0.0, "zero"
+    elif learned:
+        s, c_mode = 0.0, "learned"
+    else:
+        s = 1.0 if C == "identity" else float(C)
+        c_mode = f"s={s:g}"
+    cols = [phi, x_hat, ones] if learned else [phi, ones]
+    Phi = torch.cat(cols, 1)  # [N, P (+ m) + 1]
+    always_keep = torch.zeros(Phi.shape[1], dtype=torch.bool, device=device)
+    always_keep[P:] = True
+    target = x - s * x_hat if s != 0.0 else x
+    res = fit_bridge(Phi, target, float(nu), ridge=ridge, max_iter=max_iter, tol=tol, prune_tol=prune_tol,
+                     always_keep=always_keep, progress=progress)
+    is_kernel = res.keep < P
+    kept = res.keep[is_kernel]
+    W = res.weights  # [k, m]
+    if normalise and kept.numel() > 0:  # refit on the basis the module evaluates: normalised over the kept set
+        basis = kernel_basis(kernel_log_activity(x_hat, z, x_c[kept], z_c[kept], bx, bz, observation_only), True)
+        Phi_k = torch.cat([basis] + cols[1:], 1).double()  # [N, k]: same column order as res.keep
+        G = Phi_k.T @ Phi_k
+        G = G + ridge * torch.diag(G.diagonal().clamp_min(1e-12))
+        W = torch.linalg.solve(G, Phi_k.T @ target.double()).to(dtype)
+    if not bool(torch.isfinite(W).all()):
+        raise FloatingPointError(
+            f"fit_regressor: the bridge weights are not finite (beta_x={float(bx.mean()):.3g}, beta_z={float(beta_z):.3g}, "
+            f"nu={float(nu):.3g}): the kernels are too narrow for the data; widen them (smaller beta)")
+    D = W[is_kernel].T.contiguous()  # [m, p]
+    bias = W[res.keep == Phi.shape[1] - 1][0]
+    if learned:
+        rows = (res.keep >= P) & (res.keep < P + m)
+        Cmat = W[rows].T.contiguous()  # rows come ascending: x_hat dimension order
+    else:
+        Cmat = s * torch.eye(m, dtype=dtype, device=device)
+    module = SparseKernelRegressor(x_c[kept], z_c[kept], D, Cmat, bias, bx, bz, observation_only=observation_only,
+                                   normalise=normalise)
+    with torch.no_grad():
+        pred, _ = module(x_hat, z)
+    train_rms = float(((pred - x) ** 2).mean().sqrt())
+    info = dict(n_candidates=P, n_relevance=module.num_relevance, history=res.history, train_rms=train_rms,
+                n_iter=res.n_iter, converged=res.converged, C_mode=c_mode, beta_x=bx.detach().clone(),
+                beta_z=float(beta_z), nu=float(nu))
+    return module, info

@@ -1,0 +1,99 @@
+"""Where motions come from: DeepMimic clip names, DeepMimic .txt files and BVH files, by one spec string.
+
+A spec is a path or a DeepMimic clip name, optionally followed by ``:xN`` to repeat a looping clip N times with
+the root carried on (``walker/turn_left0:x12`` walks twelve cycles of a left turn: a full circle).
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from torchsil.mocap.bvh import load_bvh
+from torchsil.mocap.deepmimic import default_clips, load_deepmimic
+from torchsil.mocap.motion import Motion
+from torchsil.mocap.rotations import euler_to_matrix, matrix_to_euler_continuous
+from torchsil.mocap.skeleton import Skeleton
+
+__all__ = ["load_motion", "parse_spec", "align_to_skeleton"]
+
+_REPEAT = re.compile(r"^(?P<src>.+?):x(?P<n>\d+)$")
+
+
+def parse_spec(spec: str) -> tuple[str, int]:
+    """``"walker/turn_left0:x12"`` → ``("walker/turn_left0", 12)``; no suffix → repeat 1."""
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"a motion spec must be a non-empty string (path or clip name), got {spec!r} instead")
+    m = _REPEAT.match(spec)
+    if m:
+        n = int(m["n"])
+        if n < 1:
+            raise ValueError(f"motion spec {spec!r}: the repeat count after ':x' must be >= 1")
+        return m["src"], n
+    return spec, 1
+
+
+def load_motion(spec: str, *, fps: float | None = 30.0) -> Motion:
+    """Load one motion from a spec, resampled to ``fps`` (None keeps the file's rate).
+
+    Raises:
+        FileNotFoundError: a path that does not exist and is not a DeepMimic clip name.
+    """
+    src, repeat = parse_spec(spec)
+    path = Path(src)
+    if path.suffix.lower() == ".bvh":
+        if not path.is_file():
+            raise FileNotFoundError(f"motion spec {spec!r}: no BVH file at {path}")
+        motion = load_bvh(path)
+        if repeat > 1:
+            motion = motion.repeat(repeat)
+    elif path.suffix.lower() == ".txt" and path.is_file():
+        motion = load_deepmimic(path, repeat=repeat)
+    elif src in default_clips():
+        motion = load_deepmimic(src, repeat=repeat)
+    else:
+        raise FileNotFoundError(
+            f"motion spec {spec!r} is neither a .bvh/.txt file nor a DeepMimic clip; clips: {default_clips()}")
+    if fps is not None and abs(motion.fps - fps) > 1e-6:
+        motion = motion.resample(fps)
+    return motion
+
+
+def align_to_skeleton(motion: Motion, skeleton: Skeleton) -> Motion:
+    """The same motion with its joints in ``skeleton``'s order (and rotation channel orders), so that motions from
+    files that list one hierarchy in different orders (GAMES-105 does) share one :class:`PoseCodec`.
+
+    Offsets stay the motion's own (another subject's bone lengths render as that subject); only the joint order
+    and, where a joint's channel order differs, its Euler angles (re-expressed in ``skeleton``'s order) change.
+
+    Raises:
+        ValueError: the joint names or the hierarchy (parent of each joint, by name) differ; the message lists
+            the first differences.
+    """
+    src = motion.skeleton
+    if src.joint_names == skeleton.joint_names and src.rotation_orders == skeleton.rotation_orders:
+        return motion
+    a, b = set(src.joint_names), set(skeleton.joint_names)
+    if a != b:
+        raise ValueError(f"motion '{motion.name}' has joints {sorted(a - b)[:5]} that the first training motion "
+                         f"lacks and lacks {sorted(b - a)[:5]}; all motions must share one skeleton")
+    perm = [src.joint_names.index(n) for n in skeleton.joint_names]  # new index -> old index
+    def parent_name(sk: Skeleton, j: int) -> str | None:
+        return sk.joint_names[sk.parents[j]] if sk.parents[j] >= 0 else None
+    wrong = [n for j, n in enumerate(skeleton.joint_names) if parent_name(src, perm[j]) != parent_name(skeleton, j)]
+    if wrong:
+        raise ValueError(f"motion '{motion.name}' has another hierarchy than the first training motion "
+                         f"(joints with another parent: {wrong[:5]}); all motions must share one skeleton")
+    old_to_new = {old: new for new, old in enumerate(perm)}
+    offsets = src.offsets[perm]
+    sites = {old_to_new[j]: o for j, o in src.end_sites.items()}
+    euler = motion.euler_deg[:, perm].clone()
+    for j in range(len(perm)):
+        o_src, o_dst = src.rotation_orders[perm[j]], skeleton.rotation_orders[j]
+        if o_src != o_dst:
+            if len(o_dst) != 3:
+                raise ValueError(f"motion '{motion.name}': joint '{skeleton.joint_names[j]}' has channels "
+                                 f"'{o_src}', the first training motion '{o_dst}'; cannot re-express")
+            R = euler_to_matrix(euler[:, j, : len(o_src)], o_src)
+            euler[:, j] = matrix_to_euler_continuous(R, o_dst)
+    sk = Skeleton(skeleton.joint_names, skeleton.parents, offsets, skeleton.rotation_orders, sites, src.up)
+    return Motion(sk, motion.root_positions, euler, motion.frame_time, motion.name, motion.loop)

@@ -1,0 +1,8 @@
+"""Silhouettes from motion: the capsule body, the camera, the batched rasteriser, corruptions, training sets.
+
+``body``         capsule body model for any skeleton
+``camera``       pinhole camera at azimuth / elevation / distance looking at the body
+``silhouettes``  batched capsule rasteriser → masks [B, H, W]
+``corrupt``      seeded silhouette corruptions (holes, shadows, ragged edges, occluders)
+``dataset``      (poses, azimuths, silhouettes, outline points) from motions × views, cached by config hash
+"""

@@ -1,0 +1,192 @@
+"""Training sets: (pose vectors, camera azimuths, silhouettes, outline points) from motions × camera views.
+
+Each (motion, view) pair is one *sequence*: the dynamics and the tracker are fitted and run within a sequence,
+never across two. A view is a camera azimuth, fixed or one per frame (a camera orbiting the subject).
+Built sets are cached on disk under a hash of everything that determines them, so a rerun is instant.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm.auto import tqdm
+
+from torchsil._checks import check_param
+from torchsil.render.body import body_model, body_points
+from torchsil.render.camera import Camera
+from torchsil.descriptors.contour import outline_points_batch
+from torchsil.mocap.motion import Motion
+from torchsil.mocap.pose import PoseCodec
+from torchsil.render.silhouettes import render_silhouettes, standing_centre
+
+__all__ = ["SequenceSpec", "SilhouetteSet", "build_silhouette_set", "default_cache_dir", "DATASET_VERSION"]
+
+#: bump when rendering or outline extraction changes, so stale caches are not reused
+DATASET_VERSION = 2
+
+
+@dataclass(frozen=True)
+class SequenceSpec:
+    """One rendered sequence: a motion seen from a camera at ``azimuth_deg`` (scalar, or one per frame)."""
+
+    motion: Motion
+    azimuth_deg: float | Tensor = 0.0
+
+    def azimuths(self) -> Tensor:
+        T = self.motion.num_frames
+        az = torch.as_tensor(self.azimuth_deg, dtype=torch.float64)
+        if az.ndim == 0:
+            az = az.expand(T).clone()
+        if az.shape != (T,):
+            raise ValueError(f"'azimuth_deg' of sequence '{self.motion.name}' must be a scalar or have shape [{T}], "
+                             f"got {list(az.shape)} instead")
+        return az
+
+
+@dataclass
+class SilhouetteSet:
+    """Silhouettes and their poses, sequence by sequence (all tensors on the CPU; index with ``sequence``).
+
+    Attributes:
+        x: Tensor[N, m] float64 pose vectors (:class:`PoseCodec` layout).
+        azimuth_deg: Tensor[N] float64 camera azimuth of each frame.
+        masks: Tensor[N, H, W] bool silhouettes.
+        points: Tensor[N, n_points, 2] float32 outline points, ``valid`` Tensor[N, n_points] bool, ``empty`` Tensor[N] bool.
+        sequence: Tensor[N] long, which sequence each frame belongs to; ``names`` their names.
+    """
+
+    x: Tensor
+    azimuth_deg: Tensor
+    masks: Tensor
+    points: Tensor
+    valid: Tensor
+    empty: Tensor
+    sequence: Tensor
+    names: list[str]
+
+    def __len__(self) -> int:
+        return int(self.x.shape[0])
+
+    @property
+    def num_sequences(self) -> int:
+        return len(self.names)
+
+    def sequence_slices(self) -> list[slice]:
+        """Frames of each sequence (they are stored contiguously, in order)."""
+        counts = torch.bincount(self.sequence, minlength=self.num_sequences).tolist()
+        out, start = [], 0
+        for c in counts:
+            out.append(slice(start, start + c))
+            start += c
+        return out
+
+    def split(self, values: Tensor) -> list[Tensor]:
+        """Split a per-frame tensor [N, ...] into the sequences' pieces."""
+        return [values[s] for s in self.sequence_slices()]
+
+
+def default_cache_dir() -> Path:
+    """``$TORCHSIL_CACHE`` or ``~/.cache/torchsil``."""
+    return Path(os.environ.get("TORCHSIL_CACHE", Path.home() / ".cache" / "torchsil"))
+
+
+def _config_hash(specs: Sequence[SequenceSpec], codec: PoseCodec, camera: Camera, n_points: int, build: float) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"version": DATASET_VERSION, "camera": repr(camera), "n_points": n_points, "build": build,
+                         "channels": codec.channels, "up": codec.skeleton.up}).encode())
+    for spec in specs:
+        m = spec.motion
+        h.update(m.name.encode())
+        h.update(np.ascontiguousarray(m.euler_deg.cpu().numpy()).tobytes())
+        h.update(np.ascontiguousarray(m.root_positions.cpu().numpy()).tobytes())
+        h.update(np.ascontiguousarray(m.skeleton.offsets.cpu().numpy()).tobytes())
+        h.update(np.ascontiguousarray(spec.azimuths().numpy()).tobytes())
+    return h.hexdigest()[:20]
+
+
+def build_silhouette_set(specs: Sequence[SequenceSpec], codec: PoseCodec, *, camera: Camera = Camera(),
+                         n_points: int = 400, build: float = 1.0, cache_dir: str | Path | None = None,
+                         use_cache: bool = True, progress: bool = True, desc: str = "render") -> SilhouetteSet:
+    """Render every sequence, extract outline points and encode poses; cached by a hash of the config.
+
+    Args:
+        specs: the sequences (motion × camera azimuth).
+        codec: encodes each motion relative to its camera.
+        camera: image size, distance, elevation and framing of the renders.
+        n_points: outline points per silhouette.
+        build: body girth multiplier of the capsule body.
+        cache_dir: where built sets are kept (default :func:`default_cache_dir`); ``use_cache=False`` rebuilds.
+    """
+    if not specs:
+        raise ValueError("'specs' must hold at least one SequenceSpec, got an empty sequence instead")
+    check_param("n_points", n_points, kind=int, low=8)
+    for i, spec in enumerate(specs):
+        if not isinstance(spec, SequenceSpec):
+            raise TypeError(f"'specs[{i}]' must be a SequenceSpec, got {type(spec).__name__} instead")
+    key = _config_hash(specs, codec, camera, n_points, build)
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = cache / f"silhouettes-{key}.npz"
+    if use_cache and path.is_file():
+        return _load(path)
+
+    xs, azs, masks, pts, valid, empty, seq, names = [], [], [], [], [], [], [], []
+    bar = tqdm(total=sum(s.motion.num_frames for s in specs), desc=desc, unit="mask", disable=not progress)
+    for i, spec in enumerate(specs):
+        m = spec.motion
+        az = spec.azimuths()
+        body = body_model(m.skeleton, build=build)
+        pos = body_points(m)
+        # framing: the standing body's middle at the image centre, its stature at camera.fill of the height
+        mk = render_silhouettes(pos, body, az, camera=camera, up=m.skeleton.up, height=body.stature,
+                                target=standing_centre(pos, body, m.skeleton.up))
+        p, v, e = outline_points_batch(mk, n_points=n_points)
+        xs.append(codec.encode(m, az))
+        azs.append(az)
+        masks.append(mk.cpu())
+        pts.append(p.cpu())
+        valid.append(v.cpu())
+        empty.append(e.cpu())
+        seq.append(torch.full((m.num_frames,), i, dtype=torch.long))
+        names.append(f"{m.name}@{_az_label(spec.azimuth_deg)}")
+        bar.update(m.num_frames)
+    bar.close()
+    out = SilhouetteSet(x=torch.cat(xs), azimuth_deg=torch.cat(azs), masks=torch.cat(masks), points=torch.cat(pts),
+                        valid=torch.cat(valid), empty=torch.cat(empty), sequence=torch.cat(seq), names=names)
+    if use_cache:
+        _save(out, path)
+    return out
+
+
+def _az_label(az) -> str:
+    a = torch.as_tensor(az)
+    if a.ndim == 0:
+        return f"{float(a):g}deg"
+    return f"{float(a[0]):g}..{float(a[-1]):g}deg"
+
+
+def _save(s: SilhouetteSet, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    N, H, W = s.masks.shape
+    np.savez_compressed(tmp, x=s.x.numpy(), azimuth_deg=s.azimuth_deg.numpy(),
+                        masks=np.packbits(s.masks.numpy().reshape(N, -1), axis=1), mask_shape=np.array([N, H, W]),
+                        points=s.points.numpy(), valid=s.valid.numpy(), empty=s.empty.numpy(),
+                        sequence=s.sequence.numpy(), names=np.array(s.names))
+    os.replace(tmp, path)
+
+
+def _load(path: Path) -> SilhouetteSet:
+    with np.load(path) as f:
+        N, H, W = (int(v) for v in f["mask_shape"])
+        masks = np.unpackbits(f["masks"], axis=1, count=H * W).reshape(N, H, W).astype(bool)
+        return SilhouetteSet(x=torch.from_numpy(f["x"]), azimuth_deg=torch.from_numpy(f["azimuth_deg"]),
+                             masks=torch.from_numpy(masks), points=torch.from_numpy(f["points"]),
+                             valid=torch.from_numpy(f["valid"]), empty=torch.from_numpy(f["empty"]),
+                             sequence=torch.from_numpy(f["sequence"]), names=[str(n) for n in f["names"]])

@@ -1,0 +1,33 @@
+"""The torch-free core: numpy + OpenCV + onnxruntime, never torch (a test imports every module with torch blocked).
+
+Everything that a deployed tracker needs lives here, and the torch side builds on it rather than re-writing it:
+
+``checks``        argument contracts (the torch side adds tensor checks in :mod:`torchsil._checks`)
+``outline``       outline points of masks (numpy + OpenCV); :mod:`torchsil.descriptors.contour` is its torch shell
+``video``         video / mask folders → silhouettes framed like the training renders
+``onnx_tracker``  :class:`OnnxTracker`: the tracker on ONNX Runtime, and :class:`PoseDecoder`
+
+The names below are imported lazily, so ``import torchsil.runtime.video`` does not load onnxruntime.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {"OnnxTracker": "onnx_tracker", "OnnxTrackResult": "onnx_tracker", "PoseDecoder": "onnx_tracker",
+            "RuntimeFormatError": "onnx_tracker", "RUNTIME_FORMAT": "onnx_tracker"}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'torchsil.runtime' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -1,0 +1,5 @@
+"""The tracker (paper §3, §6) and its model file.
+
+``tracker``   :class:`Tracker`: dynamics predict, the regressor corrects; ``step`` with explicit state, ``track``
+``model_io``  :func:`save_model`, :func:`load_model` (model.pt)
+"""
