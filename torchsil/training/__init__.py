@@ -1,5 +1,36 @@
-"""The training and evaluation pipeline behind ``torchsil train`` / ``train.py``.
+"""The training and evaluation pipeline behind ``torchsil train`` / ``train.py``, as stages.
 
-``pipeline``  :class:`TrainConfig` and :func:`train`
-``plots``     the report's pictures (paper figs. 5, 2, 3 and silhouette strips)
+``config``      :class:`TrainConfig` (a help text per field), its flags (:func:`add_config_arguments`,
+                :func:`config_from_args`)
+``data``        motions and pose channels, silhouette sets, descriptors
+``selection``   dynamics, observation-only RVM, the joint hyperparameter search, closed-loop refits
+``evaluation``  test errors against the baselines, automatic initialisation, the damping sweep
+``report``      report.json, model.pt, plots, the stage timer and :func:`summary_table`
+``pipeline``    :func:`train`: the stages in order
+``plots``       the report's pictures (paper figs. 5, 2, 3 and silhouette strips)
+
+The names below are imported lazily (``import torchsil.training`` loads no stage module).
 """
+from __future__ import annotations
+
+import importlib
+
+_LAZY = {
+    "TrainConfig": "config", "add_config_arguments": "config", "config_from_args": "config",
+    "DEFAULT_TRAIN": "config", "DEFAULT_VAL": "config", "DEFAULT_TEST": "config",
+    "train": "pipeline", "summary_table": "report", "reference_widths": "selection",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f"torchsil.training.{_LAZY[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'torchsil.training' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -1,0 +1,144 @@
+"""The data stages of training (METHOD.md §1-3): motions, pose channels, silhouettes, descriptors.
+
+``load_data``            train / validation / test motions resampled to one fps, aligned to one skeleton, and the
+                         pose channels (:class:`PoseCodec`) chosen on the training motions → :class:`MotionData`
+``render_sets``          silhouettes: every training frame from ``views`` azimuths, validation and test from one
+                         camera → :class:`Renders`
+``describe_silhouettes`` the descriptor's codebook fitted on training shape contexts, every silhouette described
+                         (z), poses and descriptors split by sequence → :class:`Features`
+
+Each returns a frozen dataclass; each takes the config and the results it needs, so each runs alone.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+from tqdm.auto import tqdm
+
+from torchsil.descriptors.descriptor import SilhouetteDescriptor, fit_descriptor
+from torchsil.mocap.motion import Motion
+from torchsil.mocap.pose import PoseCodec
+from torchsil.mocap.sources import align_to_skeleton, load_motion
+from torchsil.render.camera import Camera
+from torchsil.render.dataset import SequenceSpec, SilhouetteSet, build_silhouette_set
+from torchsil.training.config import TrainConfig
+
+__all__ = ["MotionData", "Renders", "Features", "load_data", "render_sets", "fit_training_descriptor", "describe_silhouettes", "describe"]
+
+
+def _check_config(config) -> None:
+    if not isinstance(config, TrainConfig):
+        raise TypeError(f"'config' must be a TrainConfig, got {type(config).__name__} instead")
+
+
+@dataclass(frozen=True)
+class MotionData:
+    """The motions (all on the first training motion's skeleton) and the pose channels chosen on the training ones."""
+
+    train: list[Motion]
+    val: Motion
+    test: Motion
+    codec: PoseCodec
+
+
+@dataclass(frozen=True)
+class Renders:
+    """The camera, the training azimuths (degrees) and the three silhouette sets."""
+
+    camera: Camera
+    views: list[float]
+    train: SilhouetteSet
+    val: SilhouetteSet
+    test: SilhouetteSet
+
+
+@dataclass(frozen=True)
+class Features:
+    """The fitted descriptor and the poses x / descriptors z of every set, float32 on the config's device.
+
+    Shape:
+        x_train [N, m], z_train [N, d]; x_val [Tv, m], z_val [Tv, d]; x_test [Tt, m], z_test [Tt, d];
+        xs_train / zs_train: the training rows split by sequence.
+    """
+
+    descriptor: SilhouetteDescriptor
+    info: dict
+    x_train: Tensor
+    z_train: Tensor
+    x_val: Tensor
+    z_val: Tensor
+    x_test: Tensor
+    z_test: Tensor
+    xs_train: list[Tensor]
+    zs_train: list[Tensor]
+
+
+def load_data(config: TrainConfig, *, progress: bool = True) -> MotionData:
+    """Load, resample and align the motions; choose the pose channels on the training motions.
+
+    Raises:
+        ValueError: the validation or test motion is on another skeleton than the training motions.
+    """
+    _check_config(config)
+    train_motions = [load_motion(s, fps=config.fps) for s in tqdm(config.train, desc="load", disable=not progress)]
+    val_motion = load_motion(config.val, fps=config.fps)
+    test_motion = load_motion(config.test, fps=config.fps)
+    first = train_motions[0].skeleton  # files may list one hierarchy in different joint orders
+    train_motions = [align_to_skeleton(m, first) for m in train_motions]
+    val_motion, test_motion = align_to_skeleton(val_motion, first), align_to_skeleton(test_motion, first)
+    codec = PoseCodec.from_motions(train_motions)
+    for name, m in (("val", val_motion), ("test", test_motion)):
+        if m.skeleton.joint_names != codec.skeleton.joint_names:
+            raise ValueError(f"the {name} motion '{m.name}' is on another skeleton than the training motions")
+    return MotionData(train=train_motions, val=val_motion, test=test_motion, codec=codec)
+
+
+def render_sets(config: TrainConfig, data: MotionData, *, progress: bool = True) -> Renders:
+    """Render every training frame from ``config.views`` evenly spaced azimuths (starting at
+    ``config.val_azimuth_deg``), the validation and test motions from ``config.val_azimuth_deg``."""
+    _check_config(config)
+    camera = Camera(image_size=(config.image_size, config.image_size))
+    views = [config.val_azimuth_deg + 360.0 * i / config.views for i in range(config.views)]
+    kw = dict(camera=camera, n_points=config.n_points, progress=progress)
+    train_set = build_silhouette_set([SequenceSpec(m, az) for m in data.train for az in views], data.codec,
+                                     desc="render train", **kw)
+    val_set = build_silhouette_set([SequenceSpec(data.val, config.val_azimuth_deg)], data.codec,
+                                   desc="render val", **kw)
+    test_set = build_silhouette_set([SequenceSpec(data.test, config.val_azimuth_deg)], data.codec,
+                                    desc="render test", **kw)
+    return Renders(camera=camera, views=views, train=train_set, val=val_set, test=test_set)
+
+
+def fit_training_descriptor(config: TrainConfig, renders: Renders, *, progress: bool = True
+                       ) -> tuple[SilhouetteDescriptor, dict]:
+    """Fit the descriptor's codebook (``config.codebook_k`` centres) on the non-empty training silhouettes."""
+    _check_config(config)
+    dev = torch.device(config.device)
+    keep = ~renders.train.empty
+    descriptor, info = fit_descriptor(renders.train.points[keep].to(dev), renders.train.valid[keep].to(dev),
+                                      k=config.codebook_k, seed=config.seed, progress=progress)
+    return descriptor.to(dev), info
+
+
+def describe(descriptor: SilhouetteDescriptor, silhouettes: SilhouetteSet, device: torch.device | str = "cpu", *,
+             batch: int = 512) -> Tensor:
+    """Descriptors z [N, d] (float32) of every silhouette of a set, ``batch`` at a time on ``device``."""
+    dev = torch.device(device)
+    zs = [descriptor(silhouettes.points[i: i + batch].to(dev), silhouettes.valid[i: i + batch].to(dev))
+          for i in range(0, len(silhouettes), batch)]
+    return torch.cat(zs).to(torch.float32)
+
+
+def describe_silhouettes(config: TrainConfig, renders: Renders, descriptor: SilhouetteDescriptor, info: dict
+                         ) -> Features:
+    """Describe every silhouette with a fitted descriptor; poses to float32 on the device; training rows by sequence."""
+    _check_config(config)
+    dev, f32 = torch.device(config.device), torch.float32
+    z_train, z_val, z_test = (describe(descriptor, s, dev) for s in (renders.train, renders.val, renders.test))
+    x_train = renders.train.x.to(dev, f32)
+    x_val, x_test = renders.val.x.to(dev, f32), renders.test.x.to(dev, f32)
+    return Features(descriptor=descriptor, info=info, x_train=x_train, z_train=z_train, x_val=x_val, z_val=z_val,
+                    x_test=x_test, z_test=z_test, xs_train=renders.train.split(x_train),
+                    zs_train=renders.train.split(z_train))

@@ -1,0 +1,117 @@
+"""The evaluation stages of training (METHOD.md §6-7): test errors against the baselines, automatic
+initialisation, and the optional damping sweep (paper fig. 3).
+
+``evaluate``          the joint tracker on the test sequence (from its true first two poses) against
+                      dynamics-only, observation-only and mean-pose estimates → :class:`Evaluation`
+``measure_autoinit``  tracks started with ``init="auto"`` from every ``autoinit_stride``-th frame → :class:`AutoInit`
+``sweep_damping``     test error against the damping s of C = s·I, other hyperparameters as chosen
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torch import Tensor
+from tqdm.auto import tqdm
+
+from torchsil.learning.dynamics import Dynamics
+from torchsil.mocap.pose import angle_error, per_angle_error
+from torchsil.tracking.tracker import Tracker, TrackResult
+from torchsil.training.data import Features
+from torchsil.training.selection import JointProblem
+
+__all__ = ["Evaluation", "AutoInit", "evaluate", "measure_autoinit", "sweep_damping", "dynamics_rollout",
+           "DAMPING_SWEEP"]
+
+#: the damping values s of the fig. 3 sweep
+DAMPING_SWEEP = (0.0, 0.5, 0.8, 0.9, 0.95, 0.98, 1.0)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Test-sequence estimates and their errors (degrees), and the joint tracker's validation track.
+
+    ``estimates``: ``joint``, ``dynamics_only``, ``observation_only``, ``mean_pose`` → Tensor[T, m];
+    ``error_deg`` / ``error_deg_varying_angles``: mean RMS error of each over all angles / the angles that vary
+    by more than 1 degree in training (``varying``, Tensor[n_angles] bool); ``per_angle_rms_deg``: by angle name.
+    """
+
+    joint: TrackResult
+    estimates: dict[str, Tensor]
+    varying: Tensor
+    error_deg: dict[str, float]
+    error_deg_varying_angles: dict[str, float]
+    per_angle_rms_deg: dict[str, dict[str, float]]
+    val_joint: TrackResult
+
+
+@dataclass(frozen=True)
+class AutoInit:
+    """Automatic initialisation: the success rule, one row per start frame, the success rate, the full-length
+    auto-initialised track."""
+
+    rule: str
+    starts: list[dict]
+    success_rate: float
+    full: TrackResult
+
+
+def dynamics_rollout(dynamics: Dynamics, x: Tensor) -> Tensor:
+    """Dynamics only from the first two true poses (paper fig. 5a)."""
+    out = x.clone()
+    if x.shape[0] > 2:
+        out[2:] = dynamics.rollout(x[0], x[1], x.shape[0] - 2)
+    return out
+
+
+def evaluate(tracker: Tracker, features: Features) -> Evaluation:
+    """Track the test sequence (re-initialising when lost) and score it and the baselines; track validation too."""
+    if not isinstance(tracker, Tracker):
+        raise TypeError(f"'tracker' must be a Tracker, got {type(tracker).__name__} instead")
+    if tracker.codec is None:
+        raise ValueError("'tracker' has no PoseCodec: the per-angle errors need its angle names")
+    codec = tracker.codec
+    f = features
+    x_train, x_test = f.x_train, f.x_test
+    joint = tracker.track_observations(f.z_test, init=x_test[:2], reinit=True)
+    dyn_only = dynamics_rollout(tracker.dynamics, x_test)
+    obs_only = tracker.observation_regressor(x_test.new_zeros(x_test.shape), f.z_test)[0]
+    mean_pose = x_train.mean(0, keepdim=True).expand_as(x_test)
+    varying = per_angle_error(x_train, x_train.mean(0, keepdim=True).expand_as(x_train)) > 1.0
+    estimates = {"joint": joint.x, "dynamics_only": dyn_only, "observation_only": obs_only, "mean_pose": mean_pose}
+    error_deg = {k: round(angle_error(v, x_test), 3) for k, v in estimates.items()}
+    error_varying = {k: round(angle_error(v, x_test, mask=varying), 3) for k, v in estimates.items()}
+    per_angle = {k: dict(zip(codec.angle_names, [round(float(e), 3) for e in per_angle_error(v, x_test)]))
+                 for k, v in estimates.items()}
+    val_joint = tracker.track_observations(f.z_val, init=f.x_val[:2], reinit=True)
+    return Evaluation(joint=joint, estimates=estimates, varying=varying, error_deg=error_deg,
+                      error_deg_varying_angles=error_varying, per_angle_rms_deg=per_angle, val_joint=val_joint)
+
+
+def measure_autoinit(tracker: Tracker, features: Features, joint_error_deg: float, *, stride: int = 10,
+                     progress: bool = True) -> AutoInit:
+    """Start ``init="auto"`` tracks of the test sequence at frames 0, stride, 2·stride, ...; a start succeeds
+    when its mean error is within 2 degrees of ``joint_error_deg`` (the track from the true poses)."""
+    x_test, z_test = features.x_test, features.z_test
+    rule = (f"success: mean error of the auto-initialised track <= {joint_error_deg:.2f} + 2 deg "
+            "(the track from the true poses + 2 deg)")
+    rows = []
+    for s in tqdm(list(range(0, len(x_test) - 1, stride)), desc="auto-init", disable=not progress):
+        res = tracker.track_observations(z_test, init="auto", start_frame=s)
+        e = angle_error(res.x, x_test)
+        rows.append({"start_frame": s, "error_deg": round(e, 3), "success": e <= joint_error_deg + 2.0})
+    full = tracker.track_observations(z_test, init="auto")
+    return AutoInit(rule=rule, starts=rows, success_rate=sum(r["success"] for r in rows) / len(rows), full=full)
+
+
+def sweep_damping(problem: JointProblem, params: dict, *, values=DAMPING_SWEEP, progress: bool = True
+                  ) -> list[dict]:
+    """Paper fig. 3: refit the joint regressor with C = s·I for each s (other hyperparameters ``params``) and
+    track the test sequence; one row (s, test error, relevance vectors) per s."""
+    f = problem.features
+    rows = []
+    for s in tqdm(list(values), desc="sweep s", disable=not progress):
+        reg, _ = problem.fit(dict(params, C=s), None)
+        res = problem.make_tracker(reg).track_observations(f.z_test, init=f.x_test[:2], reinit=True)
+        rows.append({"s": s, "test_error_deg": round(angle_error(res.x, f.x_test), 3),
+                     "n_relevance": reg.num_relevance})
+    return rows
