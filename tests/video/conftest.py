@@ -93,23 +93,6 @@ def synthetic_video(tmp_path_factory) -> SyntheticVideo:
 
 
 @pytest.fixture(scope="session")
-def tiny_model(tmp_path_factory) -> Path:
-    """A tiny tracker trained on one walk (about 15 s on 2 CPU cores), dataset cache kept in a temp folder."""
-    import os
-
-    from torchsil.training.pipeline import TrainConfig, train
-
-    out = tmp_path_factory.mktemp("tiny_model")
-    old = os.environ.get("TORCHSIL_CACHE")
-    os.environ["TORCHSIL_CACHE"] = str(out / "cache")
-    try:
-        train(TrainConfig(train=["humanoid3d_walk:x2"], val="walker/turn_right1:x2", test="walker/turn_left1:x2",
-                          views=4, nus=[3e4], obs_nus=[3e3], beta_x_scales=[0.1], beta_z_scales=[30.0],
-                          heading_weights=[10.0], obs_beta_z_scales=[3.0], dampings=[0.0],
-                          closed_loop_rounds=0, max_centres=300, out=str(out)), progress=False)
-    finally:
-        if old is None:
-            os.environ.pop("TORCHSIL_CACHE", None)
-        else:
-            os.environ["TORCHSIL_CACHE"] = old
-    return out / "model.pt"
+def tiny_model(tiny_training) -> Path:
+    """model.pt of the tiny tracker trained once per session (tests/conftest.py: ``tiny_training``)."""
+    return tiny_training.out / "model.pt"

@@ -1,0 +1,151 @@
+"""Every training stage run alone, on the results of the stages before it (the shared tiny config).
+
+The chain below repeats :func:`torchsil.training.pipeline.train`'s stage calls one by one; with the same seeds it
+must reach the very numbers the pipeline reported (``tiny_training``), so the stages are the pipeline.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from torchsil.learning.regressor import SparseKernelRegressor
+from torchsil.tracking.tracker import Tracker
+from torchsil.training import data as D, evaluation as E, selection as S
+from torchsil.training.report import StageTimer, build_report
+
+
+@pytest.fixture(scope="module")
+def chain(tiny_training, tmp_path_factory) -> dict:
+    cfg = dataclasses.replace(tiny_training.config, out=str(tmp_path_factory.mktemp("stages")))
+    torch.manual_seed(cfg.seed)  # as train() does
+    r: dict = {"config": cfg}
+    r["data"] = D.load_data(cfg, progress=False)
+    r["renders"] = D.render_sets(cfg, r["data"], progress=False)
+    descriptor, info = D.fit_training_descriptor(cfg, r["renders"], progress=False)
+    r["features"] = D.describe_silhouettes(cfg, r["renders"], descriptor, info)
+    r["dynamics"] = S.fit_dynamics_stage(cfg, r["features"])
+    r["widths"] = S.reference_widths(r["features"].xs_train, r["features"].z_train, r["dynamics"].dynamics,
+                                     seed=cfg.seed)
+    r["observation"] = S.fit_observation_model(cfg, r["features"], r["widths"][1], progress=False)
+    r["problem"] = S.joint_problem(cfg, r["features"], r["dynamics"], r["observation"], r["data"].codec,
+                                   *r["widths"])
+    r["search"] = S.search_joint(r["problem"], progress=False)
+    r["refits"] = S.refit_closed_loop(r["problem"], r["search"])
+    r["tracker"] = r["problem"].with_activity_floor(r["refits"].activity_floor).make_tracker(r["refits"].regressor)
+    r["evaluation"] = E.evaluate(r["tracker"], r["features"])
+    r["autoinit"] = E.measure_autoinit(r["tracker"], r["features"], r["evaluation"].error_deg["joint"],
+                                       stride=cfg.autoinit_stride, progress=False)
+    return r
+
+
+def test_data_stages(chain):
+    cfg, data, renders, f = chain["config"], chain["data"], chain["renders"], chain["features"]
+    assert len(data.train) == len(cfg.train)
+    assert all(m.skeleton.joint_names == data.codec.skeleton.joint_names for m in data.train + [data.val, data.test])
+    assert renders.views == [0.0, 180.0]
+    assert renders.train.num_sequences == len(cfg.train) * cfg.views
+    assert renders.train.points.shape[1] == cfg.n_points
+    N, m, k = len(renders.train), data.codec.dim, cfg.codebook_k
+    assert f.x_train.shape == (N, m) and f.z_train.shape == (N, k) and f.z_train.dtype == torch.float32
+    assert f.z_val.shape == (len(renders.val), k) and f.z_test.shape == (len(renders.test), k)
+    assert sum(len(x) for x in f.xs_train) == N and [len(x) for x in f.xs_train] == [len(z) for z in f.zs_train]
+    torch.testing.assert_close(torch.cat(f.xs_train), f.x_train)
+    with pytest.raises(TypeError, match="'config'"):
+        D.load_data({"train": ["humanoid3d_walk"]})
+
+
+def test_describe_is_batch_independent(chain):
+    f, renders = chain["features"], chain["renders"]
+    z = D.describe(f.descriptor, renders.val, batch=7)  # many small batches against the stage's 512
+    torch.testing.assert_close(z, f.z_val)
+
+
+def test_dynamics_and_widths(chain):
+    dyn, f = chain["dynamics"], chain["features"]
+    assert dyn.info["spectral_radius"] < 1.0 + 1e-6
+    beta_x0, beta_z0 = chain["widths"]
+    assert beta_x0 > 0 and beta_z0 > 0 and math.isfinite(beta_x0) and math.isfinite(beta_z0)
+    # β_x0 is the inverse mean one-step squared error: check against a loop over frames
+    errs = [float((dyn.dynamics(x[t - 1: t], x[t - 2: t - 1]) - x[t: t + 1]).pow(2).sum())
+            for x in f.xs_train for t in range(2, len(x))]
+    assert beta_x0 == pytest.approx(1.0 / (sum(errs) / len(errs)), rel=1e-4)
+
+
+def test_observation_model(chain):
+    obs, cfg = chain["observation"], chain["config"]
+    assert isinstance(obs.regressor, SparseKernelRegressor) and obs.regressor.num_relevance >= 1
+    assert len(obs.cv_rows) == len(cfg.obs_beta_z_scales) * len(cfg.obs_nus)
+    assert obs.info["n_relevance"] == obs.regressor.num_relevance and "n_candidates" in obs.info
+
+
+def test_joint_search_and_refits(chain):
+    cfg, problem, search, refits = chain["config"], chain["problem"], chain["search"], chain["refits"]
+    assert search.params == {"beta_x_scale": cfg.beta_x_scales[0], "heading_weight": cfg.heading_weights[0],
+                             "beta_z_scale": cfg.beta_z_scales[0], "nu": cfg.nus[0], "C": cfg.dampings[0]}
+    assert len(search.cv_rows) == 1  # one value per grid: every sweep revisits the same setting
+    assert search.val_error == pytest.approx(problem.validate(search.regressor))
+    assert [r["round"] for r in refits.rows] == list(range(cfg.closed_loop_rounds + 1))
+    assert refits.val_error <= search.val_error  # a refit is kept only when it validates better
+    assert refits.val_error == pytest.approx(min(r["val_error_deg"] for r in refits.rows), abs=1e-4)
+    assert refits.activity_floor > 0
+    bx = problem.beta_x(search.params)
+    assert bx.shape == (chain["data"].codec.dim,)
+    torch.testing.assert_close(bx[:2], bx[2:3].expand(2) * search.params["heading_weight"])
+    assert problem.make_tracker(search.regressor).config.activity_floor == 1e-6  # floor only after the refits
+    assert chain["tracker"].config.activity_floor == refits.activity_floor
+
+
+def test_sparsest_within_prefers_the_largest_key_within_tolerance():
+    trials = [(10.0, 1, "a"), (10.4, 3, "b"), (10.6, 5, "c"), (math.inf, 9, "d")]
+    assert S.sparsest_within(trials, 0.05)[2] == "b"
+    assert S.sparsest_within(trials, 0.0)[2] == "a"
+    assert S.sparsest_within(trials, 1.0)[2] == "c"
+    with pytest.raises(FloatingPointError):
+        S.sparsest_within([(math.inf, 1, "x")], 0.05)
+
+
+def test_evaluation(chain):
+    ev, f, auto, cfg = chain["evaluation"], chain["features"], chain["autoinit"], chain["config"]
+    T = len(f.x_test)
+    assert all(v.shape == f.x_test.shape for v in ev.estimates.values())
+    torch.testing.assert_close(ev.estimates["dynamics_only"][:2], f.x_test[:2])
+    assert ev.joint.x.shape == f.x_test.shape and ev.val_joint.x.shape == f.x_val.shape
+    assert [r["start_frame"] for r in auto.starts] == list(range(0, T - 1, cfg.autoinit_stride))
+    assert auto.success_rate == sum(r["success"] for r in auto.starts) / len(auto.starts)
+    with pytest.raises(TypeError, match="'tracker'"):
+        E.evaluate("tracker", f)
+
+
+def test_damping_sweep_alone(chain):
+    rows = E.sweep_damping(chain["problem"].with_activity_floor(chain["refits"].activity_floor),
+                           chain["search"].params, values=(0.0, 1.0), progress=False)
+    assert [r["s"] for r in rows] == [0.0, 1.0]
+    assert all(math.isfinite(r["test_error_deg"]) and r["n_relevance"] >= 1 for r in rows)
+
+
+def test_stages_reproduce_the_pipeline(chain, tiny_training):
+    """The stage chain with train()'s seeds gives train()'s report, figure for figure."""
+    c = chain
+    report = build_report(c["config"], data=c["data"], renders=c["renders"], features=c["features"],
+                          dynamics=c["dynamics"], widths=c["widths"], observation=c["observation"],
+                          search=c["search"], refits=c["refits"], tracker=c["tracker"], evaluation=c["evaluation"],
+                          autoinit=c["autoinit"], damping_sweep=[])
+    ref = tiny_training.report
+    assert list(report) == [k for k in ref if k != "timings_s"]
+    for key in ("test", "val", "n_relevance", "n_candidates", "hyperparameters", "cross_validation",
+                "closed_loop_rounds", "autoinit", "observation_only", "data"):
+        assert report[key] == ref[key], key
+    assert isinstance(c["tracker"], Tracker)
+
+
+def test_stage_timer():
+    timer = StageTimer(announce=False)
+    with timer.stage("a"):
+        pass
+    with pytest.raises(RuntimeError):
+        with timer.stage("b"):
+            raise RuntimeError
+    assert list(timer.times) == ["a", "b"] and timer.total() >= timer.times["a"]
