@@ -46,12 +46,12 @@ def artifacts() -> Path:
 
 # ------------------------------------------------------------------------------------ one tiny trained model
 #: the tiny training run shared by tests/training and tests/video (CI trains once): two short DeepMimic clips,
-#: 2 views, a small descriptor and basis, one value per grid, one closed-loop round
+#: 2 views, a small descriptor and basis, one value per grid, one closed-loop round (about 20 s on one core)
 TINY_TRAIN_CONFIG = dict(
-    train=("humanoid3d_walk:x2", "walker/turn_left0:x2"), val="walker/turn_right1:x2", test="walker/turn_left1:x2",
+    train=("humanoid3d_walk:x2", "humanoid3d_run:x2"), val="walker/turn_right1:x2", test="walker/turn_left1:x2",
     views=2, n_points=100, codebook_k=24, max_centres=200, beta_x_scales=(0.1,), beta_z_scales=(30.0,),
     heading_weights=(10.0,), obs_beta_z_scales=(3.0,), nus=(3e4,), obs_nus=(3e3,), dampings=(0.0,),
-    closed_loop_rounds=1, autoinit_stride=20,
+    closed_loop_rounds=1, autoinit_stride=40,
 )
 
 

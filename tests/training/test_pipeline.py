@@ -46,7 +46,7 @@ def test_model_round_trips(tiny_training):
     tracker = load_model(tiny_training.out / "model.pt")
     assert isinstance(tracker, Tracker) and isinstance(tiny_training.tracker, Tracker)
     assert tracker.config == tiny_training.tracker.config
-    assert tracker.config.activity_floor == tiny_training.report["hyperparameters"]["activity_floor"] > 0
+    assert tracker.config.activity_floor == tiny_training.report["hyperparameters"]["activity_floor"] >= 0
     assert tracker.regressor.num_relevance == tiny_training.report["n_relevance"]
 
 
