@@ -24,8 +24,8 @@ def chain(tiny_training, tmp_path_factory) -> dict:
     r: dict = {"config": cfg}
     r["data"] = D.load_data(cfg, progress=False)
     r["renders"] = D.render_sets(cfg, r["data"], progress=False)
-    descriptor, info = D.fit_training_descriptor(cfg, r["renders"], progress=False)
-    r["features"] = D.describe_silhouettes(cfg, r["renders"], descriptor, info)
+    r["descriptor"] = D.fit_training_descriptor(cfg, r["renders"], progress=False)
+    r["features"] = D.describe_silhouettes(cfg, r["renders"], r["descriptor"])
     r["dynamics"] = S.fit_dynamics_stage(cfg, r["features"])
     r["widths"] = S.reference_widths(r["features"].xs_train, r["features"].z_train, r["dynamics"].dynamics,
                                      seed=cfg.seed)
@@ -53,6 +53,7 @@ def test_data_stages(chain):
     assert f.z_val.shape == (len(renders.val), k) and f.z_test.shape == (len(renders.test), k)
     assert sum(len(x) for x in f.xs_train) == N and [len(x) for x in f.xs_train] == [len(z) for z in f.zs_train]
     torch.testing.assert_close(torch.cat(f.xs_train), f.x_train)
+    assert f.descriptor is chain["descriptor"].descriptor and f.info is chain["descriptor"].info
     with pytest.raises(TypeError, match="'config'"):
         D.load_data({"train": ["humanoid3d_walk"]})
 

@@ -30,7 +30,7 @@ from typing import Any, Callable, Sequence
 from torchsil._checks import check_param
 
 __all__ = ["TrainConfig", "DEFAULT_TRAIN", "DEFAULT_VAL", "DEFAULT_TEST", "add_config_arguments",
-           "config_from_args", "parse_damping"]
+           "config_from_args", "parse_damping", "check_config"]
 
 #: training clips (pybullet's DeepMimic data): straight walks, a run and turning walks both ways
 DEFAULT_TRAIN = ("humanoid3d_walk:x4", "humanoid3d_run:x6", "walker/0walk_forward:x4",
@@ -127,6 +127,13 @@ class TrainConfig:
         for s in self.dampings:
             if s != "learned":
                 check_param("dampings", s, kind=(int, float), low=0.0, high=1.0)
+
+
+def check_config(config: Any) -> TrainConfig:
+    """``config`` if it is a :class:`TrainConfig` (the stages' first argument), else a TypeError."""
+    if not isinstance(config, TrainConfig):
+        raise TypeError(f"'config' must be a TrainConfig, got {type(config).__name__} instead")
+    return config
 
 
 def _flag(name: str) -> str:

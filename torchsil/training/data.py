@@ -23,14 +23,10 @@ from torchsil.mocap.pose import PoseCodec
 from torchsil.mocap.sources import align_to_skeleton, load_motion
 from torchsil.render.camera import Camera
 from torchsil.render.dataset import SequenceSpec, SilhouetteSet, build_silhouette_set
-from torchsil.training.config import TrainConfig
+from torchsil.training.config import TrainConfig, check_config
 
-__all__ = ["MotionData", "Renders", "Features", "load_data", "render_sets", "fit_training_descriptor", "describe_silhouettes", "describe"]
-
-
-def _check_config(config) -> None:
-    if not isinstance(config, TrainConfig):
-        raise TypeError(f"'config' must be a TrainConfig, got {type(config).__name__} instead")
+__all__ = ["MotionData", "Renders", "DescriptorFit", "Features", "load_data", "render_sets", "fit_training_descriptor",
+           "describe_silhouettes", "describe"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +48,14 @@ class Renders:
     train: SilhouetteSet
     val: SilhouetteSet
     test: SilhouetteSet
+
+
+@dataclass(frozen=True)
+class DescriptorFit:
+    """The fitted descriptor (on the config's device) and :func:`fit_descriptor`'s diagnostics."""
+
+    descriptor: SilhouetteDescriptor
+    info: dict
 
 
 @dataclass(frozen=True)
@@ -81,7 +85,7 @@ def load_data(config: TrainConfig, *, progress: bool = True) -> MotionData:
     Raises:
         ValueError: the validation or test motion is on another skeleton than the training motions.
     """
-    _check_config(config)
+    check_config(config)
     train_motions = [load_motion(s, fps=config.fps) for s in tqdm(config.train, desc="load", disable=not progress)]
     val_motion = load_motion(config.val, fps=config.fps)
     test_motion = load_motion(config.test, fps=config.fps)
@@ -98,7 +102,7 @@ def load_data(config: TrainConfig, *, progress: bool = True) -> MotionData:
 def render_sets(config: TrainConfig, data: MotionData, *, progress: bool = True) -> Renders:
     """Render every training frame from ``config.views`` evenly spaced azimuths (starting at
     ``config.val_azimuth_deg``), the validation and test motions from ``config.val_azimuth_deg``."""
-    _check_config(config)
+    check_config(config)
     camera = Camera(image_size=(config.image_size, config.image_size))
     views = [config.val_azimuth_deg + 360.0 * i / config.views for i in range(config.views)]
     kw = dict(camera=camera, n_points=config.n_points, progress=progress)
@@ -111,15 +115,14 @@ def render_sets(config: TrainConfig, data: MotionData, *, progress: bool = True)
     return Renders(camera=camera, views=views, train=train_set, val=val_set, test=test_set)
 
 
-def fit_training_descriptor(config: TrainConfig, renders: Renders, *, progress: bool = True
-                       ) -> tuple[SilhouetteDescriptor, dict]:
+def fit_training_descriptor(config: TrainConfig, renders: Renders, *, progress: bool = True) -> DescriptorFit:
     """Fit the descriptor's codebook (``config.codebook_k`` centres) on the non-empty training silhouettes."""
-    _check_config(config)
+    check_config(config)
     dev = torch.device(config.device)
     keep = ~renders.train.empty
     descriptor, info = fit_descriptor(renders.train.points[keep].to(dev), renders.train.valid[keep].to(dev),
                                       k=config.codebook_k, seed=config.seed, progress=progress)
-    return descriptor.to(dev), info
+    return DescriptorFit(descriptor=descriptor.to(dev), info=info)
 
 
 def describe(descriptor: SilhouetteDescriptor, silhouettes: SilhouetteSet, device: torch.device | str = "cpu", *,
@@ -131,14 +134,14 @@ def describe(descriptor: SilhouetteDescriptor, silhouettes: SilhouetteSet, devic
     return torch.cat(zs).to(torch.float32)
 
 
-def describe_silhouettes(config: TrainConfig, renders: Renders, descriptor: SilhouetteDescriptor, info: dict
-                         ) -> Features:
+def describe_silhouettes(config: TrainConfig, renders: Renders, fitted: DescriptorFit) -> Features:
     """Describe every silhouette with a fitted descriptor; poses to float32 on the device; training rows by sequence."""
-    _check_config(config)
+    check_config(config)
     dev, f32 = torch.device(config.device), torch.float32
+    descriptor = fitted.descriptor
     z_train, z_val, z_test = (describe(descriptor, s, dev) for s in (renders.train, renders.val, renders.test))
     x_train = renders.train.x.to(dev, f32)
     x_val, x_test = renders.val.x.to(dev, f32), renders.test.x.to(dev, f32)
-    return Features(descriptor=descriptor, info=info, x_train=x_train, z_train=z_train, x_val=x_val, z_val=z_val,
+    return Features(descriptor=descriptor, info=fitted.info, x_train=x_train, z_train=z_train, x_val=x_val, z_val=z_val,
                     x_test=x_test, z_test=z_test, xs_train=renders.train.split(x_train),
                     zs_train=renders.train.split(z_train))

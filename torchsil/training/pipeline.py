@@ -61,9 +61,9 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     with timer.stage("render silhouettes"):
         renders = render_sets(cfg, data, progress=progress)
     with timer.stage("fit descriptor"):
-        descriptor, descriptor_info = fit_training_descriptor(cfg, renders, progress=progress)
+        descriptor = fit_training_descriptor(cfg, renders, progress=progress)
     with timer.stage("describe silhouettes"):
-        features = describe_silhouettes(cfg, renders, descriptor, descriptor_info)
+        features = describe_silhouettes(cfg, renders, descriptor)
     with timer.stage("fit dynamics"):
         dynamics = fit_dynamics_stage(cfg, features)
     # kernel width scales: β_x0 from the dynamics' one-step errors (the x-kernel must tolerate them),

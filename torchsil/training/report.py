@@ -86,8 +86,8 @@ def write_json(path: Path, data: dict) -> None:
     tmp.replace(path)
 
 
-def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, features: Features, dynamics: DynamicsFit,
-                 widths: tuple[float, float], observation: ObservationFit, search: JointSearch, refits: Refits,
+def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, features: Features,
+                 dynamics: DynamicsFit, widths: tuple[float, float], observation: ObservationFit, search: JointSearch, refits: Refits,
                  tracker: Tracker, evaluation: Evaluation, autoinit: AutoInit, damping_sweep: list[dict]) -> dict:
     """The report: config, data sizes, test errors against the baselines, hyperparameters, cross-validation and
     closed-loop rows, auto-initialisation, machine. ``timings_s`` is added by the caller after saving."""

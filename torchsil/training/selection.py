@@ -27,7 +27,7 @@ from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.learning.regressor_fit import fit_regressor, make_training_pairs
 from torchsil.mocap.pose import PoseCodec, angle_error
 from torchsil.tracking.tracker import Tracker, TrackerConfig, on_heading_circle
-from torchsil.training.config import TrainConfig
+from torchsil.training.config import TrainConfig, check_config
 from torchsil.training.data import Features
 
 __all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refits", "fit_dynamics_stage",
@@ -75,11 +75,6 @@ class Refits:
     activity_floor: float
 
 
-def _check_config(config) -> None:
-    if not isinstance(config, TrainConfig):
-        raise TypeError(f"'config' must be a TrainConfig, got {type(config).__name__} instead")
-
-
 def sparsest_within(trials: list, tolerance: float):
     """Of (error, sparsity key, ...) tuples: the one with the largest key among those whose error is within
     ``tolerance`` (relative) of the best (a one-standard-error-like rule that prefers fewer relevance vectors).
@@ -96,7 +91,7 @@ def sparsest_within(trials: list, tolerance: float):
 
 def fit_dynamics_stage(config: TrainConfig, features: Features) -> DynamicsFit:
     """Fit the dynamics on the training sequences, λ from ``config.dynamics_lams`` chosen on the validation one."""
-    _check_config(config)
+    check_config(config)
     lam = list(config.dynamics_lams) if config.dynamics_lams is not None else DEFAULT_LAMBDAS
     dynamics, info = fit_dynamics(features.xs_train, lam=lam, validation=[features.x_val])
     return DynamicsFit(dynamics=dynamics.to(torch.device(config.device)), info=info)
@@ -121,7 +116,7 @@ def fit_observation_model(config: TrainConfig, features: Features, beta_z0: floa
                           progress: bool = True) -> ObservationFit:
     """The observation-only RVM over ``obs_beta_z_scales`` × ``obs_nus``, scored on the validation sequence;
     the largest ν within ``sparsity_tolerance`` of the best wins. A failed fit scores inf."""
-    _check_config(config)
+    check_config(config)
     dev = torch.device(config.device)
     x_train, z_train, x_val, z_val = features.x_train, features.z_train, features.x_val, features.z_val
     rows, trials = [], []
@@ -225,7 +220,7 @@ def joint_problem(config: TrainConfig, features: Features, dynamics: DynamicsFit
                   codec: PoseCodec, beta_x0: float, beta_z0: float) -> JointProblem:
     """Set up the joint fits: tracker settings, the training pairs (the same for every CV trial; only
     closed-loop refits add states) and the validation windows' start frames."""
-    _check_config(config)
+    check_config(config)
     tracker_config = TrackerConfig(n_points=config.n_points, heading_radius=codec.heading_scale)
     base_pairs = _training_pairs(config, features, dynamics.dynamics, tracker_config.heading_radius, None)
     n_val = len(features.x_val)
