@@ -102,3 +102,14 @@ def test_train_script_uses_the_config_flags(capsys):
     help_text = capsys.readouterr().out
     for f in fields(TrainConfig):
         assert "--" + f.name.replace("_", "-") in help_text
+
+
+def test_docstring_examples():
+    import doctest
+
+    import torchsil.training.config as config_module
+    import torchsil.training.report as report_module
+
+    for module in (config_module, report_module):
+        result = doctest.testmod(module)
+        assert result.attempted > 0 and result.failed == 0, module.__name__
