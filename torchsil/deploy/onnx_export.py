@@ -34,16 +34,16 @@ from torch import Tensor, nn
 
 from torchsil import __version__
 from torchsil._checks import check_param
-from torchsil.tracking.model_io import MODEL_FORMAT, MODEL_FORMAT_VERSION, read_model_file, load_model
+from torchsil.learning.kernels import fold_centres, folded_log_kernel
 from torchsil.learning.regressor import SparseKernelRegressor
-from torchsil.tracking.tracker import Tracker
+from torchsil.runtime.conventions import MODEL_FORMAT, MODEL_FORMAT_VERSION, ONNX_FORMAT, ONNX_FORMAT_VERSION
+from torchsil.tracking.model_io import read_model_file, load_model
+from torchsil.tracking.tracker import Tracker, on_heading_circle
 
 __all__ = ["export_onnx", "OPSET", "ONNX_FORMAT", "ONNX_FORMAT_VERSION", "STEP_FILE", "OBSERVATION_FILE",
            "DESCRIPTOR_FILE", "META_FILE", "TrackerStepGraph", "ObservationGraph", "codec_to_json"]
 
 OPSET = 18  # pinned ONNX opset of every exported graph
-ONNX_FORMAT = "torchsil-onnx"  # meta.json "format"
-ONNX_FORMAT_VERSION = 1
 STEP_FILE = "tracker_step.onnx"
 OBSERVATION_FILE = "observation.onnx"
 DESCRIPTOR_FILE = "descriptor.onnx"
@@ -53,36 +53,22 @@ MAX_POINTS = 1 << 14  # upper bound of the descriptor's dynamic number of points
 
 
 def _folded_kernel(reg: SparseKernelRegressor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Constants of paper eq. 4 folded for one matrix product, in float64, about the centres' mean.
+    """Constants of paper eq. 4 folded for one matrix product (:func:`torchsil.learning.kernels.fold_centres`).
 
-    With ``u = [x̂, z]`` (or ``u = z`` for the observation-only regressor), ``V_k = [x_k, z_k]``, the weights
-    ``ω = [β_x (per dimension), β_z, …, β_z]`` and ``μ`` the mean of the V_k, the exponent of φ_k is
-
-        −Σ_j ω_j (u_j − V_k,j)² = u'·G_k + c_k − Σ_j ω_j u'_j²,   u' = u − μ,
-
-    with ``G = 2 ω ∘ (V − μ)ᵀ`` and ``c_k = −Σ_j ω_j (V_k,j − μ_j)²``. Centring keeps the three terms small, so
-    float32 loses little to their cancellation; one matrix product instead of a [B, p, n] broadcast keeps the
-    step at microseconds.
+    With ``u = [x̂, z]`` (or ``u = z`` for the observation-only regressor), the centres ``V_k = [x_k, z_k]`` and the
+    weights ``ω = [β_x (per dimension), β_z, …, β_z]``, the exponent of φ_k is ``−‖u − V_k‖²_ω``, evaluated by
+    :func:`~torchsil.learning.kernels.folded_log_kernel`: one matrix product instead of a [B, p, n] broadcast keeps
+    the step at microseconds, and centring keeps float32's loss to cancellation small.
 
     Returns:
-        μ [n], G [n, p], c [p], ω [n, 1] with n = m + d (or d).
+        μ [n], G [n, p], c [p], ω [n, 1] (float64) with n = m + d (or d).
     """
     z_k = reg.z_k.double()
     w_z = reg.beta_z.double().expand(z_k.shape[1])
     if reg.observation_only:
-        V, omega = z_k, w_z
-    else:
-        x_k = reg.x_k.double()
-        V, omega = torch.cat([x_k, z_k], 1), torch.cat([reg.beta_x.double().expand(x_k.shape[1]), w_z])
-    mu = V.mean(0)
-    Vc = V - mu
-    return mu, 2.0 * omega[:, None] * Vc.T, -(omega * Vc * Vc).sum(1), omega[:, None]
-
-
-def _log_activity(u: Tensor, mu: Tensor, G: Tensor, c: Tensor, omega: Tensor) -> Tensor:
-    """log φ from the folded constants (:func:`_folded_kernel`): u [B, n] → [B, p], at most 0."""
-    uc = u - mu
-    return (uc @ G + c - (uc * uc) @ omega).clamp(max=0.0)
+        return fold_centres(z_k, w_z)
+    x_k = reg.x_k.double()
+    return fold_centres(torch.cat([x_k, z_k], 1), torch.cat([reg.beta_x.double().expand(x_k.shape[1]), w_z]))
 
 
 class TrackerStepGraph(nn.Module):
@@ -91,12 +77,13 @@ class TrackerStepGraph(nn.Module):
     The same mathematics as ``Tracker.step(x_prev, x_prev2, z, empty)``, rearranged so the ONNX graph has
     few nodes (ONNX Runtime spends microseconds per node at batch 1):
 
-    * eq. 2 as ``u = 2 x_prev − x_prev2``, ``x̂ = u + [u, x_prev] @ [Aᵀ ; Bᵀ]`` (the constant-velocity part stays
-      out of the product, as in :class:`~torchsil.learning.dynamics.Dynamics`, so float32 keeps its precision);
-    * eq. 4 as ``φ = exp(min(v'·G + c − (v' ∘ v') @ ω, 0))``, ``v' = [x̂, z] − μ`` (:func:`_folded_kernel`);
+    * eq. 2 by :class:`~torchsil.learning.dynamics.Dynamics` itself (the tracker's module, a submodule here);
+    * eq. 4 as ``φ = exp(min(v'·G + c − (v' ∘ v') @ ω, 0))``, ``v' = [x̂, z] − μ``
+      (:func:`torchsil.learning.kernels.folded_log_kernel` on the constants of :func:`_folded_kernel`);
     * eq. 3 as ``x = [φ, x̂] @ [Dᵀ ; Cᵀ] + bias`` (φ / Σφ in place of φ for a normalised regressor);
-    * with ``config.heading_radius > 0``, x̂ and x get their heading pair rescaled to that radius, as in
-      ``Tracker.step`` (a branch on a constant, resolved here, not in the graph);
+    * with ``config.heading_radius > 0``, x̂ and x get their heading pair rescaled to that radius by
+      :func:`~torchsil.tracking.tracker.on_heading_circle`, as in ``Tracker.step`` (a branch on a constant,
+      resolved while tracing, not in the graph);
     * the ``empty`` branch of ``Tracker.step`` as a ``where``: empty rows keep x̂ and get activity 0.
 
     Constants are folded in float64 and stored in the tracker's dtype. ``tests/runtime`` holds the graph against
@@ -111,34 +98,24 @@ class TrackerStepGraph(nn.Module):
 
     def __init__(self, tracker: Tracker):
         super().__init__()
-        reg, dyn = tracker.regressor, tracker.dynamics
+        reg = tracker.regressor
         dtype = reg.x_k.dtype
-        P = torch.cat([dyn.A.double().T, dyn.B.double().T], 0)  # [2m, m]
+        self.dynamics = copy.deepcopy(tracker.dynamics)  # eq. 2, the module's own forward
         mu, G, c, omega = _folded_kernel(reg)
         H = torch.cat([reg.D.double().T, reg.C.double().T], 0)  # [p+m, m]
-        for name, value in (("P", P), ("mu", mu), ("G", G), ("c", c), ("omega", omega), ("H", H),
-                            ("bias", reg.bias)):
+        for name, value in (("mu", mu), ("G", G), ("c", c), ("omega", omega), ("H", H), ("bias", reg.bias)):
             self.register_buffer(name, value.detach().to(dtype).clone())
         self.heading_radius = float(getattr(tracker.config, "heading_radius", 0.0))
         self.normalise = bool(reg.normalise)
 
-    def _on_heading_circle(self, x: Tensor) -> Tensor:
-        """The heading pair x[:, :2] rescaled to ``heading_radius`` (``Tracker._on_heading_circle``); 0: unchanged."""
-        if self.heading_radius <= 0:
-            return x
-        pair = x[:, :2]  # [B, 2]
-        pair = pair * (self.heading_radius / pair.norm(dim=1, keepdim=True).clamp_min(1e-6))
-        return torch.cat([pair, x[:, 2:]], dim=1)
-
     def forward(self, x_prev: Tensor, x_prev2: Tensor, z: Tensor, empty: Tensor) -> tuple[Tensor, Tensor]:
         """x̂ (eq. 2), φ (eq. 4), x (eq. 3); rows marked ``empty`` coast: x = x̂, activity 0."""
-        u = 2.0 * x_prev - x_prev2  # [B, m] constant-velocity extrapolation
-        x_hat = self._on_heading_circle(u + torch.cat([u, x_prev], 1) @ self.P)  # [B, m]
+        x_hat = on_heading_circle(self.dynamics(x_prev, x_prev2), self.heading_radius)  # [B, m]
         v = torch.cat([x_hat, z], 1)  # [B, m+d]
-        log_phi = _log_activity(v, self.mu, self.G, self.c, self.omega)  # [B, p]
+        log_phi = folded_log_kernel(v, self.mu, self.G, self.c, self.omega)  # [B, p]
         phi = torch.exp(log_phi)
         basis = torch.softmax(log_phi, dim=1) if self.normalise else phi  # regressor.kernel_basis
-        x = self._on_heading_circle(torch.cat([basis, x_hat], 1) @ self.H + self.bias)  # [B, m]
+        x = on_heading_circle(torch.cat([basis, x_hat], 1) @ self.H + self.bias, self.heading_radius)  # [B, m]
         keep = empty[:, None]  # [B, 1]
         return torch.where(keep, x_hat, x), torch.where(keep, torch.zeros_like(phi), phi)
 
@@ -147,7 +124,7 @@ class ObservationGraph(nn.Module):
     """Export-only form of :meth:`Tracker.observe`, the observation-only regressor (C = 0, K_x ≡ 1; paper §6).
 
     ``φ = exp(min(z'·G + c − (z' ∘ z') @ ω, 0))``, ``z' = z − μ``, ``x = φ @ Dᵀ + bias`` (φ/Σφ for a normalised
-    regressor; :func:`_folded_kernel`).
+    regressor; :func:`torchsil.learning.kernels.folded_log_kernel` on :func:`_folded_kernel`).
 
     Shape:
         ``forward(z [B, d]) → (x [B, m], activity [B, p_obs])``.
@@ -167,7 +144,7 @@ class ObservationGraph(nn.Module):
 
     def forward(self, z: Tensor) -> tuple[Tensor, Tensor]:
         """x = r(z) and its kernel activity."""
-        log_phi = _log_activity(z, self.mu, self.G, self.c, self.omega)  # [B, p_obs]
+        log_phi = folded_log_kernel(z, self.mu, self.G, self.c, self.omega)  # [B, p_obs]
         phi = torch.exp(log_phi)
         basis = torch.softmax(log_phi, dim=1) if self.normalise else phi  # regressor.kernel_basis
         return basis @ self.Dt + self.bias, phi

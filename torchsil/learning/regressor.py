@@ -13,26 +13,9 @@ import torch
 from torch import Tensor, nn
 
 from torchsil._checks import check_shape
+from torchsil.learning.kernels import squared_distances
 
 __all__ = ["SparseKernelRegressor", "kernel_activity", "kernel_log_activity"]
-
-
-#: at most this many elements in the broadcast [B, p, n] difference; larger problems use the expansion in float64
-DIRECT_LIMIT = 1 << 22
-
-
-def _sq_dist(a: Tensor, b: Tensor) -> Tensor:
-    """||a_i - b_k||^2 [B, p], accurate in the input dtype.
-
-    Small problems (tracking, B of a few) subtract directly; large ones (fitting) use the expansion
-    a² + b² − 2ab in float64, where its cancellation is harmless, and cast back. The float32 expansion would lose
-    ~1e-3 of the exponent for |x| ~ 60 degrees, enough to move normalised kernel weights visibly.
-    """
-    if a.shape[0] * b.shape[0] * a.shape[1] <= DIRECT_LIMIT:
-        return ((a[:, None, :] - b[None]) ** 2).sum(-1)
-    a64, b64 = a.double(), b.double()
-    d = (a64 * a64).sum(-1, keepdim=True) + (b64 * b64).sum(-1)[None, :] - 2.0 * (a64 @ b64.T)
-    return d.clamp_min(0.0).to(a.dtype)
 
 
 def kernel_log_activity(x_hat: Tensor, z: Tensor, x_k: Tensor, z_k: Tensor, beta_x: Tensor, beta_z: Tensor,
@@ -53,11 +36,11 @@ def kernel_log_activity(x_hat: Tensor, z: Tensor, x_k: Tensor, z_k: Tensor, beta
     if not observation_only:
         m = check_shape(x_hat, "x_hat", [z.shape[0], "m"])["m"]
         check_shape(x_k, "x_k", [dims["p"], m])
-    dz = _sq_dist(z, z_k)  # [B, p]
+    dz = squared_distances(z, z_k)  # [B, p]
     if observation_only:
         return -beta_z * dz
     w = beta_x.sqrt()  # [] or [m]
-    dx = _sq_dist(x_hat * w, x_k * w)  # [B, p] weighted distance
+    dx = squared_distances(x_hat * w, x_k * w)  # [B, p] weighted distance
     return -(dx + beta_z * dz)
 
 

@@ -18,6 +18,7 @@ from torch import Tensor
 from torchsil._checks import check_param, check_shape
 from torchsil.learning.bridge import fit_bridge
 from torchsil.learning.dynamics import Dynamics
+from torchsil.learning.kernels import squared_distances
 from torchsil.learning.regressor import SparseKernelRegressor, kernel_basis, kernel_log_activity
 
 __all__ = ["make_training_pairs", "fit_regressor", "kernel_widths_from_data", "local_scatter_neighbours",
@@ -79,11 +80,10 @@ def local_scatter_neighbours(x: Tensor, k: int, chunk: int = 2048) -> Tensor:
     check_param("k", k, kind=int, low=1)
     check_param("chunk", chunk, kind=int, low=1)
     k = min(k, n - 1)
-    sq = (x * x).sum(1)  # [N]
     out = []
     for a in range(0, n, chunk):
         xa = x[a:a + chunk]
-        d2 = sq[a:a + chunk, None] + sq[None, :] - 2.0 * (xa @ x.T)  # [c, N]
+        d2 = squared_distances(xa, x)  # [c, N]
         rows = torch.arange(a, a + xa.shape[0], device=x.device)
         d2[rows - a, rows] = math.inf
         out.append(d2.topk(k, dim=1, largest=False).indices)
@@ -194,12 +194,10 @@ def make_training_pairs(x_seqs: Sequence[Tensor], z_seqs: Sequence[Tensor], dyna
 def _nn_sq_dist(v: Tensor, chunk: int = 2048) -> Tensor:
     """Squared distance of each row to its nearest *distinct* other row (duplicates ignored), [N]."""
     n = v.shape[0]
-    sq = (v * v).sum(1)
-    scale = float(sq.max()) if n else 0.0
+    scale = float((v * v).sum(1).max()) if n else 0.0
     out = []
     for a in range(0, n, chunk):
-        va = v[a:a + chunk]
-        d2 = (sq[a:a + chunk, None] + sq[None, :] - 2.0 * (va @ v.T)).clamp_min(0.0)  # [c, N]
+        d2 = squared_distances(v[a:a + chunk], v)  # [c, N]
         d2 = torch.where(d2 <= 1e-12 * max(scale, 1e-300), torch.full_like(d2, math.inf), d2)
         out.append(d2.min(1).values)
     return torch.cat(out, 0)

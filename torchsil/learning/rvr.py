@@ -14,6 +14,7 @@ from torch import Tensor
 
 from torchsil._checks import check_param, check_shape
 from torchsil.learning.bridge import fit_bridge
+from torchsil.learning.kernels import squared_distances
 
 __all__ = ["KernelRVR", "gaussian_kernel"]
 
@@ -33,7 +34,7 @@ def gaussian_kernel(X: Tensor, C: Tensor, gamma: float) -> Tensor:
     dims = check_shape(X, "X", ["N", "d"])
     check_shape(C, "C", ["P", dims["d"]])
     check_param("gamma", gamma, kind=(int, float), low=0.0, low_open=True)
-    d2 = (X * X).sum(1, keepdim=True) + (C * C).sum(1)[None, :] - 2.0 * (X @ C.T)  # [N, P]
+    d2 = squared_distances(X, C)  # [N, P]
     return torch.exp(-gamma * d2.clamp_min(0.0))
 
 

@@ -25,9 +25,10 @@ from torch import Tensor
 
 from torchsil._checks import check_param, check_shape
 from torchsil.mocap.motion import Motion
-from torchsil.mocap.rotations import (axis_angle_to_matrix, euler_to_matrix, heading_tilt, matrix_to_axis_angle,
-                        matrix_to_euler_continuous, rotation_about, unwrap_degrees)
+from torchsil.mocap.rotations import euler_to_matrix, heading_tilt, matrix_to_axis_angle, unwrap_degrees
 from torchsil.mocap.skeleton import Skeleton
+from torchsil.runtime.conventions import horizontal_axes
+from torchsil.runtime.pose import PoseDecoder
 
 __all__ = ["PoseCodec", "angle_error", "per_angle_error", "wrap_degrees", "DROPPED_JOINT_PATTERN"]
 
@@ -35,7 +36,6 @@ __all__ = ["PoseCodec", "angle_error", "per_angle_error", "wrap_degrees", "DROPP
 DROPPED_JOINT_PATTERN = re.compile(r"finger|thumb|index|middle|ring|pinky|toe|_end|end_?site|hand_?tip", re.I)
 
 HEADING_SCALE = 180.0 / math.pi
-_AXES = {"y": ("z", "x", "y"), "z": ("x", "y", "z")}  # (a, b, up), cyclic
 
 
 def wrap_degrees(a: Tensor) -> Tensor:
@@ -140,7 +140,7 @@ class PoseCodec:
         R_root = euler_to_matrix(euler[:, 0, : len(self.skeleton.rotation_orders[0])], self.skeleton.rotation_orders[0])
         theta, tilt = heading_tilt(R_root, up=self.skeleton.up)  # [T], [T, 3, 3]
         rel = torch.deg2rad(unwrap_degrees(theta - az))
-        a, b, _ = _axes(self.skeleton.up)
+        a, b, _ = horizontal_axes(self.skeleton.up)
         tilt_vec = torch.rad2deg(matrix_to_axis_angle(tilt))  # [T, 3]
         root = torch.stack([self.heading_scale * torch.cos(rel), self.heading_scale * torch.sin(rel),
                             tilt_vec[:, a], tilt_vec[:, b]], dim=1)
@@ -152,9 +152,19 @@ class PoseCodec:
             joints = euler.new_zeros(T, 0)
         return torch.cat([root, joints], dim=1)
 
+    def decoder(self) -> PoseDecoder:
+        """The numpy decoder of this codec (:class:`torchsil.runtime.pose.PoseDecoder`): decoding lives there once."""
+        sk = self.skeleton
+        return PoseDecoder.from_fields(joint_names=sk.joint_names, rotation_orders=sk.rotation_orders, up=sk.up,
+                                       channels=self.channels, defaults=self.defaults.detach().cpu().numpy(),
+                                       heading_scale=self.heading_scale)
+
     def decode(self, x: Tensor, *, camera_azimuth_deg: float | Tensor = 0.0, frame_time: float = 1 / 30,
                root_positions: Tensor | None = None, name: str = "decoded") -> Motion:
         """Pose vectors → a Motion on the codec's skeleton (unselected channels at their training means).
+
+        A torch shell over :meth:`torchsil.runtime.pose.PoseDecoder.euler` (decoding is not a hot path: x goes to
+        the CPU once, the result comes back to x's device in float64).
 
         Args:
             x: Tensor[T, m] pose vectors.
@@ -163,35 +173,28 @@ class PoseCodec:
         """
         check_shape(x, "x", ["T", self.dim])
         T = x.shape[0]
-        x = x.to(torch.float64)
         dev = x.device
-        az = torch.as_tensor(camera_azimuth_deg, dtype=x.dtype, device=dev)
-        if az.ndim == 0:
-            az = az.expand(T)
-        check_shape(az, "camera_azimuth_deg", [T])
-        euler = self.defaults.to(device=dev, dtype=x.dtype).expand(T, -1, -1).clone()  # [T, J, 3]
-        if self.channels:
-            jj = torch.tensor([j for j, _ in self.channels], device=dev)
-            cc = torch.tensor([c for _, c in self.channels], device=dev)
-            euler[:, jj, cc] = x[:, 4:]
-        theta = torch.rad2deg(torch.atan2(x[:, 1], x[:, 0])) + az
-        a, b, _ = _axes(self.skeleton.up)
-        tilt_vec = x.new_zeros(T, 3)
-        tilt_vec[:, a], tilt_vec[:, b] = x[:, 2], x[:, 3]
-        R_root = rotation_about(self.skeleton.up, theta) @ axis_angle_to_matrix(torch.deg2rad(tilt_vec))
-        order = self.skeleton.rotation_orders[0]
-        euler[:, 0, : len(order)] = matrix_to_euler_continuous(R_root, order)
+        az = camera_azimuth_deg
+        if isinstance(az, Tensor):
+            if az.ndim != 0:
+                check_shape(az, "camera_azimuth_deg", [T])
+            az = az.detach().cpu().double().numpy()
+        euler = self.decoder().euler(x.detach().cpu().double().numpy(), camera_azimuth_deg=az)
+        euler = torch.from_numpy(euler).to(dev)
         if root_positions is None:
-            root_positions = x.new_zeros(T, 3)
+            root_positions = euler.new_zeros(T, 3)
         check_shape(root_positions, "root_positions", [T, 3])
-        return Motion(skeleton=self.skeleton, root_positions=root_positions.to(x), euler_deg=euler,
+        return Motion(skeleton=self.skeleton, root_positions=root_positions.to(euler), euler_deg=euler,
                       frame_time=float(frame_time), name=name)
 
     def angles(self, x: Tensor) -> Tensor:
-        """Pose vectors → the angles the error measure compares: [..., m-1] (heading from atan2, degrees)."""
+        """Pose vectors → the angles the error measure compares: [..., m-1] (heading from atan2, degrees).
+
+        A torch shell over :meth:`torchsil.runtime.pose.PoseDecoder.angles` (computed in float64, returned in x's
+        dtype and on its device; not differentiable)."""
         check_shape(x, "x", ["*", self.dim])
-        heading = torch.rad2deg(torch.atan2(x[..., 1], x[..., 0]))
-        return torch.cat([heading[..., None], x[..., 2:]], dim=-1)
+        a = self.decoder().angles(x.detach().cpu().numpy())
+        return torch.from_numpy(a).to(device=x.device, dtype=x.dtype if x.is_floating_point() else torch.float64)
 
     # ------------------------------------------------------------------ (de)serialisation
     def to_dict(self) -> dict:
@@ -208,12 +211,6 @@ class PoseCodec:
         if skeleton.joint_names != self.skeleton.joint_names:
             raise ValueError(f"'{name}' is on a skeleton with joints {list(skeleton.joint_names)[:4]}…, "
                              f"expected the codec's skeleton {list(self.skeleton.joint_names)[:4]}…")
-
-
-def _axes(up: str) -> tuple[int, int, int]:
-    if up not in _AXES:
-        raise ValueError(f"'up' must be 'y' or 'z', got {up!r} instead")
-    return tuple("xyz".index(c) for c in _AXES[up])  # type: ignore[return-value]
 
 
 # ---------------------------------------------------------------------- error measure (paper eq. 5)

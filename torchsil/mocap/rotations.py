@@ -9,6 +9,9 @@ Conventions (shared by the whole package, see ``ARCHITECTURE.md``):
 - Rotation vectors (axis-angle) are in radians unless ``degrees=True``.
 - Everything is batched over leading dimensions; results follow the input's device and dtype
   (float64 recommended for mocap).
+- The axis letters and Tait-Bryan orders come from :mod:`torchsil.runtime.conventions`; the numpy core
+  :mod:`torchsil.runtime.rotations` implements the decoding half with the same formulas (tests hold them
+  together) for what needs a value once, not a gradient.
 
 This module implements no paper equation: it is the geometry under the pose representation of
 Agarwal & Triggs (2004) §4 (3 Euler angles per joint, heading θ as (cos θ, sin θ)).
@@ -19,6 +22,8 @@ import torch
 from torch import Tensor
 
 from torchsil._checks import check_param, check_shape, check_tensor
+from torchsil.runtime.conventions import AXIS_INDEX as _AXIS_INDEX
+from torchsil.runtime.conventions import TAIT_BRYAN_ORDERS
 
 __all__ = [
     "euler_to_matrix",
@@ -37,8 +42,6 @@ __all__ = [
     "TAIT_BRYAN_ORDERS",
 ]
 
-TAIT_BRYAN_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
-_AXIS_INDEX = {"X": 0, "Y": 1, "Z": 2}
 
 
 def _check_order(order: object, name: str = "order", *, tait_bryan: bool = False) -> str:

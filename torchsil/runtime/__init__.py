@@ -3,9 +3,13 @@
 Everything that a deployed tracker needs lives here, and the torch side builds on it rather than re-writing it:
 
 ``checks``        argument contracts (the torch side adds tensor checks in :mod:`torchsil._checks`)
+``conventions``   axes (up → heading and tilt axes), Euler orders, file format names and versions
+``rotations``     the rotation maths of decoding (numpy core of :mod:`torchsil.mocap.rotations`)
+``pose``          :class:`PoseDecoder`: pose vectors → angles, Euler angles (``PoseCodec.decode`` wraps it)
+``sequence``      the tracking loop over any batched step (both trackers run it): :func:`track_sequence`
 ``outline``       outline points of masks (numpy + OpenCV); :mod:`torchsil.descriptors.contour` is its torch shell
 ``video``         video / mask folders → silhouettes framed like the training renders
-``onnx_tracker``  :class:`OnnxTracker`: the tracker on ONNX Runtime, and :class:`PoseDecoder`
+``onnx_tracker``  :class:`OnnxTracker`: the tracker on ONNX Runtime
 
 The names below are imported lazily, so ``import torchsil.runtime.video`` does not load onnxruntime.
 """
@@ -14,8 +18,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-_EXPORTS = {"OnnxTracker": "onnx_tracker", "OnnxTrackResult": "onnx_tracker", "PoseDecoder": "onnx_tracker",
-            "RuntimeFormatError": "onnx_tracker", "RUNTIME_FORMAT": "onnx_tracker"}
+_EXPORTS = {"OnnxTracker": "onnx_tracker", "OnnxTrackResult": "onnx_tracker", "PoseDecoder": "pose",
+            "RuntimeFormatError": "conventions", "RUNTIME_FORMAT": "onnx_tracker", "SequenceResult": "sequence",
+            "track_sequence": "sequence", "run_sequence": "sequence"}
 
 __all__ = list(_EXPORTS)
 

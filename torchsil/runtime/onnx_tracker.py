@@ -4,9 +4,9 @@
 ``observation.onnx``, ``descriptor.onnx``, ``meta.json``) and offers the torch :class:`torchsil.tracking.tracker.Tracker`'s
 interface on numpy arrays: :meth:`~OnnxTracker.step`, :meth:`~OnnxTracker.observe`,
 :meth:`~OnnxTracker.describe`, and :meth:`~OnnxTracker.track` / :meth:`~OnnxTracker.track_observations` with the
-same initialisation (given poses or ``"auto"``), coasting on empty frames and track-loss re-initialisation,
-step for step as ``Tracker._run`` and ``Tracker._track_auto``. Poses decode to angles and to per-joint Euler
-angles with :class:`PoseDecoder` (numpy port of :meth:`torchsil.mocap.pose.PoseCodec.decode`).
+same initialisation (given poses or ``"auto"``), coasting on empty frames and track-loss re-initialisation:
+both trackers run the one loop of :mod:`torchsil.runtime.sequence` over their own step. Poses decode to angles
+and to per-joint Euler angles with :class:`torchsil.runtime.pose.PoseDecoder` (which ``PoseCodec.decode`` wraps).
 
 The state is explicit: a step takes the two previous poses and gives the new one::
 
@@ -31,188 +31,16 @@ import onnxruntime as ort
 
 from torchsil.runtime.checks import as_array as _check_array
 from torchsil.runtime.checks import check_int as _check_int
+from torchsil.runtime.conventions import ONNX_FORMAT, ONNX_FORMAT_VERSION, RuntimeFormatError
 from torchsil.runtime.outline import outline_points_array
+from torchsil.runtime.pose import PoseDecoder
+from torchsil.runtime.sequence import SequenceResult, track_sequence
 
 __all__ = ["OnnxTracker", "OnnxTrackResult", "PoseDecoder", "RuntimeFormatError", "RUNTIME_FORMAT"]
 
-RUNTIME_FORMAT = "torchsil-onnx"  # the "format" of meta.json (torchsil.deploy.onnx_export.ONNX_FORMAT)
-RUNTIME_FORMAT_VERSION = 1
-_TAIT_BRYAN = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
-_AXIS = {"X": 0, "Y": 1, "Z": 2}
-_HORIZONTAL = {"y": (2, 0), "z": (0, 1)}  # (a, b): the tilt components stored in x[2], x[3] (torchsil.mocap.pose._AXES)
-
-
-class RuntimeFormatError(ValueError):
-    """The folder is not a torchsil ONNX export (missing files, or a meta.json of another format)."""
-
-
-# ---------------------------------------------------------------------- pose decoding (numpy port of pose.py)
-def _elementary(axis: int, rad: np.ndarray) -> np.ndarray:
-    """Rotation about coordinate axis ``axis`` by ``rad``: [...] → [..., 3, 3] (torchsil.mocap.rotations._elementary)."""
-    c, s = np.cos(rad), np.sin(rad)
-    one, zero = np.ones_like(rad), np.zeros_like(rad)
-    if axis == 0:
-        rows = (one, zero, zero, zero, c, -s, zero, s, c)
-    elif axis == 1:
-        rows = (c, zero, s, zero, one, zero, -s, zero, c)
-    else:
-        rows = (c, -s, zero, s, c, zero, zero, zero, one)
-    return np.stack(rows, axis=-1).reshape(*rad.shape, 3, 3)
-
-
-def _axis_angle_to_matrix(v: np.ndarray) -> np.ndarray:
-    """Rotation vectors (radians) → matrices via the unit quaternion, as ``torchsil.mocap.rotations``: [..., 3] → [..., 3, 3]."""
-    half = 0.5 * np.linalg.norm(v, axis=-1, keepdims=True)
-    small = half < 1e-4
-    safe = np.where(small, 1.0, half)
-    sinc = np.where(small, 0.5 - half * half / 12.0, np.sin(safe) / (2.0 * safe))
-    q = np.concatenate([np.cos(half), v * sinc], axis=-1)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    m = (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-         2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-         2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
-    return np.stack(m, axis=-1).reshape(*q.shape[:-1], 3, 3)
-
-
-def _matrix_to_euler(R: np.ndarray, order: str) -> np.ndarray:
-    """Tait-Bryan angles (degrees) of matrices, gimbal lock as ``torchsil.mocap.rotations.matrix_to_euler``."""
-    i, j, k = (_AXIS[c] for c in order)
-    s = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
-    cos_b = np.hypot(R[..., i, i], R[..., i, j])
-    beta = np.arctan2(s * R[..., i, k], cos_b)
-    alpha = np.arctan2(-s * R[..., j, k], R[..., k, k])
-    gamma = np.arctan2(-s * R[..., i, j], R[..., i, i])
-    locked = cos_b < 16 * np.finfo(R.dtype).eps
-    alpha = np.where(locked, np.arctan2(s * R[..., k, j], R[..., j, j]), alpha)
-    gamma = np.where(locked, 0.0, gamma)
-    return np.rad2deg(np.stack((alpha, beta, gamma), axis=-1))
-
-
-def _matrix_to_euler_continuous(R: np.ndarray, order: str) -> np.ndarray:
-    """Per frame, of both Tait-Bryan solutions and their 360° shifts the one nearest the previous frame."""
-    principal = _matrix_to_euler(R, order)  # [T, 3]
-    alternative = principal * np.array([1.0, -1.0, 1.0]) + 180.0  # (α + 180, 180 − β, γ + 180)
-    out = np.empty_like(principal)
-    previous = None
-    for t in range(principal.shape[0]):
-        if previous is None:
-            chosen = principal[t]
-        else:
-            c0 = principal[t] + 360.0 * np.round((previous - principal[t]) / 360.0)
-            c1 = alternative[t] + 360.0 * np.round((previous - alternative[t]) / 360.0)
-            chosen = c1 if ((c1 - previous) ** 2).sum() < ((c0 - previous) ** 2).sum() else c0
-        out[t] = chosen
-        previous = chosen
-    return out
-
-
-class PoseDecoder:
-    """Pose vectors x → angles and per-joint Euler angles, from the codec in ``meta.json`` (no torch).
-
-    A numpy port of :meth:`torchsil.mocap.pose.PoseCodec.angles` and of the Euler part of
-    :meth:`~torchsil.mocap.pose.PoseCodec.decode` (heading from ``atan2`` of the scaled (cos θ, sin θ) pair, paper §4;
-    the root rotation rebuilt as ``R_up(θ + azimuth) · tilt``; unselected channels at their training means).
-
-    Args:
-        codec: the ``"codec"`` entry of meta.json (:func:`torchsil.deploy.onnx_export.codec_to_json`).
-    """
-
-    def __init__(self, codec: dict):
-        try:
-            sk = codec["skeleton"]
-            self.joint_names = tuple(sk["joint_names"])
-            self.rotation_orders = tuple(o.upper() for o in sk["rotation_orders"])
-            self.up = str(sk["up"]).lower()
-            self.channels = tuple((int(j), int(c)) for j, c in codec["channels"])
-            self.defaults = np.asarray(codec["defaults"], dtype=np.float64)  # [J, 3]
-            self.heading_scale = float(codec["heading_scale"])
-        except (KeyError, TypeError) as e:
-            raise RuntimeFormatError(f"meta.json 'codec' lacks {e}: expected skeleton, channels, defaults, "
-                                     f"heading_scale (torchsil.deploy.onnx_export.codec_to_json)") from None
-        if self.up not in _HORIZONTAL:
-            raise RuntimeFormatError(f"meta.json codec 'up' must be 'y' or 'z', got {self.up!r} instead")
-        J = len(self.joint_names)
-        if self.defaults.shape != (J, 3):
-            raise RuntimeFormatError(f"meta.json codec 'defaults' must have shape [{J}, 3], "
-                                     f"got {list(self.defaults.shape)} instead")
-        self._jj = np.array([j for j, _ in self.channels], dtype=np.int64)
-        self._cc = np.array([c for _, c in self.channels], dtype=np.int64)
-
-    @property
-    def dim(self) -> int:
-        """m: the length of a pose vector (4 root numbers + the selected channels)."""
-        return 4 + len(self.channels)
-
-    @property
-    def angle_names(self) -> tuple[str, ...]:
-        """Heading, the two tilt components, then ``joint.channel`` (as ``PoseCodec.angle_names``)."""
-        return ("heading", "tilt_a", "tilt_b") + tuple(
-            f"{self.joint_names[j]}.{self.rotation_orders[j][c]}" for j, c in self.channels)
-
-    def angles(self, x) -> np.ndarray:
-        """Pose vectors → the angles the error measure compares (paper eq. 5), degrees.
-
-        Shape:
-            ``[..., m]`` → ``[..., m − 1]``: heading (atan2 of the first two numbers), then x[2:].
-        """
-        x = np.asarray(x, dtype=np.float64)
-        if x.ndim < 1 or x.shape[-1] != self.dim:
-            raise ValueError(f"'x' must have shape [..., {self.dim}], got {list(x.shape)} instead")
-        heading = np.rad2deg(np.arctan2(x[..., 1], x[..., 0]))
-        return np.concatenate([heading[..., None], x[..., 2:]], axis=-1)
-
-    def euler(self, x, camera_azimuth_deg: float | np.ndarray = 0.0) -> np.ndarray:
-        """Pose vectors → Euler angles (degrees, each joint's BVH channel order, zero-padded to 3) per joint.
-
-        Args:
-            x: [T, m] pose vectors.
-            camera_azimuth_deg: scalar or [T]; added back to the camera-relative heading.
-
-        Returns:
-            ndarray[T, J, 3] float64, as ``PoseCodec.decode(x).euler_deg``.
-        """
-        x, b = _check_array(x, "x", ["T", self.dim], dtype=np.float64)
-        T = b["T"]
-        az = np.asarray(camera_azimuth_deg, dtype=np.float64)
-        az = np.broadcast_to(az, (T,)) if az.ndim == 0 else _check_array(az, "camera_azimuth_deg", [T])[0]
-        order = self.rotation_orders[0]
-        if order not in _TAIT_BRYAN:
-            raise ValueError(f"the root's rotation order must be one of {list(_TAIT_BRYAN)} to decode, got {order!r}")
-        euler = np.repeat(self.defaults[None], T, axis=0)  # [T, J, 3]
-        if self.channels:
-            euler[:, self._jj, self._cc] = x[:, 4:]
-        theta = np.rad2deg(np.arctan2(x[:, 1], x[:, 0])) + az
-        a, b_ = _HORIZONTAL[self.up]
-        tilt = np.zeros((T, 3))
-        tilt[:, a], tilt[:, b_] = x[:, 2], x[:, 3]
-        R_root = _elementary(_AXIS[self.up.upper()], np.deg2rad(theta)) @ _axis_angle_to_matrix(np.deg2rad(tilt))
-        euler[:, 0, : len(order)] = _matrix_to_euler_continuous(R_root, order)
-        return euler
-
-
-# ---------------------------------------------------------------------- tracking
-@dataclass
-class OnnxTrackResult:
-    """A tracked sequence, the fields of :class:`torchsil.tracking.tracker.TrackResult` as numpy arrays.
-
-    Attributes:
-        x: ndarray[T, m] pose vectors.
-        activity: ndarray[T, p] kernel activations φ_k(x̂_t, z_t) of the joint regressor (paper fig. 2).
-        reinitialised: ndarray[T] bool, frames where the state was reset from the observation-only estimate.
-        coasted: ndarray[T] bool, frames with an empty silhouette (dynamics only).
-        start_frame: the frame tracking started from (0 with given initial poses).
-    """
-
-    x: np.ndarray
-    activity: np.ndarray
-    reinitialised: np.ndarray
-    coasted: np.ndarray
-    start_frame: int = 0
-
-    @property
-    def total_activity(self) -> np.ndarray:
-        return self.activity.sum(-1)
+RUNTIME_FORMAT = ONNX_FORMAT  # the "format" of meta.json (torchsil.runtime.conventions)
+RUNTIME_FORMAT_VERSION = ONNX_FORMAT_VERSION
+OnnxTrackResult = SequenceResult  # one result type for both trackers (torchsil.runtime.sequence)
 
 
 @dataclass(frozen=True)
@@ -227,7 +55,8 @@ class RuntimeConfig:
 
 
 class _BoundStep:
-    """One batch-1 step through IOBinding on preallocated buffers (no per-call allocation or feed dict)."""
+    """The batch-1 step through IOBinding on preallocated buffers (no per-call allocation or feed dict), in the
+    batched form :func:`torchsil.runtime.sequence.run_sequence` calls: [1, m], [1, m], [1, d], [1] → [1, m], [1, p]."""
 
     def __init__(self, session: ort.InferenceSession, m: int, d: int, p: int, dtype: np.dtype):
         self.session = session
@@ -240,15 +69,15 @@ class _BoundStep:
         for name, buf in (("x", self.x), ("activity", self.activity)):
             self.io.bind_output(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
 
-    def __call__(self, x_prev: np.ndarray, x_prev2: np.ndarray, z: np.ndarray, empty: bool
+    def __call__(self, x_prev: np.ndarray, x_prev2: np.ndarray, z: np.ndarray, empty: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
-        """The step's x [m] and activity [p], views of the output buffers (valid until the next call)."""
-        self.x_prev[0] = x_prev
-        self.x_prev2[0] = x_prev2
-        self.z[0] = z
-        self.empty[0] = empty
+        """The step's x [1, m] and activity [1, p]: the output buffers themselves (valid until the next call)."""
+        self.x_prev[...] = x_prev
+        self.x_prev2[...] = x_prev2
+        self.z[...] = z
+        self.empty[...] = empty
         self.session.run_with_iobinding(self.io)
-        return self.x[0], self.activity[0]
+        return self.x, self.activity
 
 
 class OnnxTracker:
@@ -394,73 +223,16 @@ class OnnxTracker:
         empty = np.zeros(T, np.bool_) if empty is None else _check_array(empty, "empty", [T], dtype=bool)[0]
         if not isinstance(reinit, (bool, np.bool_)):
             raise TypeError(f"The 'reinit' parameter must be a bool, got {reinit!r} instead")
-        if isinstance(init, str):
-            if init != "auto":
-                raise ValueError(f"The 'init' parameter must be one of ['auto'], got {init!r} instead")
-            return self._track_auto(z, empty, start_frame=start_frame, reinit=bool(reinit))
-        init, _ = _check_array(init, "init", [2, self.pose_dim], dtype=self.dtype)
-        obs_x, _ = self.observe(z)
-        return self._run(z, empty, init, 0, obs_x, reinit=bool(reinit))
-
-    def _run(self, z: np.ndarray, empty: np.ndarray, init: np.ndarray, start: int, obs_x: np.ndarray, *,
-             reinit: bool) -> OnnxTrackResult:
-        """Forward from frames (start, start+1) given as ``init``, backward from (start+1, start) (``Tracker._run``)."""
-        T, m = z.shape[0], self.pose_dim
+        if not isinstance(init, str):
+            init, _ = _check_array(init, "init", [2, self.pose_dim], dtype=self.dtype)
         if self._bound is None:
-            self._bound = _BoundStep(self.sessions["tracker_step"], m, self.obs_dim, self.num_relevance, self.dtype)
-        step = self._bound
-        floor, patience = self.config.activity_floor, self.config.patience
-        xs = np.zeros((T, m), self.dtype)
-        act = np.zeros((T, self.num_relevance), self.dtype)
-        reset = np.zeros(T, np.bool_)
-        coast = empty.copy()
-        empty_list = coast.tolist()
-        s1 = min(start + 1, T - 1)
-        xs[start], xs[s1] = init[0], init[1]
-        for direction in (1, -1):
-            if direction == 1:
-                frames, prev, prev2 = range(s1 + 1, T), xs[s1], xs[start]
-            else:
-                frames, prev, prev2 = range(start - 1, -1, -1), xs[start], xs[s1]
-            lost = 0
-            for t in frames:
-                x, a = step(prev, prev2, z[t], empty_list[t])
-                if reinit and not empty_list[t]:
-                    lost = lost + 1 if float(a.sum()) < floor else 0
-                    if lost >= patience:
-                        x = obs_x[t]  # the observation-only estimate; zero velocity after the reset
-                        reset[t] = True
-                        lost = 0
-                xs[t], act[t] = x, a
-                prev, prev2 = xs[t], (xs[t] if reset[t] else prev)
-        return OnnxTrackResult(x=xs, activity=act, reinitialised=reset, coasted=coast, start_frame=start)
-
-    def _track_auto(self, z: np.ndarray, empty: np.ndarray, *, start_frame: int | None,
-                    reinit: bool) -> OnnxTrackResult:
-        """Automatic initialisation (paper §6), as ``Tracker._track_auto``: the most self-consistent start wins."""
-        T = z.shape[0]
+            self._bound = _BoundStep(self.sessions["tracker_step"], self.pose_dim, self.obs_dim, self.num_relevance,
+                                     self.dtype)
         obs_x, _ = self.observe(z)
-        if start_frame is not None:
-            candidates = [_check_int("start_frame", start_frame, 0, T - 2)]
-        else:
-            usable = np.flatnonzero(~empty[:-1] & ~empty[1:]).tolist()
-            if not usable:
-                raise ValueError("'z' has no two consecutive non-empty frames: nothing to start tracking from")
-            k = min(self.config.auto_candidates, len(usable))
-            candidates = [usable[int(i)] for i in np.linspace(0, len(usable) - 1, k).round()]
-        best, best_score = None, -float("inf")
-        for s in candidates:
-            init = np.stack([obs_x[s], obs_x[min(s + 1, T - 1)]])
-            res = self._run(z, empty, init, s, obs_x, reinit=reinit)
-            seen = ~res.coasted
-            # self-consistency, no ground truth: how well the joint model's kernels explain the whole track
-            score = float(np.log(res.total_activity[seen] + self.dtype.type(1e-30)).mean()) if seen.any() else -1e30
-            if score > best_score:
-                best, best_score = res, score
-        if best is None:
-            raise FloatingPointError(f"every start frame tried ({candidates}) gave a non-finite track score: "
-                                     f"the poses or the kernel activity went NaN")
-        return best
+        cfg = self.config
+        return track_sequence(self._bound, z, empty, obs_x, init, activity_dim=self.num_relevance,
+                              activity_floor=cfg.activity_floor, patience=cfg.patience,
+                              auto_candidates=cfg.auto_candidates, start_frame=start_frame, reinit=bool(reinit))
 
     # ------------------------------------------------------------------ decoding
     def angles(self, x) -> np.ndarray:

@@ -20,12 +20,10 @@ from torchsil.descriptors.descriptor import SilhouetteDescriptor
 from torchsil.learning.dynamics import Dynamics
 from torchsil.mocap.pose import PoseCodec
 from torchsil.learning.regressor import SparseKernelRegressor
+from torchsil.runtime.conventions import MODEL_FORMAT, MODEL_FORMAT_VERSION
 from torchsil.tracking.tracker import Tracker, TrackerConfig
 
 __all__ = ["save_model", "load_model", "ModelFormatError", "MODEL_FORMAT", "MODEL_FORMAT_VERSION"]
-
-MODEL_FORMAT = "torchsil-model"
-MODEL_FORMAT_VERSION = 1
 
 
 class ModelFormatError(ValueError):

@@ -12,11 +12,14 @@ ONNX and runs in a plain loop anywhere. :meth:`Tracker.track` runs a whole seque
   (the state left the training region, paper fig. 2) the state is re-initialised from the observation-only
   estimate;
 * empty silhouettes: the frame coasts on the dynamics (x_t = x̂_t, zero activity).
+
+That loop is :func:`torchsil.runtime.sequence.track_sequence`, torch-free and shared with
+:class:`torchsil.runtime.OnnxTracker`; :meth:`Tracker.track_observations` drives it with :meth:`Tracker.step`.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
+
 import numpy as np
 import torch
 from torch import Tensor, nn
@@ -27,6 +30,7 @@ from torchsil.descriptors.descriptor import SilhouetteDescriptor
 from torchsil.learning.dynamics import Dynamics
 from torchsil.mocap.pose import PoseCodec
 from torchsil.learning.regressor import SparseKernelRegressor
+from torchsil.runtime.sequence import SequenceResult, track_sequence
 
 __all__ = ["Tracker", "TrackerConfig", "TrackResult", "on_heading_circle"]
 
@@ -58,27 +62,9 @@ class TrackerConfig:
     heading_radius: float = 0.0    # > 0: project the (cos θ, sin θ) pair (x[:, :2]) back onto this radius each step
 
 
-@dataclass
-class TrackResult:
-    """A tracked sequence.
-
-    Attributes:
-        x: Tensor[T, m] pose vectors.
-        activity: Tensor[T, p] kernel activations φ_k(x̂_t, z_t) of the joint regressor (paper fig. 2).
-        reinitialised: Tensor[T] bool, frames where the state was reset from the observation-only estimate.
-        coasted: Tensor[T] bool, frames with an empty silhouette (dynamics only).
-        start_frame: the frame tracking started from (0 with given initial poses).
-    """
-
-    x: Tensor
-    activity: Tensor
-    reinitialised: Tensor
-    coasted: Tensor
-    start_frame: int = 0
-
-    @property
-    def total_activity(self) -> Tensor:
-        return self.activity.sum(-1)
+#: A tracked sequence: :class:`torchsil.runtime.sequence.SequenceResult` (one definition for both trackers), here
+#: with tensors: x [T, m] and activity [T, p] on z's device, reinitialised [T] and coasted [T] bool on the CPU.
+TrackResult = SequenceResult
 
 
 class Tracker(nn.Module):
@@ -175,71 +161,30 @@ class Tracker(nn.Module):
         check_shape(empty, "empty", [T])
         if isinstance(init, str):
             check_param("init", init, choices=["auto"])
-            return self._track_auto(z, empty, start_frame=start_frame, reinit=reinit)
-        check_shape(init, "init", [2, self.pose_dim])
-        return self._run(z, empty, init.to(z), 0, reinit=reinit)
-
-    def _run(self, z: Tensor, empty: Tensor, init: Tensor, start: int, *, reinit: bool,
-             obs_x: Tensor | None = None) -> TrackResult:
-        """Forward from frames (start, start+1) given as ``init``, backward from (start+1, start).
-
-        ``obs_x``: the observation-only estimates of every frame (used on track loss), when already computed."""
-        T, m = z.shape[0], self.pose_dim
-        p = self.regressor.num_relevance
-        xs = z.new_zeros(T, m)
-        act = z.new_zeros(T, p)
-        reset = torch.zeros(T, dtype=torch.bool)
-        coast = empty.detach().cpu().clone()
-        s1 = min(start + 1, T - 1)
-        xs[start], xs[s1] = init[0], init[1]
-        if obs_x is None:
-            obs_x, _ = self.observe(z)  # observation-only estimates, used on track loss
-        empty_cpu = coast.tolist()
-        for direction in (1, -1):
-            if direction == 1:
-                frames, prev, prev2 = range(s1 + 1, T), xs[s1], xs[start]
-            else:
-                frames, prev, prev2 = range(start - 1, -1, -1), xs[start], xs[s1]
-            lost = 0
-            for t in frames:
-                x, a = self.step(prev[None], prev2[None], z[t: t + 1], empty[t: t + 1])
-                x, a = x[0], a[0]
-                if reinit and not empty_cpu[t]:
-                    lost = lost + 1 if float(a.sum()) < self.config.activity_floor else 0
-                    if lost >= self.config.patience:
-                        x = obs_x[t]
-                        prev = x  # zero velocity after a reset
-                        reset[t] = True
-                        lost = 0
-                xs[t], act[t] = x, a
-                prev, prev2 = x, prev
-        return TrackResult(x=xs, activity=act, reinitialised=reset, coasted=coast, start_frame=start)
-
-    def _track_auto(self, z: Tensor, empty: Tensor, *, start_frame: int | None, reinit: bool) -> TrackResult:
-        T = z.shape[0]
-        obs_x, _ = self.observe(z)
-        if start_frame is not None:
-            check_param("start_frame", start_frame, kind=int, low=0, high=T - 2)
-            candidates = [start_frame]
         else:
-            usable = (~empty[:-1] & ~empty[1:]).nonzero().flatten().tolist()
-            if not usable:
-                raise ValueError("'z' has no two consecutive non-empty frames: nothing to start tracking from")
-            k = min(self.config.auto_candidates, len(usable))
-            candidates = [usable[int(i)] for i in np.linspace(0, len(usable) - 1, k).round()]
-        best, best_score = None, -math.inf
-        for s in candidates:
-            init = torch.stack([obs_x[s], obs_x[min(s + 1, T - 1)]])
-            res = self._run(z, empty, init, s, reinit=reinit, obs_x=obs_x)
-            # self-consistency, no ground truth: how well the joint model's kernels explain the whole track
-            seen = ~res.coasted.to(z.device)
-            score = float(torch.log(res.total_activity[seen] + 1e-30).mean()) if bool(seen.any()) else -1e30
-            if math.isfinite(score) and score > best_score:
-                best, best_score = res, score
-        if best is None:
-            raise FloatingPointError(f"every start frame tried ({candidates}) gave a non-finite track score: "
-                                     "the model produces NaN/inf poses on this input")
-        return best
+            check_shape(init, "init", [2, self.pose_dim])
+            init = init.to(z)
+        return self._track_sequence(z, empty, init, start_frame=start_frame, reinit=reinit)
+
+    def _numpy_step(self, device: torch.device):
+        """:meth:`step` as the batched numpy step of :func:`torchsil.runtime.sequence.run_sequence` (on ``device``)."""
+        def step(x_prev: np.ndarray, x_prev2: np.ndarray, z: np.ndarray, empty: np.ndarray):
+            x, a = self.step(*(torch.from_numpy(v).to(device) for v in (x_prev, x_prev2, z, empty)))
+            return x.cpu().numpy(), a.cpu().numpy()
+        return step
+
+    def _track_sequence(self, z: Tensor, empty: Tensor, init: str | Tensor, *, start_frame: int | None,
+                        reinit: bool) -> TrackResult:
+        """The shared loop (:func:`torchsil.runtime.sequence.track_sequence`) over :meth:`step`, results as tensors."""
+        obs_x, _ = self.observe(z)  # observation-only estimates: automatic initialisation and track loss
+        z_np = z.detach().cpu().numpy()
+        init_np = init if isinstance(init, str) else init.detach().cpu().numpy()
+        cfg = self.config
+        res = track_sequence(self._numpy_step(z.device), z_np, empty.detach().cpu().numpy(),
+                             obs_x.detach().cpu().numpy(), init_np, activity_dim=self.regressor.num_relevance,
+                             activity_floor=cfg.activity_floor, patience=cfg.patience,
+                             auto_candidates=cfg.auto_candidates, start_frame=start_frame, reinit=reinit)
+        return res.map(lambda name, a: torch.from_numpy(a).to(z.device if name in ("x", "activity") else "cpu"))
 
     # ------------------------------------------------------------------ helpers
     def extra_repr(self) -> str:
