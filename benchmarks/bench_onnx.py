@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         rows["torch eager Tracker.step"] = best_of(lambda: tracker.step(*tx), max(args.steps // 5, 100), args.repeats)
     rows["ORT session.run"] = best_of(lambda: sess.run(["x", "activity"], feeds), args.steps, args.repeats)
     rows["ORT OnnxTracker.step"] = best_of(lambda: trk.step(x1, x2, z, e), args.steps, args.repeats)
-    rows["ORT IOBinding (track loop)"] = best_of(lambda: bound(x1[0], x2[0], z[0], False), args.steps, args.repeats)
+    rows["ORT IOBinding (track loop)"] = best_of(lambda: bound(x1, x2, z, e), args.steps, args.repeats)
     rows["ORT Identity graph (session cost)"] = best_of(lambda: ident.run(["b"], {"a": x1}), args.steps, args.repeats)
     prof_step = profile_us(onnx_dir / "tracker_step.onnx", feeds, ["x", "activity"], args.steps)
     from torchsil.runtime.outline import outline_points_array

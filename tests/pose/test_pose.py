@@ -153,3 +153,43 @@ def test_align_to_skeleton_reorders_joints_by_name(shared_data):
     cmu = load_bvh(shared_data / "mocap" / "cmu_131_03_start_hop_stop.bvh")
     with pytest.raises(ValueError, match="share one skeleton"):
         align_to_skeleton(cmu, walk.skeleton)
+
+
+def _decode_reference(codec, x, az):
+    """The torch decoding PoseCodec.decode did before it became a shell over runtime.pose.PoseDecoder: the root
+    rebuilt with torchsil.mocap.rotations (R_up(θ + az) · tilt), decoded by its continuous Euler solution."""
+    from torchsil.mocap.rotations import axis_angle_to_matrix, matrix_to_euler_continuous
+
+    T = x.shape[0]
+    euler = codec.defaults.expand(T, -1, -1).clone()
+    for k, (j, c) in enumerate(codec.channels):
+        euler[:, j, c] = x[:, 4 + k]
+    theta = torch.rad2deg(torch.atan2(x[:, 1], x[:, 0])) + az
+    a, b = {"y": (2, 0), "z": (0, 1)}[codec.skeleton.up]
+    tilt = torch.zeros(T, 3, dtype=torch.float64)
+    tilt[:, a], tilt[:, b] = x[:, 2], x[:, 3]
+    R = rotation_about(codec.skeleton.up, theta) @ axis_angle_to_matrix(torch.deg2rad(tilt))
+    order = codec.skeleton.rotation_orders[0]
+    euler[:, 0, : len(order)] = matrix_to_euler_continuous(R, order)
+    return euler
+
+
+@pytest.mark.parametrize("up", ["y", "z"])
+def test_decode_and_angles_match_the_torch_reference(up):
+    """Regression guard: the numpy decoder behind PoseCodec.decode/angles gives the old torch outputs (float64)."""
+    m = _motion(up=up)
+    codec = PoseCodec.from_motions([m])
+    az = torch.linspace(-50, 700, m.num_frames, dtype=torch.float64)  # the heading crosses ±180° several times
+    x = codec.encode(m, az)
+    x = x + 0.5 * torch.randn(x.shape, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    for azimuth in (az, 0.0, az.numpy()):
+        ref = _decode_reference(codec, x, torch.as_tensor(azimuth, dtype=torch.float64))
+        out = codec.decode(x, camera_azimuth_deg=azimuth)
+        assert out.euler_deg.dtype == torch.float64 and (out.euler_deg - ref).abs().max() < 1e-9
+    heading = torch.rad2deg(torch.atan2(x[:, 1], x[:, 0]))
+    a = codec.angles(x)
+    assert a.dtype == x.dtype and (a[:, 0] - heading).abs().max() < 1e-12 and torch.equal(a[:, 1:], x[:, 2:])
+    assert codec.angles(x.float()).dtype == torch.float32
+    assert torch.allclose(codec.angles(x[None]), a[None])  # leading dimensions kept
+    with pytest.raises(ValueError, match="'camera_azimuth_deg' must have shape"):
+        codec.decode(x, camera_azimuth_deg=az[:-1])

@@ -17,7 +17,8 @@ The graphs come from ``torch.onnx.export(..., dynamo=True)`` at the pinned :data
 
 The tracker's state is explicit (RobustVideoMatting style): a caller feeds the two previous poses in and gets
 the new pose out; the loop (initialisation, coasting, track-loss re-initialisation) lives in
-:class:`torchsil.runtime.OnnxTracker`, which mirrors :meth:`torchsil.tracking.tracker.Tracker.track`.
+:func:`torchsil.runtime.sequence.track_sequence`, which :class:`torchsil.runtime.OnnxTracker` and
+:meth:`torchsil.tracking.tracker.Tracker.track` both run.
 """
 from __future__ import annotations
 

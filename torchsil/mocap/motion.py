@@ -20,10 +20,10 @@ from torchsil._checks import check_param, check_shape
 from torchsil.mocap.rotations import (euler_to_matrix, heading_tilt, matrix_to_euler_continuous, matrix_to_quat,
                         quat_slerp, quat_to_matrix, rotation_about, unwrap_degrees)
 from torchsil.mocap.skeleton import Skeleton
+from torchsil.runtime.conventions import AXIS_INDEX
 
 __all__ = ["Motion"]
 
-_UP_INDEX = {"y": 1, "z": 2}
 
 
 @dataclass(eq=False)
@@ -263,7 +263,7 @@ class Motion:
             return self._replace(self.root_positions.clone(), self.euler_deg.clone())
         root_order = self.skeleton.rotation_orders[0]
         up = self.skeleton.up
-        ui = _UP_INDEX[up]
+        ui = AXIS_INDEX[up]
         local = self.local_rotations()  # [T, J, 3, 3]
         R_root = local[:, 0]
         theta, _ = heading_tilt(R_root[[0, -1]], up)

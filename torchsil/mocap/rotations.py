@@ -24,6 +24,7 @@ from torch import Tensor
 from torchsil._checks import check_param, check_shape, check_tensor
 from torchsil.runtime.conventions import AXIS_INDEX as _AXIS_INDEX
 from torchsil.runtime.conventions import TAIT_BRYAN_ORDERS
+from torchsil.runtime.rotations import elementary_entries, quat_matrix_entries
 
 __all__ = [
     "euler_to_matrix",
@@ -64,15 +65,8 @@ def _check_float(x: Tensor, name: str) -> Tensor:
 
 def _elementary(axis: int, rad: Tensor) -> Tensor:
     """Rotation matrix about coordinate axis ``axis`` (0, 1, 2) by ``rad`` radians: [...] -> [..., 3, 3]."""
-    c, s = torch.cos(rad), torch.sin(rad)
-    one, zero = torch.ones_like(rad), torch.zeros_like(rad)
-    if axis == 0:
-        rows = (one, zero, zero, zero, c, -s, zero, s, c)
-    elif axis == 1:
-        rows = (c, zero, s, zero, one, zero, -s, zero, c)
-    else:
-        rows = (c, -s, zero, s, c, zero, zero, zero, one)
-    return torch.stack(rows, dim=-1).reshape(*rad.shape, 3, 3)
+    entries = elementary_entries(axis, torch.cos(rad), torch.sin(rad), torch.ones_like(rad), torch.zeros_like(rad))
+    return torch.stack(entries, dim=-1).reshape(*rad.shape, 3, 3)
 
 
 def rotation_about(axis: str, angle_deg: Tensor) -> Tensor:
@@ -294,13 +288,7 @@ def quat_to_matrix(q_wxyz: Tensor) -> Tensor:
     check_shape(q_wxyz, "q_wxyz", ["*", 4])
     _check_float(q_wxyz, "q_wxyz")
     q = q_wxyz / torch.linalg.vector_norm(q_wxyz, dim=-1, keepdim=True)
-    w, x, y, z = q.unbind(-1)
-    m = (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    )
-    return torch.stack(m, dim=-1).reshape(*q.shape[:-1], 3, 3)
+    return torch.stack(quat_matrix_entries(*q.unbind(-1)), dim=-1).reshape(*q.shape[:-1], 3, 3)
 
 
 def matrix_to_quat(R: Tensor) -> Tensor:

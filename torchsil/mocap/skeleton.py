@@ -15,10 +15,10 @@ import torch
 from torch import Tensor
 
 from torchsil._checks import check_param, check_shape, check_tensor
+from torchsil.runtime.conventions import AXIS_INDEX
 
 __all__ = ["Skeleton"]
 
-_UP_INDEX = {"x": 0, "y": 1, "z": 2}
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,7 +144,7 @@ class Skeleton:
         units; divide by the units per metre to compare with a person's height.
         """
         pts = torch.cat((self.rest_positions(), self.end_site_rest_positions()), dim=0)
-        h = pts[:, _UP_INDEX[self.up]]
+        h = pts[:, AXIS_INDEX[self.up]]
         return float(h.max() - h.min())
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "Skeleton":

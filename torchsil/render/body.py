@@ -61,6 +61,7 @@ import torch
 from torch import Tensor
 
 from torchsil._checks import check_param, check_shape, check_tensor
+from torchsil.runtime.conventions import AXIS_INDEX
 
 __all__ = ["BodyModel", "body_model", "body_points", "KINDS", "RADII"]
 
@@ -86,7 +87,6 @@ RADII: dict[str, tuple[float, ...]] = {  # (proximal, ..., distal) radius as a f
 _MIN_BONE = 0.005  # bones shorter than this (in heights) are degenerate
 _HEAD = 0.135  # head height (chin to crown) per stature
 _STATURE_PER_HIP = 1.85  # stature / hip-joint height (adults: the hip joint is at 0.52-0.55 of stature)
-_UP = {"y": 1, "z": 2}
 _ELBOW = re.compile(r"elbow|fore_?arm|lower_?arm", re.IGNORECASE)
 _THUMB = re.compile(r"thumb", re.IGNORECASE)
 
@@ -245,7 +245,7 @@ class _Tree:
         ends = skeleton.end_site_rest_positions().detach().to("cpu", torch.float64)
         self.pos = torch.cat((rest, ends), dim=0)  # [P, 3]
         self.P = J + len(sites)
-        self.up = _UP[skeleton.up]
+        self.up = AXIS_INDEX[skeleton.up]
         self.H = float(skeleton.height())
         self.h = (self.pos[:, self.up] - self.pos[:, self.up].min()) / self.H  # heights in H
         self.children: list[list[int]] = [[] for _ in range(self.P)]

@@ -24,13 +24,11 @@ import torch
 from torch import Tensor
 
 from torchsil._checks import check_param, check_shape
+from torchsil.runtime.conventions import HORIZONTAL_FRAME
 
 __all__ = ["Camera", "camera_frame", "focal_length_px", "project", "horizontal_axes"]
 
-_AXES = {  # up -> (a, b, up) indices: (a, b, up) right-handed and cyclic
-    "y": (2, 0, 1),
-    "z": (0, 1, 2),
-}
+_AXES = HORIZONTAL_FRAME  # up -> (a, b, up) indices, right-handed and cyclic (torchsil.runtime.conventions)
 
 
 @dataclass(frozen=True)

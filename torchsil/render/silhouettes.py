@@ -25,6 +25,7 @@ from torch import Tensor
 
 from torchsil._checks import check_param, check_shape
 from torchsil.render.camera import Camera, focal_length_px, project
+from torchsil.runtime.conventions import AXIS_INDEX
 
 __all__ = ["project_capsules", "capsule_row_spans", "fill_row_spans", "render_silhouettes", "standing_centre"]
 
@@ -67,7 +68,7 @@ def standing_centre(points: Tensor, body, up: str) -> Tensor:
     _check_body(body, points.shape[1])
     check_param("up", up, choices=("y", "z"))
     target = points[:, 0].clone()
-    target[:, {"y": 1, "z": 2}[up]] -= float(body.centre_drop)
+    target[:, AXIS_INDEX[up]] -= float(body.centre_drop)
     return target
 
 

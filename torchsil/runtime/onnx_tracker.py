@@ -150,16 +150,10 @@ class OnnxTracker:
 
     # ------------------------------------------------------------------ one frame
     def step(self, x_prev, x_prev2, z, empty=None) -> tuple[np.ndarray, np.ndarray]:
-        """One tracking step: predict with the dynamics (paper eq. 2), correct from z (eqs. 3-4).
-
-        Args:
-            x_prev, x_prev2: ndarray[B, m], the poses at t-1 and t-2.
-            z: ndarray[B, d], the descriptor of frame t.
-            empty: optional ndarray[B] bool, frames without a silhouette: they coast on the prediction.
-
-        Returns:
-            x (ndarray[B, m]) and the kernel activity (ndarray[B, p]).
-        """
+        """One tracking step (dynamics, paper eq. 2, then the correction from z, eqs. 3-4) on numpy arrays:
+        ``x_prev, x_prev2 [B, m], z [B, d], empty [B] bool | None → x [B, m], activity [B, p]``, the
+        :data:`torchsil.runtime.sequence.Step` contract (as :meth:`torchsil.tracking.tracker.Tracker.step`);
+        ``empty`` rows coast on the prediction."""
         x_prev, b = _check_array(x_prev, "x_prev", ["B", self.pose_dim], dtype=self.dtype)
         x_prev2, _ = _check_array(x_prev2, "x_prev2", [b["B"], self.pose_dim], dtype=self.dtype)
         z, _ = _check_array(z, "z", [b["B"], self.obs_dim], dtype=self.dtype)

@@ -16,7 +16,7 @@ import numpy as np
 from torchsil.runtime.conventions import AXIS_INDEX, TAIT_BRYAN_ORDERS, axis_index
 
 __all__ = ["elementary", "rotation_about", "quat_to_matrix", "axis_angle_to_matrix", "matrix_to_euler",
-           "matrix_to_euler_continuous", "check_tait_bryan"]
+           "matrix_to_euler_continuous", "check_tait_bryan", "elementary_entries", "quat_matrix_entries"]
 
 
 def _float_array(x, name: str) -> np.ndarray:
@@ -43,6 +43,26 @@ def check_tait_bryan(order: object, name: str = "order") -> str:
     return order.upper()
 
 
+def elementary_entries(axis: int, c, s, one, zero) -> tuple:
+    """The 9 entries (row-major) of the rotation about coordinate axis ``axis`` with cosine ``c`` and sine ``s``.
+
+    Plain arithmetic on whatever arrays are given, so the torch module stacks the same layout
+    (:func:`torchsil.mocap.rotations.rotation_about`) as :func:`elementary` does here.
+    """
+    if axis == 0:
+        return (one, zero, zero, zero, c, -s, zero, s, c)
+    if axis == 1:
+        return (c, zero, s, zero, one, zero, -s, zero, c)
+    return (c, -s, zero, s, c, zero, zero, zero, one)
+
+
+def quat_matrix_entries(w, x, y, z) -> tuple:
+    """The 9 entries (row-major) of the rotation matrix of the unit quaternion (w, x, y, z), any array type."""
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
 def elementary(axis: int, rad: np.ndarray) -> np.ndarray:
     """Rotation about coordinate axis ``axis`` (0, 1, 2) by ``rad`` radians (no checks: the inner kernel).
 
@@ -50,15 +70,8 @@ def elementary(axis: int, rad: np.ndarray) -> np.ndarray:
         ``[...]`` → ``[..., 3, 3]``.
     """
     rad = np.asarray(rad)
-    c, s = np.cos(rad), np.sin(rad)
-    one, zero = np.ones_like(rad), np.zeros_like(rad)
-    if axis == 0:
-        rows = (one, zero, zero, zero, c, -s, zero, s, c)
-    elif axis == 1:
-        rows = (c, zero, s, zero, one, zero, -s, zero, c)
-    else:
-        rows = (c, -s, zero, s, c, zero, zero, zero, one)
-    return np.stack(rows, axis=-1).reshape(*rad.shape, 3, 3)
+    entries = elementary_entries(axis, np.cos(rad), np.sin(rad), np.ones_like(rad), np.zeros_like(rad))
+    return np.stack(entries, axis=-1).reshape(*rad.shape, 3, 3)
 
 
 def rotation_about(axis: str, angle_deg) -> np.ndarray:
@@ -80,11 +93,7 @@ def quat_to_matrix(q_wxyz) -> np.ndarray:
     if q.ndim < 1 or q.shape[-1] != 4:
         raise ValueError(f"'q_wxyz' must have shape [..., 4], got {list(q.shape)} instead")
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    m = (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-         2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-         2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
-    return np.stack(m, axis=-1).reshape(*q.shape[:-1], 3, 3)
+    return np.stack(quat_matrix_entries(*np.moveaxis(q, -1, 0)), axis=-1).reshape(*q.shape[:-1], 3, 3)
 
 
 def axis_angle_to_matrix(v, degrees: bool = False) -> np.ndarray:
