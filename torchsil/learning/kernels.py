@@ -88,4 +88,4 @@ def squared_distances(a: Tensor, b: Tensor, *, direct_limit: int = DIRECT_LIMIT)
     if a.shape[0] * b.shape[0] * n <= direct_limit:
         return ((a[:, None, :] - b[None]) ** 2).sum(-1)  # [N, P]
     mu, G, c, omega = fold_centres(b)
-    return (-folded_log_kernel(a.double(), mu, G, c, omega)).to(a.dtype)
+    return (0.0 - folded_log_kernel(a.double(), mu, G, c, omega)).to(a.dtype)  # 0 − (−0) = +0
