@@ -11,9 +11,9 @@ own, so it works with a moving camera and a person who stands still. Three backe
 
     1. **Find the person**: the *selfie segmenter* (landscape, input 144 × 256) on the whole frame. The frame is
        resized (area interpolation, aspect kept) to fit 256 × 144 and letterboxed with zeros, converted to RGB
-       float in [0, 1]; the output probability is cropped back to the letterbox's content and resized (bilinear)
-       to the frame. :func:`torchsil.runtime.video.largest_person_component` of ``probability > 0.5`` gives the
-       person's box; no box → an empty mask.
+       float in [0, 1]; the output probability is cropped back to the letterbox's content.
+       :func:`torchsil.runtime.video.largest_person_component` of ``probability > 0.5``, at that resolution,
+       gives the person's box, scaled to the frame; no box → an empty mask.
     2. **Segment the person**: the *pose landmarker*'s segmentation head (``pose_landmark_full``, input 256 × 256)
        on a square crop centred on the box, of side ``roi_scale`` × the box's longer side (MediaPipe frames its
        pose ROI with a 1.25 margin too), upright (no rotation: the crop is not rotated by a body axis as
@@ -271,17 +271,38 @@ class LearnedSegmenter(Segmenter):
         return (f"LearnedSegmenter(threshold={self.threshold}, roi_scale={self.roi_scale}, "
                 f"min_presence={self.min_presence}, threads={self.threads})")
 
+    def _coarse(self, frame: np.ndarray) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+        boxed, content = _letterbox(frame, _SELFIE_HW)
+        p = self._selfie.run(None, {self._selfie.get_inputs()[0].name: _to_input(boxed)})[0][0, :, :, 0]
+        r0, r1, c0, c1 = content
+        return np.ascontiguousarray(p[r0:r1, c0:c1]), content
+
     def coarse_probability(self, frame: np.ndarray) -> np.ndarray:
-        """Stage 1: the selfie segmenter's person probability over the whole frame.
+        """Stage 1: the selfie segmenter's person probability over the whole frame (resized to the frame).
 
         Shape:
             frame ``[H, W, 3]`` uint8 BGR → ``[H, W]`` float32.
         """
         dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
-        H, W = dims["H"], dims["W"]
-        boxed, (r0, r1, c0, c1) = _letterbox(frame, _SELFIE_HW)
-        p = self._selfie.run(None, {self._selfie.get_inputs()[0].name: _to_input(boxed)})[0][0, :, :, 0]
-        return cv2.resize(np.ascontiguousarray(p[r0:r1, c0:c1]), (W, H), interpolation=cv2.INTER_LINEAR)
+        p, _ = self._coarse(frame)
+        return cv2.resize(p, (dims["W"], dims["H"]), interpolation=cv2.INTER_LINEAR)
+
+    def coarse_box(self, frame: np.ndarray) -> np.ndarray | None:
+        """Stage 1's person box in frame pixels (``[x0, y0, x1, y1]``, ends exclusive), or ``None``.
+
+        The largest person-sized component of ``probability > coarse_threshold`` is taken at the model's
+        resolution (the content of the 256 × 144 letterbox) and its box scaled to the frame, outward.
+        """
+        dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
+        p, (r0, r1, c0, c1) = self._coarse(frame)
+        args = {**self.component_args, "fill_holes": False}
+        _, box = _video.largest_person_component(p > self.coarse_threshold, **args)
+        if box is None:
+            return None
+        sx, sy = dims["W"] / (c1 - c0), dims["H"] / (r1 - r0)
+        x0, y0, x1, y1 = (float(v) for v in box)
+        return np.array([np.floor(x0 * sx), np.floor(y0 * sy), min(dims["W"], np.ceil(x1 * sx)),
+                         min(dims["H"], np.ceil(y1 * sy))], dtype=np.int64)
 
     def roi_probability(self, frame: np.ndarray, box: np.ndarray, scale: float | None = None
                         ) -> tuple[np.ndarray, float]:
@@ -316,8 +337,7 @@ class LearnedSegmenter(Segmenter):
         """
         dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
         empty = np.zeros((dims["H"], dims["W"]), dtype=bool)
-        _, box = _video.largest_person_component(self.coarse_probability(frame) > self.coarse_threshold,
-                                                 **self.component_args)
+        box = self.coarse_box(frame)
         if box is None:
             return FrameSegmentation(empty, np.zeros(empty.shape, np.float32), None, 0.0)
         prob, presence = self.roi_probability(frame, box)
