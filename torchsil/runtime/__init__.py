@@ -6,6 +6,9 @@ Everything that a deployed tracker needs lives here, and the torch side builds o
 ``outline``       outline points of masks (numpy + OpenCV); :mod:`torchsil.descriptors.contour` is its torch shell
 ``video``         video / mask folders → silhouettes framed like the training renders
 ``onnx_tracker``  :class:`OnnxTracker`: the tracker on ONNX Runtime, and :class:`PoseDecoder`
+``segment``       person masks from frames: a learned backend (MediaPipe models on ONNX Runtime, shipped in
+                  ``models/``) and the background subtraction of ``video``, behind one :class:`Segmenter`
+``segment_cli``   the ``torchsil segment`` subcommand (``register(subparsers)``, ``run(args)``)
 
 The names below are imported lazily, so ``import torchsil.runtime.video`` does not load onnxruntime.
 """
