@@ -196,3 +196,23 @@ def test_segment_never_imports_torch(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+
+
+def test_person_in_window_vs_full_frame():
+    """The windowed component pass against the full-frame video.largest_person_component (the reference)."""
+    from torchsil.runtime.video import largest_person_component
+    import cv2
+
+    rng = np.random.default_rng(4)
+    args = dict(min_area=0.002, max_area=0.9, aspect=(0.2, 20.0), fill_holes=True, max_hole=0.03)
+    for trial in range(40):
+        m = np.zeros((90, 160), np.uint8)
+        for _ in range(int(rng.integers(0, 5))):  # blobs with holes, fragments, specks
+            c = (int(rng.integers(0, 160)), int(rng.integers(0, 90)))
+            cv2.ellipse(m, c, (int(rng.integers(1, 25)), int(rng.integers(1, 40))), 0, 0, 360, 1, -1)
+            if rng.random() < 0.5:
+                cv2.circle(m, c, int(rng.integers(1, 4)), 0, -1)
+        mask = m > 0
+        for a in (args, {**args, "min_area": 0.05}, {**args, "max_area": 0.01}):
+            ref, _ = largest_person_component(mask, **a)
+            np.testing.assert_array_equal(S.person_in_window(mask, **a), ref, err_msg=f"trial {trial} {a}")

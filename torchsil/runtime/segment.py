@@ -232,8 +232,8 @@ class LearnedSegmenter(Segmenter):
 
     def __init__(self, *, threshold: float = 0.5, roi_scale: float = 1.25, min_presence: float = 0.5,
                  coarse_threshold: float = 0.5, retry_scale: float = 2.0, min_area: float = 0.002,
-                 max_area: float = 0.9, aspect: tuple[float, float] = (0.2, 20.0), fill_holes: bool = True, max_hole: float = 0.03,
-                 threads: int = 1, models_dir: str | Path | None = None) -> None:
+                 max_area: float = 0.9, aspect: tuple[float, float] = (0.2, 20.0), fill_holes: bool = True,
+                 max_hole: float = 0.03, threads: int = 1, models_dir: str | Path | None = None) -> None:
         _check_param("threshold", threshold, low=0.0, high=1.0, low_open=True, high_open=True)
         _check_param("roi_scale", roi_scale, low=1.0, high=4.0)
         _check_param("min_presence", min_presence, low=0.0, high=1.0)
@@ -352,7 +352,7 @@ class LearnedSegmenter(Segmenter):
                     prob, presence = self.roi_probability(frame, box)
         if presence < self.min_presence:
             return FrameSegmentation(empty, prob, box, presence)
-        mask, _ = _video.largest_person_component(prob > self.threshold, **self.component_args)
+        mask = person_in_window(prob > self.threshold, **self.component_args)
         return FrameSegmentation(mask, prob, box, presence)
 
     def segment(self, frames: np.ndarray, *, progress: bool = False) -> np.ndarray:
@@ -362,6 +362,37 @@ class LearnedSegmenter(Segmenter):
         for t in _progress(range(dims["T"]), progress, "segment"):
             masks[t] = self.segment_frame(frames[t]).mask
         return masks
+
+
+def person_in_window(mask: np.ndarray, *, min_area: float = 0.002, max_area: float = 0.6, **options: Any
+                     ) -> np.ndarray:
+    """:func:`torchsil.runtime.video.largest_person_component`'s mask, computed inside the mask's bounding box.
+
+    The learned backend's probability is zero outside its crop, so the connected-component passes need only
+    the box of the foreground, padded by one pixel (so that the background around the person stays one region
+    and hole filling sees the same holes). The area limits, fractions of the whole frame, are rescaled to the
+    window; the result equals the full-frame call (a test compares them).
+
+    Shape:
+        ``[H, W]`` bool → ``[H, W]`` bool.
+    """
+    H, W = mask.shape
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    out = np.zeros_like(mask)
+    if rows.size == 0:
+        return out
+    y0, y1 = max(0, rows[0] - 1), min(H, rows[-1] + 2)
+    x0, x1 = max(0, cols[0] - 1), min(W, cols[-1] + 2)
+    ratio = (H * W) / ((y1 - y0) * (x1 - x0))
+    lo, hi = min_area * ratio, min(1.0, max_area * ratio)
+    if lo > 1.0:
+        return out  # the window is smaller than the smallest person
+    if lo >= hi:  # every component is too large for max_area: make the range empty as the full call would
+        return out
+    person, _ = _video.largest_person_component(np.ascontiguousarray(mask[y0:y1, x0:x1]), min_area=lo, max_area=hi,
+                                                **options)
+    out[y0:y1, x0:x1] = person
+    return out
 
 
 def _progress(it: Iterable, on: bool, desc: str) -> Iterable:
