@@ -262,6 +262,8 @@ class LearnedSegmenter(Segmenter):
         opts.intra_op_num_threads = self.threads
         opts.inter_op_num_threads = 1
         opts.log_severity_level = 3
+        if self.threads > 1:  # idle worker threads sleep instead of spinning: on a busy machine spinning costs
+            opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         except Exception as err:  # protobuf / ORT load errors: one message naming the file
