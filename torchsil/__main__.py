@@ -1,4 +1,4 @@
-"""``python -m torchsil track ...``: see :mod:`torchsil.cli`."""
+"""``python -m torchsil <command> ...``: see :mod:`torchsil.cli`."""
 import sys
 
 from torchsil.cli import main

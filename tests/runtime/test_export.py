@@ -198,5 +198,5 @@ def test_cli_errors_are_one_line_exit_2(tmp_path, content):
                           env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1"})
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and str(model) in lines[0] and lines[0].startswith("export_onnx: error:")
-    assert ("not a torchsil model" if content else "no model file") in lines[0]
+    assert len(lines) == 1 and str(model) in lines[0] and lines[0].startswith("torchsil export: error:")
+    assert ("not a torchsil model" if content else "does not exist") in lines[0]

@@ -14,7 +14,8 @@ import torch
 from conftest import ABSENT, SyntheticVideo
 from torchsil.runtime import video as V
 from torchsil.mocap.bvh import load_bvh
-from torchsil.cli import main, training_framing, _training_camera
+from torchsil.cli import main
+from torchsil.cli.track import training_framing, _training_camera
 from torchsil.tracking.model_io import load_model, read_model_file
 
 REPO = Path(__file__).resolve().parents[2]

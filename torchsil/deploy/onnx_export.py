@@ -24,6 +24,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import uuid
 import warnings
 from dataclasses import asdict
 from pathlib import Path
@@ -268,7 +269,8 @@ def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_confi
     m, d, p = tracker.pose_dim, tracker.regressor.obs_dim, tracker.regressor.num_relevance
     p_obs = tracker.observation_regressor.num_relevance
     angle_names = list(tracker.codec.angle_names)
-    base_props = {"torchsil_version": __version__, "model_format": f"{MODEL_FORMAT}/{MODEL_FORMAT_VERSION}",
+    export_id = uuid.uuid4().hex  # shared by meta.json and every graph: OnnxTracker refuses a mixed folder
+    base_props = {"export_id": export_id, "torchsil_version": __version__, "model_format": f"{MODEL_FORMAT}/{MODEL_FORMAT_VERSION}",
                   "onnx_format": f"{ONNX_FORMAT}/{ONNX_FORMAT_VERSION}", "angle_names": json.dumps(angle_names),
                   "pose_dim": str(m)}
     batch = torch.export.Dim("batch", min=1, max=MAX_BATCH)
@@ -298,7 +300,7 @@ def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_confi
     import onnx
 
     meta: dict[str, Any] = {
-        "format": ONNX_FORMAT, "format_version": ONNX_FORMAT_VERSION,
+        "format": ONNX_FORMAT, "format_version": ONNX_FORMAT_VERSION, "export_id": export_id,
         "files": {"tracker_step": STEP_FILE, "observation": OBSERVATION_FILE, "descriptor": DESCRIPTOR_FILE},
         "angle_names": angle_names, "pose_dim": m, "obs_dim": d, "num_relevance": p,
         "num_relevance_observation": p_obs, "fps": fps, "dtype": str(dtype).replace("torch.", ""), "descriptor_dtype": "float32",

@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +25,9 @@ import torch
 from torchsil._checks import check_param
 from torchsil.mocap.motion import Motion
 from torchsil.mocap.skeleton import Skeleton
+from torchsil.runtime.bvh import MAX_FRAME_TIME, MIN_FRAME_TIME, BVHHierarchy, write_bvh
 
-__all__ = ["BVHError", "load_bvh", "save_bvh", "guess_up_axis"]
+__all__ = ["BVHError", "load_bvh", "save_bvh", "guess_up_axis", "hierarchy_of"]
 
 _TOKEN = re.compile(r"[{}]|[^\s{}]+")
 
@@ -217,6 +217,7 @@ def load_bvh(path: str | os.PathLike, up: str | None = None) -> Motion:
         BVHError: the file is malformed (message: ``file:line: what was expected``), or uses position
             channels on a non-root joint.
         FileNotFoundError: there is no such file.
+        IsADirectoryError: ``path`` is a folder.
 
     Shape:
         root_positions ``[T, 3]``, euler_deg ``[T, J, 3]``, skeleton.offsets ``[J, 3]``.
@@ -226,6 +227,10 @@ def load_bvh(path: str | os.PathLike, up: str | None = None) -> Motion:
     if up is not None:
         check_param("up", up, choices=("y", "z"))
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"'{path}' is a folder, not a BVH file")
+    if not path.exists():
+        raise FileNotFoundError(f"no BVH file at '{path}'")
     lines = _read_lines(path)
     # --- sections ---
     hier = next((i for i, l in enumerate(lines) if l.strip()), None)
@@ -286,8 +291,9 @@ def load_bvh(path: str | os.PathLike, up: str | None = None) -> Motion:
         raise BVHError(path, frames_line, f"expected a positive integer frame count, got {n_frames_f:g}")
     n_frames = int(n_frames_f)
     frame_time, i = header(i, "Frame Time")
-    if not (frame_time > 0 and math.isfinite(frame_time)):
-        raise BVHError(path, i, f"expected a positive Frame Time in seconds, got {frame_time:g}")
+    if not (math.isfinite(frame_time) and MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME):
+        raise BVHError(path, i, f"expected a Frame Time between {MIN_FRAME_TIME:g} and {MAX_FRAME_TIME:g} s "
+                                f"(1000 to 1 fps), got {frame_time:g}")
     # --- rows ---
     rows: list[list[float]] = []
     for k in range(i, len(lines)):
@@ -335,64 +341,17 @@ def _is_float(s: str) -> bool:
         return False
 
 
-def _bvh_text(motion: Motion) -> str:
-    sk = motion.skeleton
-    out: list[str] = ["HIERARCHY"]
-    children: dict[int, list[int]] = {j: [] for j in range(sk.num_joints)}
-    for j, p in enumerate(sk.parents):
-        if p >= 0:
-            children[p].append(j)
-    offsets = sk.offsets.detach().cpu().double().tolist()
-    sites = {j: o.detach().cpu().double().tolist() for j, o in sk.end_sites.items()}
-
-    def fmt3(v: list[float]) -> str:
-        return " ".join(f"{x:.6f}" for x in v)
-
-    order: list[int] = []  # joints in the order the HIERARCHY lists them (depth first): the MOTION column order
-
-    def write(j: int, depth: int) -> None:
-        order.append(j)
-        ind = "\t" * depth
-        out.append(f"{ind}{'ROOT' if j == 0 else 'JOINT'} {sk.joint_names[j]}")
-        out.append(f"{ind}{{")
-        out.append(f"{ind}\tOFFSET {fmt3(offsets[j])}")
-        rot = [f"{a}rotation" for a in sk.rotation_orders[j]]
-        chans = (["Xposition", "Yposition", "Zposition"] if j == 0 else []) + rot
-        out.append(f"{ind}\tCHANNELS {len(chans)}" + "".join(f" {c}" for c in chans))
-        for c in children[j]:
-            write(c, depth + 1)
-        if j in sites:
-            out.append(f"{ind}\tEnd Site")
-            out.append(f"{ind}\t{{")
-            out.append(f"{ind}\t\tOFFSET {fmt3(sites[j])}")
-            out.append(f"{ind}\t}}")
-        out.append(f"{ind}}}")
-
-    write(0, 0)
-    out.append("MOTION")
-    out.append(f"Frames: {motion.num_frames}")
-    out.append(f"Frame Time: {motion.frame_time:.10g}")
-    root = motion.root_positions.detach().cpu().double().numpy()
-    eul = motion.euler_deg.detach().cpu().double().numpy()
-    cols = [root] + [eul[:, j, : len(sk.rotation_orders[j])] for j in order if sk.rotation_orders[j]]
-    table = np.concatenate(cols, axis=1)
-    if not np.isfinite(table).all():
-        raise ValueError(f"'motion' must hold finite root positions and angles to be saved, got nan/inf in {motion.name!r}")
-    for row in table:
-        out.append(" ".join(f"{v:.6f}" for v in row))
-    return "\n".join(out) + "\n"
-
-
 def save_bvh(motion: Motion, path: str | os.PathLike) -> Path:
     """Write a motion as BVH: same hierarchy and rotation channel orders, values with ``%.6f``.
 
-    The root gets ``Xposition Yposition Zposition`` then its rotation channels; other joints their rotation
-    channels (``CHANNELS 0`` for none). The file is written to a temporary file beside ``path`` and renamed
-    over it, so a failure never leaves a half-written file. ``load_bvh(save_bvh(m, p))`` gives back the
-    hierarchy and the angles to the printed precision (1e-6).
+    A torch shell over :func:`torchsil.runtime.bvh.write_bvh` (the numpy core the torch-free runtime writes
+    with). The root gets ``Xposition Yposition Zposition`` then its rotation channels; other joints their
+    rotation channels (``CHANNELS 0`` for none). The file is written to a temporary file beside ``path`` and
+    renamed over it (:mod:`torchsil.runtime.atomic`), so a failure or an interrupt never leaves a half-written
+    file. ``load_bvh(save_bvh(m, p))`` gives back the hierarchy and the angles to the printed precision (1e-6).
 
     Args:
-        motion: the motion to write.
+        motion: the motion to write; its frame time must lie in [0.001, 1] s (1000 to 1 fps).
         path: the destination ``.bvh`` file (its folder must exist).
 
     Returns:
@@ -402,21 +361,12 @@ def save_bvh(motion: Motion, path: str | os.PathLike) -> Path:
         raise TypeError(f"'motion' must be a torchsil Motion, got {type(motion).__name__} instead")
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"'path' must be a str or os.PathLike, got {type(path).__name__} instead")
-    bad = [n for n in motion.skeleton.joint_names if not n.strip() or any(c in n for c in "{}\n\r")]
-    if bad:
-        raise ValueError(f"'motion' joint names must be non-blank without braces or newlines to be saved, got {bad}")
-    path = Path(path)
-    text = _bvh_text(motion)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return write_bvh(path, hierarchy_of(motion.skeleton), motion.root_positions.detach().cpu().double().numpy(),
+                     motion.euler_deg.detach().cpu().double().numpy(), motion.frame_time, name=motion.name)
+
+
+def hierarchy_of(skeleton: Skeleton) -> BVHHierarchy:
+    """A :class:`~torchsil.mocap.skeleton.Skeleton` as the numpy :class:`~torchsil.runtime.bvh.BVHHierarchy`."""
+    return BVHHierarchy(skeleton.joint_names, skeleton.parents, skeleton.offsets.detach().cpu().double().numpy(),
+                        skeleton.rotation_orders,
+                        {j: o.detach().cpu().double().numpy() for j, o in skeleton.end_sites.items()}, skeleton.up)

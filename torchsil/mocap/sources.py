@@ -5,6 +5,7 @@ the root carried on (``walker/turn_left0:x12`` walks twelve cycles of a left tur
 """
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -14,7 +15,10 @@ from torchsil.mocap.motion import Motion
 from torchsil.mocap.rotations import euler_to_matrix, matrix_to_euler_continuous
 from torchsil.mocap.skeleton import Skeleton
 
-__all__ = ["load_motion", "parse_spec", "align_to_skeleton"]
+__all__ = ["load_motion", "parse_spec", "align_to_skeleton", "MIN_FPS", "MAX_FPS", "MAX_RESAMPLED_FRAMES"]
+
+MIN_FPS, MAX_FPS = 1.0, 1000.0  # the rates a motion may be resampled to
+MAX_RESAMPLED_FRAMES = 200_000  # frames one resampled motion may have (1.9 h at 30 fps; ~30 MB per 10 joints)
 
 _REPEAT = re.compile(r"^(?P<src>.+?):x(?P<n>\d+)$")
 
@@ -35,12 +39,24 @@ def parse_spec(spec: str) -> tuple[str, int]:
 def load_motion(spec: str, *, fps: float | None = 30.0) -> Motion:
     """Load one motion from a spec, resampled to ``fps`` (None keeps the file's rate).
 
+    Args:
+        spec: a path or clip name, ``:xN`` to repeat (:func:`parse_spec`).
+        fps: in [MIN_FPS, MAX_FPS] = [1, 1000]; the resampled motion may have at most
+            :data:`MAX_RESAMPLED_FRAMES` frames (checked before anything is allocated).
+
     Raises:
         FileNotFoundError: a path that does not exist and is not a DeepMimic clip name.
+        IsADirectoryError: the path is a folder.
+        ValueError: ``fps`` out of bounds, or a resampled motion longer than the cap.
     """
+    if fps is not None:
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not MIN_FPS <= fps <= MAX_FPS:
+            raise ValueError(f"'fps' must be a number between {MIN_FPS:g} and {MAX_FPS:g}, got {fps!r} instead")
     src, repeat = parse_spec(spec)
     path = Path(src)
     if path.suffix.lower() == ".bvh":
+        if path.is_dir():
+            raise IsADirectoryError(f"motion spec {spec!r}: {path} is a folder, not a BVH file")
         if not path.is_file():
             raise FileNotFoundError(f"motion spec {spec!r}: no BVH file at {path}")
         motion = load_bvh(path)
@@ -54,6 +70,10 @@ def load_motion(spec: str, *, fps: float | None = 30.0) -> Motion:
         raise FileNotFoundError(
             f"motion spec {spec!r} is neither a .bvh/.txt file nor a DeepMimic clip; clips: {default_clips()}")
     if fps is not None and abs(motion.fps - fps) > 1e-6:
+        n_new = int(math.floor(motion.duration * fps + 1e-6)) + 1  # as Motion.resample
+        if n_new > MAX_RESAMPLED_FRAMES:
+            raise ValueError(f"motion spec {spec!r}: {motion.duration:g} s at {fps:g} fps would be {n_new} frames, "
+                             f"more than the {MAX_RESAMPLED_FRAMES} allowed")
         motion = motion.resample(fps)
     return motion
 

@@ -317,6 +317,11 @@ class OnnxTracker:
             if not path.is_file():
                 raise FileNotFoundError(f"the ONNX export at {root} lacks {path.name} (listed in meta.json)")
             self.sessions[key] = ort.InferenceSession(str(path), options, providers=providers)
+        ids = {key: s.get_modelmeta().custom_metadata_map.get("export_id") for key, s in self.sessions.items()}
+        ids["meta.json"] = meta.get("export_id")
+        if len(set(ids.values())) > 1:  # graphs of another export copied in: refuse the mixture
+            raise RuntimeFormatError(f"{root} mixes files of different exports (export ids {ids}); export the "
+                                     f"folder again as a whole")
         self._bound: _BoundStep | None = None
 
     # ------------------------------------------------------------------ one frame

@@ -1,0 +1,59 @@
+"""``torchsil <command>`` (also ``python -m torchsil <command>``): one entry point for the whole pipeline.
+
+    torchsil train  [--train A.bvh B.bvh --val V.bvh --test T.bvh --out runs/mine ...]   # model.pt, report, plots
+    torchsil export --model runs/default/model.pt --out exports/default                  # ONNX graphs + meta.json
+    torchsil track  --model runs/default/model.pt --video walk.mp4 --out walk.bvh        # BVH + .npz + .csv
+    torchsil track  --onnx exports/default --masks masks/ --out walk.bvh                 # no torch needed
+
+Each command lives in its own module (``torchsil.cli.<command>``) with ``register(subparsers)`` and
+``run(args) -> int``; :data:`COMMANDS` lists them. The modules import nothing heavy at import time (torch is
+imported inside ``run`` where needed), so ``torchsil track --onnx`` runs on the deployment install, which has no
+torch.
+
+Errors a user can cause print one line ``torchsil <command>: error: ...`` and exit with status 2; a bug still
+shows its traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from types import ModuleType
+from typing import Sequence
+
+from torchsil.cli._common import EXIT_USAGE, CLIError
+
+__all__ = ["main", "build_parser", "COMMANDS", "CLIError", "EXIT_USAGE"]
+
+COMMANDS = ("train", "export", "track")  # one module torchsil/cli/<name>.py each
+
+
+def _command_module(name: str) -> ModuleType:
+    return importlib.import_module(f"{__name__}.{name}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``torchsil`` parser with one subparser per entry of :data:`COMMANDS`."""
+    parser = argparse.ArgumentParser(prog="torchsil", description="3D human pose tracking from silhouettes "
+                                     "(Agarwal & Triggs, ICML 2004).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{" + ",".join(COMMANDS) + "}")
+    for name in COMMANDS:
+        _command_module(name).register(sub)
+    return parser
+
+
+def fail(command: str, msg: str) -> int:
+    """Print ``torchsil <command>: error: <msg>`` (one line) and return the usage exit status."""
+    msg = " ".join(str(msg).split())  # one line, whatever the message held
+    print(f"torchsil {command}: error: {msg}", file=sys.stderr, flush=True)
+    return EXIT_USAGE
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``torchsil`` / ``python -m torchsil``; returns the exit status (0 ok, 2 bad input or usage)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(_command_module(args.command).run(args))
+    except CLIError as err:
+        return fail(args.command, str(err))

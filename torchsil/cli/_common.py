@@ -1,0 +1,164 @@
+"""What every subcommand shares: the one-line user error, stage messages, and the checks made before any work.
+
+Nothing here imports torch at module level (``torchsil track --onnx`` runs without it); :func:`check_device`
+imports it when called.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Iterable, Mapping
+
+__all__ = ["CLIError", "EXIT_USAGE", "say", "check_input_file", "check_input_dir", "check_output_file",
+           "check_output_dir", "check_not_overwriting", "check_device", "check_fps", "require_torch",
+           "FPS_BOUNDS"]
+
+EXIT_USAGE = 2  # bad input: the user's to fix
+FPS_BOUNDS = (1.0, 1000.0)  # frame rates accepted by --fps (and BVH Frame Time 0.001 .. 1 s)
+
+
+class CLIError(Exception):
+    """A user-facing failure: printed as one line ``torchsil <command>: error: ...``, exit status 2."""
+
+
+def say(quiet: bool, msg: str) -> None:
+    """A stage message on stderr (``[torchsil] ...``) unless ``quiet``."""
+    if not quiet:
+        print(f"[torchsil] {msg}", file=sys.stderr, flush=True)
+
+
+def require_torch(why: str) -> None:
+    """CLIError unless torch imports (the deployment install has no torch)."""
+    try:
+        importlib.import_module("torch")
+    except ImportError:
+        raise CLIError(f"{why} needs torch, which is not installed here (pip install 'torchsil[train]'), "
+                       f"or track with --onnx alone") from None
+
+
+def check_input_file(path: Path, flag: str, what: str = "file") -> Path:
+    """``path`` exists, is a file (not a folder) and can be opened for reading."""
+    if path.is_dir():
+        raise CLIError(f"{flag} '{path}' is a directory, expected a {what}")
+    if not path.exists():
+        raise CLIError(f"{flag} '{path}' does not exist")
+    try:
+        with open(path, "rb") as fh:
+            fh.read(1)
+    except OSError as err:
+        raise CLIError(f"{flag} '{path}' cannot be read ({err.strerror or err})") from None
+    return path
+
+
+def check_input_dir(path: Path, flag: str, what: str = "folder") -> Path:
+    """``path`` exists and is a readable folder."""
+    if not path.exists():
+        raise CLIError(f"{flag} '{path}' does not exist")
+    if not path.is_dir():
+        raise CLIError(f"{flag} '{path}' is not a folder, expected a {what}")
+    try:
+        os.listdir(path)
+    except OSError as err:
+        raise CLIError(f"{flag} '{path}' cannot be read ({err.strerror or err})") from None
+    return path
+
+
+def _writable_folder(folder: Path, flag: str, path: Path) -> None:
+    """The folder exists and a file can be created in it, or its nearest existing ancestor allows creating it."""
+    probe = folder
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise CLIError(f"{flag} '{path}': '{probe}' is a file, not a folder")
+    try:  # os.access is wrong for root and on some file systems: try it
+        fd, tmp = tempfile.mkstemp(prefix=".torchsil-write-test-", dir=probe)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as err:
+        raise CLIError(f"{flag} '{path}': the folder '{probe}' is not writable ({err.strerror or err})") from None
+
+
+def check_output_file(path: Path, flag: str) -> Path:
+    """``path`` is not a folder and its folder exists (or can be created) and is writable."""
+    if path.is_dir():
+        raise CLIError(f"{flag} '{path}' is a directory, expected a file name")
+    _writable_folder(path.parent, flag, path)
+    return path
+
+
+def check_output_dir(path: Path, flag: str) -> Path:
+    """``path`` is a folder or absent, and its parent exists (or can be created) and is writable."""
+    if path.exists() and not path.is_dir():
+        raise CLIError(f"{flag} '{path}' is a file, expected a folder")
+    _writable_folder(path.parent, flag, path)
+    return path
+
+
+def _files(path: Path) -> Iterable[Path]:
+    if path.is_dir():
+        return [p for p in path.iterdir() if p.is_file()]
+    return [path]
+
+
+def _same(a: Path, b: Path) -> bool:
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)  # hard links
+    except OSError:
+        return False
+
+
+def check_not_overwriting(outputs: Mapping[str, Iterable[Path]], inputs: Mapping[str, Path | None]) -> None:
+    """No output path resolves to an input file (a folder input: any file in it, or the folder itself).
+
+    Args:
+        outputs: flag → the paths it writes (``--out`` writes the .bvh, .npz and .csv).
+        inputs: flag → the input path (``None``: not given).
+    """
+    for in_flag, in_path in inputs.items():
+        if in_path is None:
+            continue
+        targets = [in_path] + (list(_files(in_path)) if in_path.is_dir() else [])
+        for out_flag, paths in outputs.items():
+            for out in paths:
+                for t in targets:
+                    if _same(out, t):
+                        shown = f"'{out}'" if t == in_path else f"'{out}' (a file of {in_flag} '{in_path}')"
+                        raise CLIError(f"{out_flag} would overwrite the input {in_flag}: {shown}")
+
+
+def check_fps(fps: float | None, flag: str = "--fps") -> None:
+    """``fps`` within :data:`FPS_BOUNDS` (None passes)."""
+    lo, hi = FPS_BOUNDS
+    if fps is not None and not (lo <= fps <= hi):  # nan fails too
+        raise CLIError(f"{flag} must be between {lo:g} and {hi:g} frames per second, got {fps:g}")
+
+
+def check_device(name: str, flag: str = "--device") -> str:
+    """A torch device name that exists here: ``cpu``, ``cuda``, ``cuda:N`` (N < the GPU count) or ``mps``."""
+    import torch
+
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, TypeError, ValueError):
+        raise CLIError(f"{flag} '{name}' is not a torch device name (expected cpu, cuda, cuda:N or mps)") from None
+    if dev.type == "cpu":
+        return name
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise CLIError(f"{flag} '{name}': this torch has no CUDA device (torch {torch.__version__}); use cpu")
+        n = torch.cuda.device_count()
+        if dev.index is not None and dev.index >= n:
+            raise CLIError(f"{flag} '{name}': there are {n} CUDA device(s) here (cuda:0 .. cuda:{n - 1})")
+        return name
+    if dev.type == "mps":
+        if not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+            raise CLIError(f"{flag} '{name}': MPS is not available here; use cpu")
+        return name
+    raise CLIError(f"{flag} '{name}': torchsil runs on cpu, cuda or mps, got device type '{dev.type}'")
