@@ -9,7 +9,6 @@ The file is a plain ``torch.save`` of tensors and JSON-able data (loadable with 
 """
 from __future__ import annotations
 
-import os
 from dataclasses import asdict
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from torchsil.learning.dynamics import Dynamics
 from torchsil.mocap.pose import PoseCodec
 from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.tracking.tracker import Tracker, TrackerConfig
+from torchsil.runtime.atomic import atomic_path
 
 __all__ = ["save_model", "load_model", "ModelFormatError", "MODEL_FORMAT", "MODEL_FORMAT_VERSION"]
 
@@ -56,15 +56,16 @@ def save_model(tracker: Tracker, path: str | Path, *, train_config: dict | None 
         "regressor": _cpu_state(tracker.regressor),
         "observation_regressor": _cpu_state(tracker.observation_regressor),
     }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:  # a failed or interrupted write never leaves a half-written model
+        torch.save(payload, tmp)
     return path
 
 
 def read_model_file(path: str | Path) -> dict:
     """Load and check the raw payload of a model file (see the module docstring for its layout)."""
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a directory, not a model file")
     if not path.is_file():
         raise FileNotFoundError(f"no model file at {path}")
     try:
