@@ -49,7 +49,7 @@ def test_atomic_path_keeps_suffix_and_refuses_empty_writer(tmp_path):
     assert (tmp_path / "v.mp4").read_bytes() == b"video"
     with pytest.raises(FileNotFoundError, match="wrote nothing"):
         with atomic_path(tmp_path / "w.mp4") as tmp:
-            tmp.unlink()  # a writer that failed silently (OpenCV does)
+            pass  # a writer that failed silently (OpenCV's imwrite and VideoWriter do)
     assert not (tmp_path / "w.mp4").exists() and leftovers(tmp_path) == []
 
 

@@ -113,3 +113,13 @@ def tiny_model(tmp_path_factory) -> Path:
         else:
             os.environ["TORCHSIL_CACHE"] = old
     return out / "model.pt"
+
+
+@pytest.fixture(scope="session")
+def tiny_export(tiny_model, tmp_path_factory) -> Path:
+    """The tiny model exported by `torchsil export` (graphs, meta.json with the training framing and export id)."""
+    from torchsil.cli import main
+
+    out = tmp_path_factory.mktemp("tiny_export") / "onnx"
+    assert main(["export", "--model", str(tiny_model), "--out", str(out), "--quiet"]) == 0
+    return out

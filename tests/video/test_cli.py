@@ -208,11 +208,8 @@ def test_module_entry_point_exit_status(tmp_path):
     _one_line_error(res.returncode, res.stderr, "m.pt")
 
 
-def test_onnx_matches_torch(tiny_model, synthetic_video: SyntheticVideo, tmp_path_factory, capsys):
-    from torchsil.deploy.onnx_export import export_onnx
-
+def test_onnx_matches_torch(tiny_model, tiny_export, synthetic_video: SyntheticVideo, tmp_path_factory, capsys):
     tmp = tmp_path_factory.mktemp("onnx")
-    export_onnx(tiny_model, tmp / "export")
     masks = synthetic_video.truth[:16]
     np.savez(tmp / "masks.npz", masks=masks)
     common = ["track", "--model", tiny_model, "--masks", tmp / "masks.npz", "--quiet"]
@@ -223,7 +220,7 @@ def test_onnx_matches_torch(tiny_model, synthetic_video: SyntheticVideo, tmp_pat
     np.save(tmp / "init.npy", np.load(tmp / "auto.npz")["x"][:2])
     rc, err = run_main(capsys, *common, "--out", tmp / "torch.bvh", "--init", tmp / "init.npy")
     assert rc == 0, err
-    rc, err = run_main(capsys, *common, "--out", tmp / "onnx.bvh", "--onnx", tmp / "export", "--init", tmp / "init.npy")
+    rc, err = run_main(capsys, *common, "--out", tmp / "onnx.bvh", "--onnx", tiny_export, "--init", tmp / "init.npy")
     assert rc == 0, err
     a, b = np.load(tmp / "torch.npz"), np.load(tmp / "onnx.npz")
     assert int(a["start_frame"]) == int(b["start_frame"]) == 0

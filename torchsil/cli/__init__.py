@@ -38,7 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
                                      "(Agarwal & Triggs, ICML 2004).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="{" + ",".join(COMMANDS) + "}")
     for name in COMMANDS:
-        _command_module(name).register(sub)
+        try:
+            _command_module(name).register(sub)
+        except ImportError as err:  # e.g. `train` on the deployment install (no torch): say so when it is used
+            stub = sub.add_parser(name, help=f"(unavailable here: {err})", add_help=False)
+            stub.set_defaults(_unavailable=f"'{name}' needs a package that is not installed here ({err}); "
+                                           f"install torchsil[train]")
     return parser
 
 
@@ -52,7 +57,11 @@ def fail(command: str, msg: str) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``torchsil`` / ``python -m torchsil``; returns the exit status (0 ok, 2 bad input or usage)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if getattr(args, "_unavailable", None):
+        return fail(args.command, args._unavailable)
+    if extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(_command_module(args.command).run(args))
     except CLIError as err:

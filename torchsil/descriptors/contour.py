@@ -57,6 +57,7 @@ def outline_points(mask, n_points: int = DEFAULT_N_POINTS, *, min_area: int = 16
         mask ``[H, W]`` → ``[N, 2]``.
 
     Example:
+        >>> import numpy as np
         >>> m = np.zeros((32, 32), np.uint8); m[8:24, 12:20] = 1
         >>> outline_points(m, 10).shape
         torch.Size([10, 2])

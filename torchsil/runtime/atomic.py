@@ -98,6 +98,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     fd, tmp_name = tempfile.mkstemp(prefix=_temp_name(path), suffix=path.suffix, dir=path.parent)
     os.close(fd)
     tmp = Path(tmp_name)
+    tmp.unlink()  # the name is reserved, the file left to the writer: a writer that fails silently writes none
     with _sigterm_as_exit():
         try:
             yield tmp

@@ -123,7 +123,7 @@ def as_array(x: Any, name: str, shape: Sequence[str | int], bound: dict | None =
         the array and the bindings.
 
     Example:
-        >>> a, b = as_array([[1, 2], [3, 4]], "x", ["T", 2], dtype=np.float64)
+        >>> a, b = as_array(np.array([[1, 2], [3, 4]]), "x", ["T", 2], dtype=np.float64)
         >>> a.dtype, b
         (dtype('float64'), {'T': 2})
     """

@@ -7,6 +7,8 @@ from typing import Mapping, Sequence
 import numpy as np
 from torch import Tensor
 
+from torchsil.runtime.atomic import atomic_path
+
 __all__ = ["plot_report", "plot_tracks", "plot_activity", "plot_damping_sweep", "draw_skeleton_strip"]
 
 _STYLE = {"truth": dict(color="k", lw=2.0), "joint": dict(color="tab:red", lw=1.3),
@@ -53,7 +55,8 @@ def plot_tracks(path: Path, codec, x_true: Tensor, estimates: Mapping[str, Tenso
     axes[1].set_xlabel("time (s)")
     fig.suptitle("Test sequence: truth vs dynamics only, observation only and the joint tracker (cf. paper fig. 5)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:  # the suffix is kept: matplotlib picks the format by it
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -74,7 +77,8 @@ def plot_activity(path: Path, activity: Tensor, fps: float = 30.0) -> None:
     axes[1].set_xlabel("time (s)")
     fig.suptitle("Kernel activity during tracking of the test sequence (cf. paper fig. 2)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:  # the suffix is kept: matplotlib picks the format by it
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -90,7 +94,8 @@ def plot_damping_sweep(path: Path, rows: Sequence[dict]) -> None:
     ax.grid(alpha=0.3)
     ax.set_title("Error against damping (cf. paper fig. 3)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:  # the suffix is kept: matplotlib picks the format by it
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -123,7 +128,8 @@ def draw_skeleton_strip(path: Path, codec, x: Tensor, masks: Tensor, azimuth_deg
             cv2.circle(img, tuple(q), 2, (0, 160, 255), -1, cv2.LINE_AA)
         cv2.putText(img, f"t={f}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(img)
-    cv2.imwrite(str(path), np.concatenate(tiles, axis=1))
+    with atomic_path(path) as tmp:
+        cv2.imwrite(str(tmp), np.concatenate(tiles, axis=1))
 
 
 def plot_report(out: Path, *, codec, x_test: Tensor, estimates: Mapping[str, Tensor], joint, test_set, camera,
