@@ -292,8 +292,8 @@ def load_bvh(path: str | os.PathLike, up: str | None = None) -> Motion:
     n_frames = int(n_frames_f)
     frame_time, i = header(i, "Frame Time")
     if not (math.isfinite(frame_time) and MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME):
-        raise BVHError(path, i, f"expected a Frame Time between {MIN_FRAME_TIME:g} and {MAX_FRAME_TIME:g} s "
-                                f"(1000 to 1 fps), got {frame_time:g}")
+        raise BVHError(path, i, f"expected a positive Frame Time between {MIN_FRAME_TIME:g} and "
+                                f"{MAX_FRAME_TIME:g} s (1000 to 1 fps), got {frame_time:g}")
     # --- rows ---
     rows: list[list[float]] = []
     for k in range(i, len(lines)):
