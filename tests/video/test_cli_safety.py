@@ -199,6 +199,11 @@ def test_export_errors_and_swap(tiny_model, tiny_export, tmp_path, capsys):
     one_line_error(*run_main(capsys, "export", "--model", inside / "model.pt", "--out", inside), "export",
                    "would overwrite")
     assert (inside / "model.pt").read_bytes() == tiny_model.read_bytes()
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "thesis.tex").write_text("years of work")
+    one_line_error(*run_main(capsys, "export", "--model", tiny_model, "--out", docs), "export", "not a torchsil export")
+    assert (docs / "thesis.tex").read_text() == "years of work"
     meta = json.loads((tiny_export / "meta.json").read_text())
     assert {"framing", "image_size", "export_id"} <= set(meta)
     import onnx

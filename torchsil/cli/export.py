@@ -4,7 +4,8 @@
 
 Writes ``tracker_step.onnx``, ``observation.onnx``, ``descriptor.onnx`` and ``meta.json``
 (:func:`torchsil.deploy.onnx_export.export_onnx`) into a temporary folder beside --out and swaps it in whole, so
---out holds either the previous export or the new one, never a mixture. meta.json also gets the training
+--out holds either the previous export or the new one, never a mixture; a non-empty --out that is not an
+export (no meta.json) is refused, since it would be replaced whole. meta.json also gets the training
 framing (``"framing"``: fill and centre of the training renders, and ``"image_size"``) that ``torchsil track
 --onnx`` needs to frame video silhouettes without torch.
 """
@@ -77,6 +78,9 @@ def run(args: argparse.Namespace) -> int:
     if os.path.commonpath([model_real, os.path.realpath(out)]) == os.path.realpath(out):
         raise CLIError(f"--out would overwrite the input --model: '{args.model}' lies inside '{out}', which is "
                        f"replaced whole")
+    if out.is_dir() and any(out.iterdir()) and not (out / "meta.json").is_file():
+        raise CLIError(f"--out '{out}' is a folder that holds files but no meta.json (not a torchsil export); it "
+                       f"would be replaced whole: name a new or an export folder")
     payload, tracker = load_checked_model(args.model)
     from torchsil.deploy.onnx_export import export_onnx
 
