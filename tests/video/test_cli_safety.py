@@ -46,7 +46,7 @@ def masks_npz(synthetic_video: SyntheticVideo, tmp_path_factory) -> Path:
     return path
 
 
-def test_track_onnx_without_torch(tiny_model, tiny_export, masks_npz, tmp_path, capsys):
+def test_track_onnx_without_torch(tiny_model, tiny_export, masks_npz, synthetic_video, tmp_path, capsys):
     env = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1"}
     out = tmp_path / "free.bvh"
     res = subprocess.run([sys.executable, "-c", NO_TORCH, "track", "--onnx", str(tiny_export), "--masks",
@@ -65,6 +65,12 @@ def test_track_onnx_without_torch(tiny_model, tiny_export, masks_npz, tmp_path, 
     assert free.skeleton.joint_names == ref.skeleton.joint_names and free.num_frames == N_FRAMES
     np.testing.assert_allclose(free.euler_deg.numpy(), ref.euler_deg.numpy(), atol=2e-6)
     assert free.frame_time == ref.frame_time
+    # a video in: segmentation is torch-free too
+    res = subprocess.run([sys.executable, "-c", NO_TORCH, "track", "--onnx", str(tiny_export), "--video",
+                          str(synthetic_video.path), "--max-frames", str(N_FRAMES), "--out", str(tmp_path / "v.bvh"),
+                          "--quiet"], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert load_bvh(tmp_path / "v.bvh").num_frames == N_FRAMES
     # with torch blocked, what needs torch fails on one line instead of a traceback
     res = subprocess.run([sys.executable, "-c", NO_TORCH, "track", "--model", str(tiny_model), "--masks",
                           str(masks_npz), "--out", str(tmp_path / "x.bvh"), "--quiet"], cwd=REPO, env=env,
