@@ -270,7 +270,8 @@ def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_confi
     p_obs = tracker.observation_regressor.num_relevance
     angle_names = list(tracker.codec.angle_names)
     export_id = uuid.uuid4().hex  # shared by meta.json and every graph: OnnxTracker refuses a mixed folder
-    base_props = {"export_id": export_id, "torchsil_version": __version__, "model_format": f"{MODEL_FORMAT}/{MODEL_FORMAT_VERSION}",
+    base_props = {"export_id": export_id, "torchsil_version": __version__,
+                  "model_format": f"{MODEL_FORMAT}/{MODEL_FORMAT_VERSION}",
                   "onnx_format": f"{ONNX_FORMAT}/{ONNX_FORMAT_VERSION}", "angle_names": json.dumps(angle_names),
                   "pose_dim": str(m)}
     batch = torch.export.Dim("batch", min=1, max=MAX_BATCH)
