@@ -187,7 +187,7 @@ def test_segment_never_imports_torch(tmp_path):
     code = textwrap.dedent("""
         import sys
         import numpy as np
-        from torchsil.runtime import segment as S, segment_cli
+        from torchsil.runtime import segment as S
         masks = S.segment_frames(np.zeros((2, 36, 64, 3), np.uint8), S.default_segmenter())
         leaked = sorted(m for m in sys.modules if m == "torch" or m.startswith("torch."))
         assert not leaked, leaked

@@ -1,4 +1,4 @@
-"""``torchsil segment`` (torchsil.runtime.segment_cli): naming rules, PNG format, one-line errors, no overwrite."""
+"""``torchsil segment`` (torchsil.cli.segment): naming rules, PNG format, one-line errors, no overwrite."""
 from __future__ import annotations
 
 import argparse
@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 
 from torchsil.runtime import segment as S
-from torchsil.runtime.segment_cli import list_frames, main, mask_names, register
+from torchsil.cli import main as torchsil_main
+from torchsil.cli.segment import list_frames, mask_names, register
+
+
+def main(argv):
+    return torchsil_main(["segment", *argv])
 
 
 def run_cli(capsys, *argv) -> tuple[int, str]:

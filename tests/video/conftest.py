@@ -96,3 +96,13 @@ def synthetic_video(tmp_path_factory) -> SyntheticVideo:
 def tiny_model(tiny_training) -> Path:
     """model.pt of the tiny tracker trained once per session (tests/conftest.py: ``tiny_training``)."""
     return tiny_training.out / "model.pt"
+
+
+@pytest.fixture(scope="session")
+def tiny_export(tiny_model, tmp_path_factory) -> Path:
+    """The tiny model exported by `torchsil export` (graphs, meta.json with the training framing and export id)."""
+    from torchsil.cli import main
+
+    out = tmp_path_factory.mktemp("tiny_export") / "onnx"
+    assert main(["export", "--model", str(tiny_model), "--out", str(out), "--quiet"]) == 0
+    return out

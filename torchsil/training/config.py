@@ -27,7 +27,7 @@ import argparse
 from dataclasses import dataclass, field, fields
 from typing import Any, Callable, Sequence
 
-from torchsil._checks import check_param
+from torchsil.runtime.checks import check_param
 
 __all__ = ["TrainConfig", "DEFAULT_TRAIN", "DEFAULT_VAL", "DEFAULT_TEST", "add_config_arguments",
            "config_from_args", "parse_damping", "check_config"]

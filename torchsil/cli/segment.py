@@ -3,8 +3,7 @@
     python -m torchsil segment --video clip.mp4 --out masks/                 # masks/00000.png, 00001.png, ...
     python -m torchsil segment --frames shots/ --out masks/ --segmenter mog2  # shots/00012.jpg → masks/00012.png
 
-The subcommand's contract for the CLI package (``register(subparsers)`` adds it, ``run(args) -> int`` runs it);
-until :mod:`torchsil.cli` is a package, ``python -m torchsil.runtime.segment_cli ...`` runs it alone.
+The subcommand's contract with :mod:`torchsil.cli`: ``register(subparsers)`` adds it, ``run(args) -> int`` runs it.
 
 Naming: ``--frames DIR`` takes the folder's images (.png .jpg .jpeg .bmp .tif .tiff .webp, natural name order) and
 names each mask after its image (``00012.jpg`` → ``00012.png``); ``--video`` names masks ``%05d.png`` by frame
@@ -159,15 +158,3 @@ def _run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"[torchsil] {n} masks ({name}) written to {args.out}", file=sys.stderr, flush=True)
     return EXIT_OK
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m torchsil.runtime.segment_cli ...``: the subcommand on its own (same arguments)."""
-    parser = argparse.ArgumentParser(prog="torchsil")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["segment", *(sys.argv[1:] if argv is None else argv)])
-    return args.run(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
