@@ -1,0 +1,96 @@
+"""The front/back ambiguity of a silhouette as a linear map on pose vectors: x' = sign · x[perm].
+
+A silhouette is (up to perspective) unchanged when the body is reflected through the plane through the body
+perpendicular to the camera's viewing direction (the depth reflection). A reflection is not a rotation: the
+reflected body is the mirror image, with its left and right limbs exchanged. In the pose codec's terms
+(:mod:`torchsil.mocap.pose`, heading θ relative to the camera with θ = 0 when the body faces along the image
+plane, i.e. a side view):
+
+* the heading goes to θ → −θ, i.e. the pair (cos θ, sin θ) → (cos θ, −sin θ). (θ → θ + 180° is a rotation:
+  it flips the silhouette left-right in the image; θ → 180° − θ is the reflection through the other vertical
+  plane, a 90° different one.)
+* every other rotation R (the root's tilt and each joint's local rotation, whose rest frames are aligned with
+  the world axes, as in BVH and DeepMimic files) goes to S R S with S the reflection of the body's lateral
+  axis: a rotation by φ about an axis a becomes a rotation by −φ about S·a, so the Euler channel about the
+  lateral axis keeps its value and the channels about the two other axes change sign;
+* the channels of each ``left*`` joint trade places with those of the matching ``right*`` joint.
+
+Measured with the renderer (``tests/mocap/test_mirror.py``, walker/turn_left1 at headings 0°, 30°, …, 330°):
+the full map keeps a silhouette's IoU at 0.88-0.92 at every heading, against 0.35-0.70 for θ → −θ alone (no
+limb swap), for θ → 180° − θ, and for θ → θ + 180°, and 0.65 between two frames of the walk 0.1 s apart.
+
+The map is plain index and sign data (numpy), so the torch-free runtime applies it with
+:func:`torchsil.runtime.hypotheses.apply_mirror`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from torchsil.mocap.pose import PoseCodec
+
+__all__ = ["mirror_map", "lateral_axis"]
+
+def _other_side(name: str) -> str:
+    for a, b in (("left", "right"), ("Left", "Right"), ("LEFT", "RIGHT")):
+        if a in name:
+            return name.replace(a, b)
+        if b in name:
+            return name.replace(b, a)
+    if len(name) > 1 and name[0] in "lLrR" and (name[1].isupper() or name[1] == "_"):
+        return {"l": "r", "r": "l", "L": "R", "R": "L"}[name[0]] + name[1:]
+    return name
+
+
+def lateral_axis(codec: PoseCodec) -> int:
+    """The world axis (0, 1, 2 = x, y, z) along which the skeleton's left and right hips are offset at rest:
+    the axis the mirror reflects (the body's left-right axis at heading 0)."""
+    sk = codec.skeleton
+    names = list(sk.joint_names)
+    offsets = np.asarray(sk.offsets, dtype=np.float64)
+    pairs = [(j, names.index(_other_side(n))) for j, n in enumerate(names)
+             if _other_side(n) != n and _other_side(n) in names]
+    if not pairs:
+        raise ValueError("the codec's skeleton has no left/right joint pairs; a mirror needs them")
+    spread = np.zeros(3)
+    for j, k in pairs:
+        spread += np.abs(offsets[j] - offsets[k])
+    up = "xyz".index(sk.up)
+    spread[up] = -1.0
+    return int(np.argmax(spread))
+
+
+def mirror_map(codec: PoseCodec) -> tuple[np.ndarray, np.ndarray]:
+    """The depth-reflection map of a codec's pose vectors (see the module docstring).
+
+    Returns:
+        perm (ndarray[m] int64) and sign (ndarray[m] float64): mirror(x) = sign * x[..., perm]; applying it
+        twice gives x back.
+
+    Raises:
+        ValueError: a selected channel of a left/right joint has no counterpart among the selected channels.
+    """
+    if not isinstance(codec, PoseCodec):
+        raise TypeError(f"'codec' must be a PoseCodec, got {type(codec).__name__} instead")
+    sk = codec.skeleton
+    names = list(sk.joint_names)
+    lat = "XYZ"[lateral_axis(codec)]
+    m = codec.dim
+    perm = np.arange(m, dtype=np.int64)
+    sign = np.ones(m, dtype=np.float64)
+    sign[1] = -1.0  # θ → −θ
+    # the root's tilt is stored as the rotation-vector components on the horizontal axes (a, b) of pose._AXES
+    a, b = {"y": ("z", "x"), "z": ("x", "y")}[sk.up]
+    sign[2] = 1.0 if a.upper() == lat else -1.0
+    sign[3] = 1.0 if b.upper() == lat else -1.0
+    col = {ch: 4 + i for i, ch in enumerate(codec.channels)}
+    for (j, c), i in col.items():
+        other = _other_side(names[j])
+        jo = names.index(other) if other in names else j
+        axis = sk.rotation_orders[j][c]
+        oc = sk.rotation_orders[jo].find(axis)
+        if (jo, oc) not in col:
+            raise ValueError(f"channel {names[j]}.{axis} has no mirror channel {other}.{axis} among the codec's "
+                             "channels; build the codec with both sides selected")
+        perm[i] = col[(jo, oc)]
+        sign[i] = 1.0 if axis == lat else -1.0
+    return perm, sign

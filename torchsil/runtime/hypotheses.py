@@ -1,0 +1,413 @@
+"""Multiple-hypothesis tracking over per-frame candidate poses (issue 10), torch-free (numpy only).
+
+The single closed-loop tracker commits to one branch at each ambiguous view (the front/back mirror of a
+silhouette, :mod:`torchsil.mocap.mirror`) and never comes back. Here every frame offers a set of candidate
+poses and a path through them is chosen by its posterior cost
+
+    cost(x_0..x_{T-1}) = Σ_t U_t(x_t) + Σ_{t≥2} V(x_{t-2}, x_{t-1}, x_t)
+
+**Unary U_t(x) = −log p(z_t | x)** (up to a constant per frame). The observation model is a kernel density on
+the training pairs (z_n, x_n), augmented with their mirrors (z_n, M x_n) since a mirrored pose casts the same
+silhouette, restricted to the P examples nearest to z_t in descriptor distance (the rest carry negligible
+weight)::
+
+    p(x, z_t) ∝ Σ_n N(z_t; z_n, σ_z² I) · N(x; x_n, diag(1/π_x))
+    U_t(x) = −log Σ_n exp(−||z_t − z_n||² / (2σ_z²) − ½ Σ_i π_x,i (x_i − x_n,i)²)
+
+σ_z² is the per-dimension variance of the descriptor around the training example of the true pose, and π_x
+the inverse variance of the true pose around that example (the training set's quantisation); both are
+measured on a validation sequence, where the truth is known (``benchmarks/tracking_study.py``). A candidate
+that is itself a training example is scored mostly by its own descriptor distance; any other pose (e.g. the
+output of the tracker's step) by its kernel distance to the examples.
+
+**Transition V = −log p(x_t | x_{t-1}, x_{t-2})**: a Gaussian on the residual of the second-order dynamics
+(paper eq. 2), ``V = ½ Σ_i π_d,i (x_t − f(x_{t-1}, x_{t-2}))_i²`` with π_d the inverse residual variances of
+the dynamics on candidate paths (again measured on validation: the residual of the dynamics along the best
+candidates, which includes the candidates' quantisation, not only the dynamics' own one-step error).
+
+Why second order: the dynamics is second order, and the mirror branch differs from the true one mostly in the
+*direction* of heading change (θ → −θ turns a left turn into a right turn), which a first-order (position
+only) cost does not see at the crossing. The exact second-order Viterbi runs over pairs of candidates:
+K² states and K³ transitions per frame, ≈ 64 000 for K = 40 (20 nearest examples + their mirrors): cheap.
+
+Functions (each beside a brute-force reference in ``tests/runtime/test_hypotheses.py``):
+
+* :func:`nearest_examples`, :func:`apply_mirror`, :func:`frame_candidates`: proposals;
+* :func:`kde_unary`: U_t; :func:`transition_costs` / :func:`transition_cost`: V for all triples / given triples;
+* :func:`viterbi_second_order`: the exact offline minimiser;
+* :func:`beam_search`: the online fixed-lag approximation with K hypotheses, which can also expand each
+  hypothesis by a tracker step ``step(x_prev[B,m], x_prev2[B,m], z[B,d], empty[B]) -> (x[B,m], activity[B,p])``
+  (:mod:`torchsil.runtime.sequence`'s step function).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from torchsil.runtime.checks import as_array, check_int, check_param
+
+__all__ = ["nearest_examples", "apply_mirror", "frame_candidates", "kde_unary", "transition_costs",
+           "transition_cost", "viterbi_second_order", "beam_search", "BeamResult", "Predict", "Step"]
+
+#: the dynamics' prediction f(x_{t-1}, x_{t-2}): ndarray[B, m], ndarray[B, m] -> ndarray[B, m]
+Predict = Callable[[np.ndarray, np.ndarray], np.ndarray]
+#: a tracker step (x_prev[B,m], x_prev2[B,m], z[B,d], empty[B]) -> (x[B,m], activity[B,p])
+Step = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple]
+
+
+# ---------------------------------------------------------------------- proposals
+def nearest_examples(dist, k: int) -> np.ndarray:
+    """The k training examples nearest each frame: indices [T, k], nearest first (ties: lower index first).
+
+    Args:
+        dist: ndarray[T, N] distances (any monotone measure) from each frame's z to each training z.
+        k: how many (1 ≤ k ≤ N).
+
+    Example:
+        >>> nearest_examples(np.array([[3.0, 1.0, 2.0]]), 2).tolist()
+        [[1, 2]]
+    """
+    dist, b = as_array(dist, "dist", ["T", "N"], dtype=np.float64)
+    k = check_int("k", k, 1, b["N"])
+    part = np.argpartition(dist, k - 1, axis=1)[:, :k] if k < b["N"] else np.tile(np.arange(b["N"]), (b["T"], 1))
+    # sort the k by (distance, index): lexsort's last key is primary
+    d = np.take_along_axis(dist, part, 1)
+    order = np.lexsort((part, d), axis=1)
+    # argpartition may split a tie at the k-th distance arbitrarily; settle it by index with a full sort there
+    out = np.take_along_axis(part, order, 1)
+    kth = np.take_along_axis(d, order, 1)[:, -1:]
+    ties = (dist == kth).sum(1) > (np.take_along_axis(dist, out, 1) == kth).sum(1)
+    for t in np.nonzero(ties)[0]:
+        out[t] = np.lexsort((np.arange(b["N"]), dist[t]))[:k]
+    return out.astype(np.int64)
+
+
+def apply_mirror(x, perm, sign) -> np.ndarray:
+    """The mirror pose ``sign * x[..., perm]`` (the map of :func:`torchsil.mocap.mirror.mirror_map`).
+
+    Shape:
+        x [..., m], perm [m] int, sign [m] -> [..., m].
+    """
+    x, b = as_array(x, "x", ["*", "m"], dtype=np.float64)
+    perm, _ = as_array(perm, "perm", [b["m"]])
+    if not np.issubdtype(perm.dtype, np.integer) or perm.min(initial=0) < 0 or perm.max(initial=0) >= b["m"]:
+        raise ValueError(f"'perm' must hold integer column indices in [0, {b['m']}), got {perm!r}")
+    sign, _ = as_array(sign, "sign", [b["m"]], dtype=np.float64)
+    return x[..., perm] * sign
+
+
+def frame_candidates(idx, x_train, z_train, mirror: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate poses of one frame: the given training examples and (with ``mirror=(perm, sign)``) their
+    mirrors, each with the descriptor it explains.
+
+    Args:
+        idx: ndarray[P] int, training example indices (e.g. a row of :func:`nearest_examples`).
+        x_train: ndarray[N, m], z_train: ndarray[N, d].
+
+    Returns:
+        X ndarray[K, m] and Z ndarray[K, d] with K = P (no mirror) or 2P (examples first, then mirrors).
+    """
+    x_train, b = as_array(x_train, "x_train", ["N", "m"], dtype=np.float64)
+    z_train, b = as_array(z_train, "z_train", [b["N"], "d"], b, dtype=np.float64)
+    idx, _ = as_array(idx, "idx", ["P"])
+    if not np.issubdtype(idx.dtype, np.integer) or idx.min(initial=0) < 0 or idx.max(initial=0) >= b["N"]:
+        raise ValueError(f"'idx' must hold integer indices in [0, {b['N']}), got {idx!r}")
+    X, Z = x_train[idx], z_train[idx]
+    if mirror is not None:
+        X = np.concatenate([X, apply_mirror(X, *mirror)])
+        Z = np.concatenate([Z, Z])
+    return X, Z
+
+
+# ---------------------------------------------------------------------- scores
+def kde_unary(z, x, z_support, x_support, var_z: float, prec_x) -> np.ndarray:
+    """U(x) = −log Σ_n exp(−||z − z_n||²/(2 var_z) − ½ Σ_i prec_x,i (x_i − x_n,i)²) (module docstring).
+
+    Args:
+        z: ndarray[d], the frame's descriptor. x: ndarray[B, m], the poses to score.
+        z_support: ndarray[P, d], x_support: ndarray[P, m]: the kernel centres (training pairs, mirrors included).
+        var_z: σ_z² > 0. prec_x: ndarray[m] ≥ 0, the inverse variances π_x.
+
+    Returns:
+        ndarray[B], the costs (smaller = better explained).
+    """
+    z, b = as_array(z, "z", ["d"], dtype=np.float64)
+    x, b = as_array(x, "x", ["B", "m"], b, dtype=np.float64)
+    z_support, b = as_array(z_support, "z_support", ["P", b["d"]], b, dtype=np.float64)
+    x_support, b = as_array(x_support, "x_support", [b["P"], b["m"]], b, dtype=np.float64)
+    check_param("var_z", float(var_z), low=0.0, low_open=True)
+    prec_x, _ = as_array(prec_x, "prec_x", [b["m"]], dtype=np.float64)
+    if b["P"] == 0:
+        raise ValueError("'z_support' must hold at least one kernel centre, got none")
+    ez = ((z_support - z) ** 2).sum(1) / (2.0 * var_z)  # [P]
+    wx = np.sqrt(prec_x)
+    xs, xk = x * wx, x_support * wx
+    ex = 0.5 * np.maximum((xs ** 2).sum(1)[:, None] - 2.0 * xs @ xk.T + (xk ** 2).sum(1)[None, :], 0.0)  # [B, P]
+    e = ez[None, :] + ex
+    lo = e.min(1, keepdims=True)
+    return lo[:, 0] - np.log(np.exp(-(e - lo)).sum(1))
+
+
+def transition_costs(predict: Predict, x2, x1, x0, prec) -> np.ndarray:
+    """V for every triple: out[i, j, k] = ½ Σ π_d (x0[k] − f(x1[j], x2[i]))².
+
+    Args:
+        predict: the dynamics f(x_prev, x_prev2), batched over rows.
+        x2: ndarray[K2, m] candidates at t−2; x1: ndarray[K1, m] at t−1; x0: ndarray[K0, m] at t.
+        prec: ndarray[m] ≥ 0, the inverse residual variances π_d.
+
+    Returns:
+        ndarray[K2, K1, K0].
+    """
+    x2, b = as_array(x2, "x2", ["K2", "m"], dtype=np.float64)
+    x1, b = as_array(x1, "x1", ["K1", b["m"]], b, dtype=np.float64)
+    x0, b = as_array(x0, "x0", ["K0", b["m"]], b, dtype=np.float64)
+    prec, _ = as_array(prec, "prec", [b["m"]], dtype=np.float64)
+    K2, K1, m = b["K2"], b["K1"], b["m"]
+    prev = np.broadcast_to(x1[None, :, :], (K2, K1, m)).reshape(-1, m)
+    prev2 = np.broadcast_to(x2[:, None, :], (K2, K1, m)).reshape(-1, m)
+    pred = np.asarray(predict(prev, prev2), dtype=np.float64)
+    if pred.shape != (K2 * K1, m):
+        raise ValueError(f"'predict' must return shape [{K2 * K1}, {m}], got {list(pred.shape)} instead")
+    w = np.sqrt(prec)
+    p, q = pred * w, x0 * w
+    out = 0.5 * ((p ** 2).sum(1)[:, None] - 2.0 * p @ q.T + (q ** 2).sum(1)[None, :])
+    return np.maximum(out, 0.0).reshape(K2, K1, -1)
+
+
+def transition_cost(predict: Predict, x2, x1, x0, prec) -> np.ndarray:
+    """V for given triples: out[b] = ½ Σ π_d (x0[b] − f(x1[b], x2[b]))²; all of shape [B, m] → [B]."""
+    x2, b = as_array(x2, "x2", ["B", "m"], dtype=np.float64)
+    x1, b = as_array(x1, "x1", [b["B"], b["m"]], b, dtype=np.float64)
+    x0, b = as_array(x0, "x0", [b["B"], b["m"]], b, dtype=np.float64)
+    prec, _ = as_array(prec, "prec", [b["m"]], dtype=np.float64)
+    r = x0 - np.asarray(predict(x1, x2), dtype=np.float64)
+    return 0.5 * (prec * r ** 2).sum(1)
+
+
+# ---------------------------------------------------------------------- offline: exact Viterbi over pairs
+def viterbi_second_order(unary: Sequence, transition: Callable[[int], np.ndarray]) -> tuple[np.ndarray, float]:
+    """The path minimising Σ_t unary[t][k_t] + Σ_{t≥2} transition(t)[k_{t-2}, k_{t-1}, k_t], exactly.
+
+    Dynamic programming over pairs (k_{t-1}, k_t): D_t[j, k] = u_t[k] + min_i (D_{t-1}[i, j] + V_t[i, j, k]).
+
+    Args:
+        unary: T arrays, unary[t] ndarray[K_t] (K_t ≥ 1 may differ per frame).
+        transition: t ↦ ndarray[K_{t-2}, K_{t-1}, K_t] for t = 2 .. T-1 (e.g. :func:`transition_costs`).
+
+    Returns:
+        (path ndarray[T] int64, its cost).
+
+    Example:
+        >>> u = [np.array([0.0, 1.0])] * 3
+        >>> V = lambda t: np.zeros((2, 2, 2)) + 5 * np.eye(2)[None, :, ::-1]  # switching costs 5
+        >>> viterbi_second_order(u, V)[0].tolist()
+        [0, 0, 0]
+    """
+    if len(unary) == 0:
+        raise ValueError("'unary' must hold at least one frame, got none")
+    us = []
+    for t, u in enumerate(unary):
+        u, _ = as_array(u, f"unary[{t}]", ["K"], dtype=np.float64)
+        if u.shape[0] == 0:
+            raise ValueError(f"'unary[{t}]' must hold at least one candidate, got none")
+        us.append(u)
+    T = len(us)
+    if T == 1:
+        k = int(np.argmin(us[0]))
+        return np.array([k], dtype=np.int64), float(us[0][k])
+    D = us[0][:, None] + us[1][None, :]  # [K0, K1]
+    back = []
+    for t in range(2, T):
+        V = np.asarray(transition(t), dtype=np.float64)
+        want = (us[t - 2].shape[0], us[t - 1].shape[0], us[t].shape[0])
+        if V.shape != want:
+            raise ValueError(f"'transition({t})' must have shape {list(want)}, got {list(V.shape)} instead")
+        tot = D[:, :, None] + V  # [i, j, k]
+        arg = tot.argmin(0)  # [j, k]
+        D = np.take_along_axis(tot, arg[None], 0)[0] + us[t][None, :]
+        back.append(arg)
+    j, k = np.unravel_index(int(np.argmin(D)), D.shape)
+    cost = float(D[j, k])
+    path = [int(k), int(j)]
+    for arg in reversed(back):
+        i = int(arg[j, k])
+        path.append(i)
+        j, k = i, j
+    return np.array(path[::-1], dtype=np.int64), cost
+
+
+# ---------------------------------------------------------------------- online: fixed-lag beam search
+@dataclass
+class BeamResult:
+    """A beam-search track.
+
+    Attributes:
+        x: ndarray[T, m], the emitted poses (frame t emitted at frame t + lag, the last ``lag`` at the end).
+        cost: the final best hypothesis' path cost.
+        source: ndarray[T] int: the emitted pose's origin, ≥ 0 a candidate index of that frame, −1 the step,
+            −2 a coast on the dynamics (empty frame), −3 the given initial pose.
+    """
+
+    x: np.ndarray
+    cost: float
+    source: np.ndarray
+
+
+def beam_search(T: int, candidates: Callable[[int], np.ndarray], unary: Callable[[int, np.ndarray], np.ndarray],
+                predict: Predict, prec, *, beam: int = 10, lag: int = 10, step: Step | None = None, z=None,
+                empty=None, init=None, min_separation: float = 0.0) -> BeamResult:
+    """Online multiple-hypothesis tracking with K = ``beam`` pose histories and a fixed output lag.
+
+    At each frame t every hypothesis (a pose history, held as back-pointers) is expanded by each candidate of
+    frame t and, with ``step``, by the tracker's own step from its last two poses; children are scored by
+    parent cost + ``unary(t, x)`` + V (:func:`transition_cost`; none before the third frame); children with the
+    same last two candidates are merged (the cheaper survives: with ``beam`` ≥ K² and ``lag`` ≥ T this is
+    exactly :func:`viterbi_second_order`); the best ``beam`` are kept, greedily skipping a child within
+    ``min_separation`` (RMS over coordinates) of a better kept one. After frame t the frame t − lag of the best
+    hypothesis is emitted and never revised.
+
+    Args:
+        T: number of frames.
+        candidates: t ↦ ndarray[K_t, m], the frame's candidate poses (ignored on empty frames).
+        unary: (t, x ndarray[B, m]) ↦ ndarray[B], U_t (e.g. :func:`kde_unary` on the frame's support).
+        predict: the dynamics f(x_prev, x_prev2) for V (and for coasting on empty frames).
+        prec: ndarray[m], π_d of V.
+        beam: K ≥ 1 hypotheses. lag: L ≥ 0 frames of output delay.
+        step: optional tracker step; needs ``z`` ndarray[T, d] (and ``empty``).
+        empty: optional ndarray[T] bool: frames without a silhouette coast on ``predict`` (no unary, no V).
+        init: optional ndarray[2, m], the poses of frames 0 and 1 (then tracking starts at frame 2).
+        min_separation: ≥ 0, in the units of x.
+
+    Returns:
+        :class:`BeamResult`.
+    """
+    T = check_int("T", T, 1)
+    K = check_int("beam", beam, 1)
+    L = check_int("lag", lag, 0)
+    check_param("min_separation", float(min_separation), low=0.0)
+    prec = np.asarray(prec, dtype=np.float64)
+    m = prec.shape[0] if prec.ndim == 1 else None
+    if m is None:
+        raise ValueError(f"'prec' must have shape [m], got {list(prec.shape)} instead")
+    emp = np.zeros(T, dtype=bool)
+    if empty is not None:
+        emp, _ = as_array(empty, "empty", [T], dtype=bool)
+    if step is not None:
+        if z is None:
+            raise ValueError("'z' must be given (ndarray[T, d]) when 'step' is")
+        z, _ = as_array(z, "z", [T, "d"], dtype=np.float64)
+    start = 0
+    # per frame: poses [H, m], parents [H], sources [H], ids [H] (candidate index or -1: unique)
+    poses: list[np.ndarray] = []
+    parents: list[np.ndarray] = []
+    sources: list[np.ndarray] = []
+    if init is not None:
+        init, _ = as_array(init, "init", [2, m], dtype=np.float64)
+        for t in range(min(2, T)):
+            poses.append(init[t: t + 1])
+            parents.append(np.array([0 if t else -1]))
+            sources.append(np.array([-3]))
+        cost = np.zeros(1)
+        ids = np.array([[-1, -1]])
+        start = min(2, T)
+    else:
+        cost = np.zeros(0)
+        ids = np.zeros((0, 2), dtype=np.int64)
+    out_x = np.zeros((T, m))
+    out_src = np.zeros(T, dtype=np.int64)
+    emitted = 0
+
+    for t in range(start, T):
+        H = cost.shape[0]
+        if H:
+            last = poses[t - 1]  # [H, m]
+            last2 = poses[t - 2][parents[t - 1]] if t >= 2 else last
+        kids_x, kids_parent, kids_src, kids_cost, kids_id = [], [], [], [], []
+        if emp[t]:
+            if H == 0:
+                raise ValueError(f"frame {t} is empty and no hypothesis exists yet: start on a non-empty frame "
+                                 "or give 'init'")
+            kids_x.append(np.asarray(predict(last, last2), dtype=np.float64))
+            kids_parent.append(np.arange(H))
+            kids_src.append(np.full(H, -2))
+            kids_cost.append(cost.copy())
+            kids_id.append(np.full(H, -1))
+        else:
+            C, _ = as_array(candidates(t), f"candidates({t})", ["K", m], dtype=np.float64)
+            Kc = C.shape[0]
+            u = np.asarray(unary(t, C), dtype=np.float64) if Kc else np.zeros(0)
+            if H == 0:
+                kids_x.append(C)
+                kids_parent.append(np.full(Kc, -1))
+                kids_src.append(np.arange(Kc))
+                kids_cost.append(u)
+                kids_id.append(np.arange(Kc))
+            else:
+                pi = np.repeat(np.arange(H), Kc)
+                ci = np.tile(np.arange(Kc), H)
+                v = transition_cost(predict, last2[pi], last[pi], C[ci], prec) if t >= 2 \
+                    else np.zeros(pi.shape[0])
+                kids_x.append(C[ci])
+                kids_parent.append(pi)
+                kids_src.append(ci)
+                kids_cost.append(cost[pi] + u[ci] + v)
+                kids_id.append(ci)
+                if step is not None:
+                    xs, _ = step(last, last2, np.repeat(z[t: t + 1], H, 0), np.zeros(H, dtype=bool))
+                    xs = np.asarray(xs, dtype=np.float64)
+                    us = np.asarray(unary(t, xs), dtype=np.float64)
+                    vs = transition_cost(predict, last2, last, xs, prec) if t >= 2 else np.zeros(H)
+                    kids_x.append(xs)
+                    kids_parent.append(np.arange(H))
+                    kids_src.append(np.full(H, -1))
+                    kids_cost.append(cost + us + vs)
+                    kids_id.append(np.full(H, -1))
+        kx = np.concatenate(kids_x)
+        kp = np.concatenate(kids_parent).astype(np.int64)
+        ks = np.concatenate(kids_src).astype(np.int64)
+        kc = np.concatenate(kids_cost)
+        kid = np.concatenate(kids_id).astype(np.int64)
+        prev_id = ids[kp, 1] if H else np.full(kp.shape[0], -1)
+        order = np.argsort(kc, kind="stable")
+        keep, seen = [], set()
+        for c in order:
+            if not np.isfinite(kc[c]):
+                continue
+            if kid[c] >= 0 and prev_id[c] >= 0:  # recombination on the pair state (k_{t-1}, k_t)
+                key = (int(prev_id[c]), int(kid[c]))
+                if key in seen:
+                    continue
+                seen.add(key)
+            if min_separation > 0 and keep:
+                d = np.sqrt(((kx[keep] - kx[c]) ** 2).mean(1))
+                if (d < min_separation).any():
+                    continue
+            keep.append(c)
+            if len(keep) == K:
+                break
+        if not keep:
+            raise FloatingPointError(f"every hypothesis at frame {t} has a non-finite cost")
+        keep = np.array(keep)
+        poses.append(kx[keep])
+        parents.append(kp[keep])
+        sources.append(ks[keep])
+        cost = kc[keep]
+        ids = np.stack([prev_id[keep], kid[keep]], 1)
+        if t - L >= emitted:  # emit frame t - L (and anything before it not yet written, e.g. init frames)
+            _emit(poses, parents, sources, out_x, out_src, t, t - L, emitted)
+            emitted = t - L + 1
+    if emitted < T:
+        _emit(poses, parents, sources, out_x, out_src, T - 1, T - 1, emitted)
+    return BeamResult(x=out_x, cost=float(cost[0]), source=out_src)
+
+
+def _emit(poses, parents, sources, out_x, out_src, t_now: int, t_last: int, t_first: int) -> None:
+    """Write frames [t_first, t_last] of the best hypothesis at frame t_now (index 0: the cheapest)."""
+    h = 0
+    for t in range(t_now, t_first - 1, -1):
+        if t <= t_last:
+            out_x[t], out_src[t] = poses[t][h], sources[t][h]
+        h = int(parents[t][h])
