@@ -41,7 +41,7 @@ from torch import Tensor
 
 from torchsil.descriptors.descriptor import fit_descriptor
 from torchsil.learning.dynamics import DEFAULT_LAMBDAS, fit_dynamics
-from torchsil.learning.peers import fit_peers
+from torchsil.learning.peers import fit_peers, temporal_median
 from torchsil.mocap.mirror import mirror_map
 from torchsil.mocap.pose import PoseCodec, angle_error, per_angle_error
 from torchsil.mocap.sources import align_to_skeleton, load_motion
@@ -219,16 +219,19 @@ def run_methods(z_train, x_train, z_val, x_val, z_test, x_test, codec, predict, 
     evaluate(rows, "kNN-Viterbi (20 nearest, no mirrors)", knn_viterbi(cs_nm, cal_nm, predict, w_best), x_test,
              f"w={w_best:g}")
     log(f"  Viterbi done ({time.perf_counter() - t0:.0f} s)")
+    v = knn_viterbi(cs, cal, predict, w_best)
+    evaluate(rows, "kNN-Viterbi + 5-frame median", temporal_median(torch.from_numpy(v), 5), x_test)
     if beam:
-        res = beam_track(cs, cal, predict, w_best)
-        evaluate(rows, "beam K=10 lag 10 (candidates)", res.x, x_test, f"w={w_best:g}")
+        init = x_test[:2].double().numpy()
+        for K, lag, given in ((10, 10, False), (100, 10, False), (10, 10, True), (100, 10, True), (100, 0, True)):
+            res = beam_track(cs, cal, predict, w_best, beam=K, lag=lag, init=init if given else None)
+            evaluate(rows, f"beam K={K} lag {lag}{', true init' if given else ''}", res.x, x_test, f"w={w_best:g}")
         if tracker is not None:
-            res = beam_track(cs, cal, predict, w_best, step=numpy_step(tracker))
-            n_step = int((res.source == -1).sum())
-            evaluate(rows, "beam K=10 lag 10 (candidates + step)", res.x, x_test,
-                     f"w={w_best:g}, {n_step} frames from the step")
-            res = beam_track(cs, cal, predict, w_best, step=numpy_step(tracker), lag=0)
-            evaluate(rows, "beam K=10 lag 0 (candidates + step)", res.x, x_test, f"w={w_best:g}")
+            for K in (10, 100):
+                res = beam_track(cs, cal, predict, w_best, step=numpy_step(tracker), beam=K, init=init)
+                n_step = int((res.source == -1).sum())
+                evaluate(rows, f"beam K={K} lag 10 + tracker step, true init", res.x, x_test,
+                         f"w={w_best:g}, {n_step} frames from the step")
         log(f"  beam done ({time.perf_counter() - t0:.0f} s)")
     xs = x_test.double().numpy()
     o = cs.oracle(xs)
@@ -256,13 +259,21 @@ def default_study(args):
         from torchsil.tracking.model_io import load_model
         tracker = load_model(args.model)
         descriptor, dynamics = tracker.descriptor, tracker.dynamics
-        tag = _key("model", Path(args.model).stat().st_mtime, len(train))
+        c = descriptor.soft_histogram.centres.detach().cpu().double().numpy()
+        tag = _key("desc", hashlib.sha1(c.tobytes()).hexdigest(), sorted(descriptor.config.items()), len(train))
     else:
         print(f"no model at {args.model!r}: fitting the descriptor (pipeline recipe) and the dynamics here")
         tag = _key("own", len(train), DEFAULT_TRAIN)
         descriptor = None
         dynamics = None
     zfile = cache / f"study-z-{tag}.pt"
+    own = cache / f"study-z-{_key('own', len(train), DEFAULT_TRAIN)}.pt"
+    if descriptor is not None and not zfile.is_file() and own.is_file():  # the same recipe may give the same codebook
+        o = torch.load(own)
+        if o["centres"].shape == descriptor.soft_histogram.centres.shape and torch.equal(
+                o["centres"].cpu(), descriptor.soft_histogram.centres.detach().cpu()) and o["config"] == dict(descriptor.config):
+            print("the model's descriptor equals the one fitted here: reusing its z")
+            zfile = own
     if zfile.is_file():
         zs = torch.load(zfile)
         if descriptor is None:
