@@ -5,4 +5,5 @@
 ``rvr``            :class:`KernelRVR`: a general Gaussian-kernel RVM regressor on top of the bridge
 ``regressor``      :class:`SparseKernelRegressor` (eqs. 3-4), relevance vectors as buffers
 ``regressor_fit``  training pairs (dynamics predictions + jitter) and :func:`fit_regressor`
+``peers``          per-frame baselines z → x: kNN, kNN + temporal median, ridge, MLP (:func:`fit_peers`)
 """

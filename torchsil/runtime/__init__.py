@@ -6,6 +6,7 @@ Everything that a deployed tracker needs lives here, and the torch side builds o
 ``outline``       outline points of masks (numpy + OpenCV); :mod:`torchsil.descriptors.contour` is its torch shell
 ``video``         video / mask folders → silhouettes framed like the training renders
 ``onnx_tracker``  :class:`OnnxTracker`: the tracker on ONNX Runtime, and :class:`PoseDecoder`
+``hypotheses``    multiple-hypothesis tracking over candidate poses: proposals, scores, second-order Viterbi, beam
 
 The names below are imported lazily, so ``import torchsil.runtime.video`` does not load onnxruntime.
 """
