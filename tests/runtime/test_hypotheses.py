@@ -190,3 +190,33 @@ def test_torch_free_import():
     code = ("import sys, torchsil.runtime.hypotheses; "
             "assert 'torch' not in sys.modules, sorted(k for k in sys.modules if k.startswith('torch'))")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_beam_of_one_with_the_step_is_the_tracker(tracker, observations, scene):
+    """No candidates, one hypothesis, the torch tracker's step: the beam reduces to the single closed-loop track
+    (coasting on the empty frames), so the multiple-hypothesis search contains the current tracker as a case."""
+    import torch
+
+    z, empty = observations
+    x_true = scene["x_true"]
+    with torch.no_grad():
+        ref = tracker.track_observations(z, empty, x_true[:2], reinit=False).x.double().numpy()
+
+    def predict(x1, x2):  # the tracker coasts on its prediction, projected onto the heading circle
+        x = torch.from_numpy(x1).float()
+        with torch.no_grad():
+            xh = tracker._on_heading_circle(tracker.dynamics(x, torch.from_numpy(x2).float()))
+        return xh.double().numpy()
+
+    def step(x1, x2, zz, e):
+        with torch.no_grad():
+            x, a = tracker.step(torch.from_numpy(x1).float(), torch.from_numpy(x2).float(),
+                                torch.from_numpy(zz).float(), torch.from_numpy(e))
+        return x.double().numpy(), a.double().numpy()
+
+    m = tracker.pose_dim
+    T = z.shape[0]
+    res = beam_search(T, lambda t: np.zeros((0, m)), lambda t, x: np.zeros(len(x)), predict, np.ones(m), beam=1,
+                      lag=0, step=step, z=z.double().numpy(), empty=empty.numpy(), init=x_true[:2].double().numpy())
+    np.testing.assert_allclose(res.x, ref, atol=1e-4, rtol=1e-5)
+    assert (res.source[list(np.nonzero(empty.numpy())[0])] == -2).all()
