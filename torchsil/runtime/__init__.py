@@ -12,6 +12,7 @@ Everything that a deployed tracker needs lives here, and the torch side builds o
 ``onnx_tracker``  :class:`OnnxTracker`: the tracker on ONNX Runtime
 ``segment``       person masks from frames: a learned backend (MediaPipe models on ONNX Runtime, shipped in
                   ``models/``) and the background subtraction of ``video``, behind one :class:`Segmenter`
+``hypotheses``    multiple-hypothesis tracking over candidate poses: proposals, scores, second-order Viterbi, beam
 
 The names below are imported lazily, so ``import torchsil.runtime.video`` does not load onnxruntime.
 """
