@@ -61,10 +61,12 @@ import torch
 from torch import Tensor
 
 from torchsil._checks import check_param, check_shape, check_tensor
+from torchsil.render.variation import BodyShape, Outfit
 
 __all__ = ["BodyModel", "body_model", "body_points", "KINDS", "RADII"]
 
-KINDS = ("torso", "head", "thigh", "shin", "foot", "upper_arm", "forearm", "hand", "neck", "pelvis")
+KINDS = ("torso", "head", "thigh", "shin", "foot", "upper_arm", "forearm", "hand", "neck", "pelvis",
+         "cloth", "hair", "bag")
 
 RADII: dict[str, tuple[float, ...]] = {  # (proximal, ..., distal) radius as a fraction of the body height
     "pelvis": (0.060, 0.045),
@@ -135,6 +137,8 @@ class BodyModel:
     num_points: int | None = None  # J + E: indices >= num_points are virtual points
     centre_drop: float = 0.0  # the standing body's mid-height (sole to crown) lies this far below point 0
     stature: float | None = None  # sole-to-crown height of the standing rest body, skeleton units
+    virtual_push_index: Tensor | None = None  # [V, 4] long: (a, b, c, d) real points of a normal n = (b-a) x (d-c)
+    virtual_push: Tensor | None = None  # [V] float: virtual point v moves push[v] along n / |n| (0: not at all)
 
     def __post_init__(self) -> None:
         dims = check_shape(self.start, "start", ["S"])
@@ -179,6 +183,19 @@ class BodyModel:
             if vi.numel() and not bool(((vw.sum(-1) - 1).abs() < 1e-9).all()):
                 raise ValueError(f"'virtual_weight' rows must sum to 1 (affine combinations), got sums "
                                  f"{vw.sum(-1).tolist()} instead")
+        pi, pd = self.virtual_push_index, self.virtual_push
+        if pi is not None or pd is not None:
+            if pi is None or pd is None or vi is None:
+                raise ValueError("'virtual_push_index' and 'virtual_push' must be given together, with virtual points")
+            check_shape(pi, "virtual_push_index", [vi.shape[0], 4])
+            check_shape(pd, "virtual_push", [vi.shape[0]])
+            if pi.dtype != torch.long:
+                raise TypeError(f"'virtual_push_index' must be a long tensor, got dtype {pi.dtype} instead")
+            if pi.numel() and not (0 <= int(pi.min()) and int(pi.max()) < self.num_points):
+                raise ValueError(f"'virtual_push_index' must hold real point indices in [0, {self.num_points}), got "
+                                 f"[{int(pi.min())}, {int(pi.max())}] instead")
+            if not (torch.is_floating_point(pd) and bool(torch.isfinite(pd).all())):
+                raise ValueError("'virtual_push' must be a finite floating-point tensor")
         if self.num_points is not None:
             check_param("num_points", self.num_points, kind=int, low=1)
             limit = self.num_points + (0 if vi is None else vi.shape[0])
@@ -203,7 +220,9 @@ class BodyModel:
                          None if self.hull is None else self.hull.to(device), self.sides,
                          None if self.virtual_index is None else self.virtual_index.to(device),
                          None if self.virtual_weight is None else self.virtual_weight.to(device, dtype),
-                         self.num_points, self.centre_drop, self.stature)
+                         self.num_points, self.centre_drop, self.stature,
+                         None if self.virtual_push_index is None else self.virtual_push_index.to(device),
+                         None if self.virtual_push is None else self.virtual_push.to(device, dtype))
 
     def expand_points(self, points: Tensor) -> Tensor:
         """Append the virtual points to real body points.
@@ -220,6 +239,12 @@ class BodyModel:
         idx = self.virtual_index.to(points.device)  # [V, K]
         w = self.virtual_weight.to(device=points.device, dtype=points.dtype)  # [V, K]
         virtual = (points[:, idx] * w[None, :, :, None]).sum(2)  # [B, V, 3]
+        if self.virtual_push is not None:
+            pi = self.virtual_push_index.to(points.device)  # [V, 4]
+            n = torch.linalg.cross(points[:, pi[:, 1]] - points[:, pi[:, 0]],
+                                   points[:, pi[:, 3]] - points[:, pi[:, 2]], dim=-1)  # [B, V, 3]
+            n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+            virtual = virtual + self.virtual_push.to(device=points.device, dtype=points.dtype)[None, :, None] * n
         return torch.cat((points, virtual), dim=1)
 
     def count(self, kind: str) -> int:
@@ -292,15 +317,19 @@ class _Builder:
         self.tree = tree
         self.rows: list[tuple[int, int, float, float, str, int, str]] = []
         self.virtuals: list[tuple[tuple[int, ...], tuple[float, ...]]] = []
+        self.pushes: list[tuple[tuple[int, int, int, int], float]] = []  # per virtual point, distance in H
 
     def add(self, a: int, b: int, r0: float, r1: float, kind: str, hull: int, side: str) -> None:
         self.rows.append((a, b, r0, r1, kind, hull, side))
 
-    def virtual(self, base: int, *moves: tuple[int, float]) -> int:
-        """Index of the virtual point ``p_base + Σ t_k (p_k − p_base)`` for ``moves = ((k, t_k), ...)``."""
+    def virtual(self, base: int, *moves: tuple[int, float],
+                push: tuple[tuple[int, int, int, int], float] = ((0, 0, 0, 0), 0.0)) -> int:
+        """Index of the virtual point ``p_base + Σ t_k (p_k − p_base)`` for ``moves = ((k, t_k), ...)``, moved
+        ``push[1]`` heights along the unit normal of the real points ``push[0] = (a, b, c, d)``."""
         idx = [base] + [k for k, _ in moves] + [base] * (2 - len(moves))
         w = [1.0 - sum(t for _, t in moves)] + [float(t) for _, t in moves] + [0.0] * (2 - len(moves))
         self.virtuals.append((tuple(idx), tuple(w)))
+        self.pushes.append((tuple(push[0]), float(push[1])))
         return self.tree.P + len(self.virtuals) - 1
 
     def segment(self, chain: list[int], profile: tuple[float, ...], kind: str, hull: int, side: str,
@@ -410,12 +439,137 @@ def _split_arm(t: _Tree, chain: list[int]) -> tuple[int, int, int]:
     return shoulder, elbow, wrist
 
 
-def body_model(skeleton, *, build: float = 1.0) -> BodyModel:
+def _shaped_radii(shape: BodyShape | None, outfit: Outfit | None) -> dict[str, tuple[float, ...]]:
+    """:data:`RADII` under a body shape and an outfit's loose trousers / coat (``RADII`` itself when plain).
+
+    Trunk corners grow additively (0.11 H of shoulder-corner radius per unit of ``shoulders``, 0.08 H of
+    hip-corner radius per unit of ``hips``), so that ``shoulders`` and ``hips`` move the trunk's outline by
+    about their anthropometric spans (biacromial breadth ≈ 0.23 H, hip breadth ≈ 0.21 H); the other radii scale.
+    """
+    loose = outfit is not None and outfit.legwear == "loose"
+    coat = outfit is not None and outfit.coat > 0
+    if (shape is None or shape.is_default()) and not loose and not coat:
+        return RADII
+    s = shape if shape is not None else BodyShape()
+    mult = {"pelvis": s.hips, "torso": s.girth, "clavicle": s.shoulders, "neck": s.girth ** 0.5, "head": s.head,
+            "thigh": s.limbs, "shin": s.limbs, "foot": s.limbs ** 0.5, "upper_arm": s.limbs, "forearm": s.limbs,
+            "hand": s.limbs ** 0.5, "hand_ball": s.limbs ** 0.5, "hip_corner": 1.0, "shoulder_corner": 1.0}
+    R = {k: tuple(r * mult[k] / s.height for r in v) for k, v in RADII.items()}
+    R["hip_corner"] = tuple((r + 0.08 * (s.hips - 1.0)) / s.height for r in RADII["hip_corner"])
+    R["shoulder_corner"] = tuple((r + 0.11 * (s.shoulders - 1.0)) / s.height for r in RADII["shoulder_corner"])
+    if loose:  # straight trouser legs: as wide at the ankle as at the knee
+        k = outfit.looseness
+        R["thigh"] = (R["thigh"][0] * k, R["thigh"][1] * k)
+        R["shin"] = (R["thigh"][1], R["thigh"][1] * 0.95)
+    if coat:  # sleeves and a thicker trunk
+        k = outfit.looseness
+        for part in ("upper_arm", "forearm"):
+            R[part] = tuple(r * k for r in R[part])
+    return R
+
+
+def _dress(bld: "_Builder", outfit: Outfit, R: dict, *, legs, leg_parts, arms, hips, shoulders, spine, neck, base,
+           top, L, L_crown, fwd, side_of) -> None:
+    """Add the outfit's capsules (lengths in statures H).
+
+    * skirt / dress (hull group 1, kind ``"cloth"``): the two hip points (hip-corner radius × 1.1) and two hem
+      points ``hem`` of the way down each leg (hip → knee → ankle, by length) with radius ``flare``, all six
+      pairs: the row-convex fill closes the gap between the legs down to the hem, and follows the stride.
+    * coat (hull group 2): the shoulder corners (× 1.15) and hem points ``coat`` of the way down the legs
+      (radius the larger of 1.25 hip corners and 0.8 ``flare``), all six pairs, plus the spine pelvis → neck
+      base (torso radius × 1.1) for the coat's depth.
+    * hair (kind ``"hair"``, alone): points on the head's line (head base → crown) pushed backwards along the
+      trunk's normal ``(shoulder_r − shoulder_l) × (neck base − pelvis)`` (its sign fixed in the rest pose so
+      that a positive push is to the back): long hair (crown → ``hair_length`` below it, ending on the upper
+      back), a bun (a ball behind the crown), a ponytail (a thin capsule hanging behind the head).
+    * bags (kind ``"bag"``, alone): a handbag continues the forearm beyond the wrist; a shoulder bag sits
+      outside a hip; a backpack lies along the upper spine, pushed behind the trunk.
+    """
+    t = bld.tree
+    side_hip = {s: p for p, s in hips}
+    other = {"left": "right", "right": "left"}
+
+    def leg_point(leg, parts, frac: float) -> int:
+        hip, knee, ankle = (leg[i] for i in parts)
+        l1, l2 = t.dist(hip, knee), t.dist(knee, ankle)
+        run = min(frac * (l1 + l2), l1 + l2 - outfit.flare)  # a hem disc stays above the sole
+        if knee == ankle or l2 <= 0 or run <= l1:
+            return bld.virtual(hip, (knee, run / max(l1, 1e-9)))
+        return bld.virtual(knee, (ankle, (run - l1) / l2))
+
+    def group(nodes: list[tuple[int, float, str]], hull: int) -> None:
+        for i in range(len(nodes)):
+            for j in range(i + 1, len(nodes)):
+                (pa, ra, sa), (pb, rb, sb) = nodes[i], nodes[j]
+                bld.add(pa, pb, ra, rb, "cloth", hull, sa if sa == sb else "center")
+
+    legs_by_side = [(leg, parts, side_of(leg)) for leg, parts in zip(legs, leg_parts)]
+    if outfit.legwear == "skirt":
+        nodes = [(p, R["hip_corner"][0] * 1.1, s) for p, s in hips]
+        nodes += [(leg_point(leg, parts, outfit.hem), outfit.flare, s) for leg, parts, s in legs_by_side]
+        group(nodes, 1)
+    if outfit.coat > 0:
+        nodes = [(p, R["shoulder_corner"][0] * 1.15, s) for p, s in shoulders]
+        hem_r = max(R["hip_corner"][0] * 1.25, 0.8 * outfit.flare)  # the hips lie inside shoulders-to-hem
+        nodes += [(leg_point(leg, parts, outfit.coat), hem_r, s) for leg, parts, s in legs_by_side]
+        group(nodes, 2)
+        bld.add(spine[0], spine[neck], R["torso"][0] * 1.1, R["torso"][2] * 1.1, "cloth", 2, "center")
+
+    # the trunk's backward normal: n = (p_b - p_a) x (p_d - p_c), signed in the rest pose
+    sh_pts = {side_of(arm): arm[_split_arm(t, arm)[0]] for arm in arms}
+    a, b = sh_pts.get("right", arms[0][0]), sh_pts.get("left", arms[1][0])
+    frame = (a, b, spine[0], spine[neck])
+    n = torch.linalg.cross(t.pos[b] - t.pos[a], t.pos[spine[neck]] - t.pos[spine[0]], dim=0)
+    back = -1.0 if float((n * fwd).sum()) > 0 else 1.0
+
+    def head_point(below_crown: float, push: float) -> int:
+        return bld.virtual(spine[base], (top, (L_crown - below_crown) / L), push=(frame, back * push))
+
+    r_crown = R["head"][1]
+    if outfit.hair == "long":
+        bld.add(head_point(r_crown, 0.012), head_point(outfit.hair_length, 0.045), r_crown * 1.08, 0.04,
+                "hair", -1, "center")
+    elif outfit.hair == "bun":
+        p = head_point(0.035, r_crown + 0.01)
+        bld.add(p, p, 0.028, 0.028, "hair", -1, "center")
+    elif outfit.hair == "ponytail":
+        bld.add(head_point(0.04, r_crown + 0.01), head_point(0.04 + 0.8 * outfit.hair_length, r_crown + 0.03),
+                0.02, 0.013, "hair", -1, "center")
+
+    size = outfit.bag_size
+    if outfit.bag == "backpack":
+        r = 0.02 + size
+        push = back * (R["torso"][2] + 0.8 * r)
+        p1 = bld.virtual(spine[0], (spine[neck], 0.85), push=(frame, push))
+        p2 = bld.virtual(spine[0], (spine[neck], 0.35), push=(frame, push))
+        bld.add(p1, p2, r, r, "bag", -1, "center")
+    elif outfit.bag == "handbag":
+        arm = next((a for a in arms if side_of(a) == outfit.bag_side), arms[0])
+        _, el, wr = _split_arm(t, arm)
+        p1 = bld.virtual(arm[wr], (arm[el], -0.45))
+        p2 = bld.virtual(arm[wr], (arm[el], -0.95))
+        bld.add(p1, p2, size, 0.9 * size, "bag", -1, outfit.bag_side)
+    elif outfit.bag == "shoulder_bag":
+        s = outfit.bag_side if outfit.bag_side in side_hip else hips[0][1]
+        hip = side_hip[s]
+        opp = side_hip.get(other[s], hips[-1][0])
+        leg, parts, _ = next((x for x in legs_by_side if x[2] == s), legs_by_side[0])
+        knee = leg[parts[1]]
+        p1 = bld.virtual(hip, (opp, -0.55), (knee, 0.05))
+        p2 = bld.virtual(hip, (opp, -0.55), (knee, 0.35))
+        bld.add(p1, p2, size, size, "bag", -1, s)
+
+
+def body_model(skeleton, *, build: float = 1.0, shape: BodyShape | None = None,
+               outfit: Outfit | None = None) -> BodyModel:
     """Capsule body for a skeleton, by the classification rule in the module docstring.
 
     Args:
         skeleton: a :class:`torchsil.mocap.skeleton.Skeleton` (any of CMU, SFU, GAMES-105, DeepMimic, ...).
         build: multiplies every radius (girth); 1.0 is an average adult.
+        shape: per-part radius multipliers (:class:`torchsil.render.variation.BodyShape`); ``None``: all 1.
+        outfit: clothing and accessories added as capsules of kinds ``"cloth"``, ``"hair"``, ``"bag"`` (see
+            :func:`_dress`); ``None``: none. ``shape=None, outfit=None`` gives exactly the plain body.
 
     Returns:
         the body model; radii in skeleton units (fractions of ``skeleton.height()`` × ``build``).
@@ -439,6 +593,11 @@ def body_model(skeleton, *, build: float = 1.0) -> BodyModel:
     if not isinstance(skeleton, Skeleton):
         raise TypeError(f"'skeleton' must be a torchsil.mocap.skeleton.Skeleton, got {type(skeleton).__name__} instead")
     check_param("build", build, kind=(int, float), low=0.0, low_open=True)
+    if shape is not None and not isinstance(shape, BodyShape):
+        raise TypeError(f"'shape' must be a torchsil.render.variation.BodyShape or None, got {type(shape).__name__} instead")
+    if outfit is not None and not isinstance(outfit, Outfit):
+        raise TypeError(f"'outfit' must be a torchsil.render.variation.Outfit or None, got {type(outfit).__name__} instead")
+    R = _shaped_radii(shape, outfit)
     t = _Tree(skeleton)
     if not t.H > 0:
         raise ValueError(f"'skeleton' has zero rest height; cannot size a body (joints {t.names})")
@@ -476,27 +635,27 @@ def body_model(skeleton, *, build: float = 1.0) -> BodyModel:
     hull_pts: dict[str, list[tuple[int, str]]] = {"hip": [], "shoulder": []}
     for leg, (hip, knee, ankle) in zip(legs, leg_parts):
         side = side_of(leg)
-        bld.segment(leg[: hip + 1], RADII["pelvis"], "pelvis", 0, side)
+        bld.segment(leg[: hip + 1], R["pelvis"], "pelvis", 0, side)
         if knee == ankle:
-            bld.segment(leg[hip: ankle + 1], (RADII["thigh"][0], RADII["shin"][1]), "thigh", -1, side)
+            bld.segment(leg[hip: ankle + 1], (R["thigh"][0], R["shin"][1]), "thigh", -1, side)
         else:
-            bld.segment(leg[hip: knee + 1], RADII["thigh"], "thigh", -1, side)
-            bld.segment(leg[knee: ankle + 1], RADII["shin"], "shin", -1, side)
-        bld.segment(leg[ankle:], RADII["foot"], "foot", -1, side, ball_if_empty=RADII["foot"])
+            bld.segment(leg[hip: knee + 1], R["thigh"], "thigh", -1, side)
+            bld.segment(leg[knee: ankle + 1], R["shin"], "shin", -1, side)
+        bld.segment(leg[ankle:], R["foot"], "foot", -1, side, ball_if_empty=R["foot"])
         hull_pts["hip"].append((leg[hip], side))
     shoulder_h = []
     for arm in arms:
         side = side_of(arm)
         sh, el, wr = _split_arm(t, arm)
-        bld.segment(arm[: sh + 1], RADII["clavicle"], "torso", 0, side)
-        bld.segment(arm[sh: el + 1], RADII["upper_arm"], "upper_arm", -1, side)
-        bld.segment(arm[el: wr + 1], RADII["forearm"], "forearm", -1, side)
-        bld.segment(arm[wr:], RADII["hand"], "hand", -1, side, ball_if_empty=RADII["hand_ball"])
+        bld.segment(arm[: sh + 1], R["clavicle"], "torso", 0, side)
+        bld.segment(arm[sh: el + 1], R["upper_arm"], "upper_arm", -1, side)
+        bld.segment(arm[el: wr + 1], R["forearm"], "forearm", -1, side)
+        bld.segment(arm[wr:], R["hand"], "hand", -1, side, ball_if_empty=R["hand_ball"])
         # trunk corner: a fifth of the way in along the clavicle's last real bone, its radius below the joint
         inner = next((i for i in range(sh - 1, -1, -1) if t.dist(arm[i], arm[sh]) >= _MIN_BONE), None)
         hip_pt = next(p for p, s in hull_pts["hip"] if s == side) if any(
             s == side for _, s in hull_pts["hip"]) else hull_pts["hip"][0][0]
-        moves = [(hip_pt, RADII["shoulder_corner"][0] / max(t.dist(arm[sh], hip_pt), 1e-6))]
+        moves = [(hip_pt, R["shoulder_corner"][0] / max(t.dist(arm[sh], hip_pt), 1e-6))]
         if inner is not None:
             moves.append((arm[inner], 0.2))
         hull_pts["shoulder"].append((bld.virtual(arm[sh], *moves), side))
@@ -509,28 +668,32 @@ def body_model(skeleton, *, build: float = 1.0) -> BodyModel:
         base = n - 2
     h_sh = sum(shoulder_h) / len(shoulder_h)
     neck = next((i for i in range(base - 1, -1, -1) if float(t.h[spine[i]]) <= h_sh + 0.01), 0)
-    bld.segment(spine[: neck + 1], RADII["torso"], "torso", 0, "center")
-    bld.segment(spine[neck: base + 1], RADII["neck"], "neck", -1, "center")
+    bld.segment(spine[: neck + 1], R["torso"], "torso", 0, "center")
+    bld.segment(spine[neck: base + 1], R["neck"], "neck", -1, "center")
     # head: a capsule on the head bone's line whose outline spans 0.135 statures below the crown; the crown is
     # the head tip, or higher when the legs say the person is taller (CMU's head end site is mid-skull)
     hip_h = sum(float(t.h[p]) for p, _ in hull_pts["hip"]) / len(hull_pts["hip"])
     stature = min(max(1.0, _STATURE_PER_HIP * hip_h), 1.0 + _HEAD)  # raise the crown by a head at most
     L = max(t.dist(spine[base], top), 0.02)
     L_crown = L + stature - 1.0
-    r_chin, r_crown = RADII["head"]
+    r_chin, r_crown = R["head"]
     chin = bld.virtual(spine[base], (top, (L_crown - _HEAD * stature + r_chin) / L))
     crown = bld.virtual(spine[base], (top, (L_crown - r_crown) / L))
     bld.add(chin, crown, r_chin, r_crown, "head", -1, "center")
     if (L_crown - _HEAD * stature + r_chin) / L > 0:  # chin beyond the head joint: the neck reaches it
-        bld.add(spine[base], chin, RADII["neck"][1], RADII["neck"][1], "neck", -1, "center")
+        bld.add(spine[base], chin, R["neck"][1], R["neck"][1], "neck", -1, "center")
 
-    corners = [(p, RADII["hip_corner"][0], s) for p, s in hull_pts["hip"]] + \
-              [(p, RADII["shoulder_corner"][0], s) for p, s in hull_pts["shoulder"]]
+    corners = [(p, R["hip_corner"][0], s) for p, s in hull_pts["hip"]] + \
+              [(p, R["shoulder_corner"][0], s) for p, s in hull_pts["shoulder"]]
     for i in range(len(corners)):
         for j in range(i + 1, len(corners)):
             (pa, ra, sa), (pb, rb, sb) = corners[i], corners[j]
             bld.add(pa, pb, ra, rb, "torso", 0, sa if sa == sb else "center")
 
+    if outfit is not None and not outfit.is_plain():
+        _dress(bld, outfit, R, legs=legs, leg_parts=leg_parts, arms=arms, hips=hull_pts["hip"],
+               shoulders=hull_pts["shoulder"], spine=spine, neck=neck, base=base, top=top, L=L, L_crown=L_crown,
+               fwd=fwd, side_of=side_of)
     rows = bld.rows
     scale = t.H * float(build)
     f64 = dict(dtype=torch.float64)
@@ -547,6 +710,9 @@ def body_model(skeleton, *, build: float = 1.0) -> BodyModel:
         num_points=t.P,
         centre_drop=(float(t.h[pelvis]) - 0.5 * stature) * t.H,
         stature=stature * t.H,
+        **({} if not any(d for _, d in bld.pushes) else dict(
+            virtual_push_index=torch.tensor([a for a, _ in bld.pushes], dtype=torch.long).reshape(-1, 4),
+            virtual_push=torch.tensor([d for _, d in bld.pushes], **f64) * t.H)),
     )
 
 

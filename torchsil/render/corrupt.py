@@ -224,6 +224,13 @@ def corrupt_silhouettes(masks: Tensor, mode: str, strength: float, *, seed: int)
     if mode == "none" or strength == 0.0 or m.shape[0] == 0:
         return masks.clone()
     g = torch.Generator(device="cpu").manual_seed(int(seed))
+    out = _corrupt(m, mode, torch.full((m.shape[0],), strength, dtype=torch.float64), g)
+    return out if masks.dtype == torch.bool else out.to(masks.dtype)
+
+
+def _corrupt(m: Tensor, mode: str, strength: Tensor, g: torch.Generator) -> Tensor:
+    """:func:`corrupt_silhouettes` of bool masks ``[B, H, W]`` with one strength per mask (``[B]`` float64, CPU),
+    drawing from ``g`` (the same draws whatever the strengths)."""
     score_fn, where = _SCORES[mode]
     outs = []
     for s0 in range(0, m.shape[0], _CHUNK):
@@ -231,7 +238,7 @@ def corrupt_silhouettes(masks: Tensor, mode: str, strength: float, *, seed: int)
         score = score_fn(mc, g)  # [b, H, W]
         eligible = {"body": mc, "background": ~mc & mc.flatten(1).any(1)[:, None, None],
                     "all": torch.ones_like(mc) & mc.flatten(1).any(1)[:, None, None]}[where]
-        count = torch.round(strength * mc.flatten(1).sum(1).double()).long()
+        st = strength[s0: s0 + _CHUNK].to(mc.device)
+        count = torch.round(st * mc.flatten(1).sum(1).double()).long()
         outs.append(_flip_lowest(mc, eligible, score, count))
-    out = torch.cat(outs, dim=0)
-    return out if masks.dtype == torch.bool else out.to(masks.dtype)
+    return torch.cat(outs, dim=0)

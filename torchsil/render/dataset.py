@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -24,9 +24,12 @@ from torchsil.render.camera import Camera
 from torchsil.descriptors.contour import outline_points_batch
 from torchsil.mocap.motion import Motion
 from torchsil.mocap.pose import PoseCodec
+from torchsil.render.augment import AugmentPolicy, augment_silhouettes
 from torchsil.render.silhouettes import render_silhouettes, standing_centre
+from torchsil.render.variation import BodyShape, Outfit, sample_body_shape, sample_outfit
 
-__all__ = ["SequenceSpec", "SilhouetteSet", "build_silhouette_set", "default_cache_dir", "DATASET_VERSION"]
+__all__ = ["SequenceSpec", "SilhouetteSet", "build_silhouette_set", "vary_sequences", "default_cache_dir",
+           "DATASET_VERSION"]
 
 #: bump when rendering or outline extraction changes, so stale caches are not reused
 DATASET_VERSION = 2
@@ -34,10 +37,40 @@ DATASET_VERSION = 2
 
 @dataclass(frozen=True)
 class SequenceSpec:
-    """One rendered sequence: a motion seen from a camera at ``azimuth_deg`` (scalar, or one per frame)."""
+    """One rendered sequence: a motion seen from a camera at ``azimuth_deg`` (scalar, or one per frame).
+
+    Optional appearance (all ``None``: the plain capsule body, exactly as before these fields existed):
+    ``body_shape`` (:class:`~torchsil.render.variation.BodyShape`) and ``outfit``
+    (:class:`~torchsil.render.variation.Outfit`) go to :func:`~torchsil.render.body.body_model`; ``augment``
+    (:class:`~torchsil.render.augment.AugmentPolicy`) is applied to the rendered masks with ``augment_seed``
+    before the outlines are taken. :func:`vary_sequences` samples them per sequence. All enter the cache hash.
+    """
 
     motion: Motion
     azimuth_deg: float | Tensor = 0.0
+    body_shape: BodyShape | None = None
+    outfit: Outfit | None = None
+    augment: AugmentPolicy | None = None
+    augment_seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name, cls in (("body_shape", BodyShape), ("outfit", Outfit), ("augment", AugmentPolicy)):
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, cls):
+                raise TypeError(f"'{name}' must be a {cls.__name__} or None, got {type(v).__name__} instead")
+        check_param("augment_seed", self.augment_seed, kind=int)
+
+    def appearance(self) -> dict | None:
+        """What the optional fields set (for the cache hash); ``None`` when all are off."""
+        out = {}
+        if self.body_shape is not None:
+            out["body_shape"] = repr(self.body_shape)
+        if self.outfit is not None:
+            out["outfit"] = repr(self.outfit)
+        if self.augment is not None and not self.augment.is_off():
+            out["augment"] = repr(self.augment)
+            out["augment_seed"] = self.augment_seed
+        return out or None
 
     def azimuths(self) -> Tensor:
         T = self.motion.num_frames
@@ -108,6 +141,9 @@ def _config_hash(specs: Sequence[SequenceSpec], codec: PoseCodec, camera: Camera
         h.update(np.ascontiguousarray(m.root_positions.cpu().numpy()).tobytes())
         h.update(np.ascontiguousarray(m.skeleton.offsets.cpu().numpy()).tobytes())
         h.update(np.ascontiguousarray(spec.azimuths().numpy()).tobytes())
+        look = spec.appearance()
+        if look is not None:  # absent for plain specs, so their hash (and cache) is the one from before
+            h.update(json.dumps(look, sort_keys=True).encode())
     return h.hexdigest()[:20]
 
 
@@ -141,11 +177,14 @@ def build_silhouette_set(specs: Sequence[SequenceSpec], codec: PoseCodec, *, cam
     for i, spec in enumerate(specs):
         m = spec.motion
         az = spec.azimuths()
-        body = body_model(m.skeleton, build=build)
+        body = body_model(m.skeleton, build=build, shape=spec.body_shape, outfit=spec.outfit)
         pos = body_points(m)
         # framing: the standing body's middle at the image centre, its stature at camera.fill of the height
+        # (stature and centre come from the skeleton alone: shapes and clothes leave the framing as it is)
         mk = render_silhouettes(pos, body, az, camera=camera, up=m.skeleton.up, height=body.stature,
                                 target=standing_centre(pos, body, m.skeleton.up))
+        if spec.augment is not None and not spec.augment.is_off():
+            mk = augment_silhouettes(mk, spec.augment, spec.augment_seed)
         p, v, e = outline_points_batch(mk, n_points=n_points)
         xs.append(codec.encode(m, az))
         azs.append(az)
@@ -161,6 +200,48 @@ def build_silhouette_set(specs: Sequence[SequenceSpec], codec: PoseCodec, *, cam
                         valid=torch.cat(valid), empty=torch.cat(empty), sequence=torch.cat(seq), names=names)
     if use_cache:
         _save(out, path)
+    return out
+
+
+def vary_sequences(specs: Sequence[SequenceSpec], seed: int, *, shapes: bool = True, outfits: bool = True,
+                   augment: AugmentPolicy | None = None, outfit_probs: dict | None = None,
+                   per_motion: bool = False) -> list[SequenceSpec]:
+    """Give each sequence its own sampled body, clothes and augmentation seed (reproducibly from ``seed``).
+
+    Args:
+        specs: the plain sequences.
+        seed: seeds one CPU generator; the i-th spec's body, outfit and augmentation seed are drawn in order.
+        shapes: sample a :class:`~torchsil.render.variation.BodyShape` per sequence.
+        outfits: sample an :class:`~torchsil.render.variation.Outfit` per sequence (``outfit_probs`` are passed
+            to :func:`~torchsil.render.variation.sample_outfit`).
+        augment: an augmentation policy for every sequence (each with its own seed); ``None``: none.
+        per_motion: one body and outfit per motion (the same person seen from several views) instead of one
+            per sequence.
+
+    Returns:
+        new specs (the inputs are unchanged).
+    """
+    check_param("seed", seed, kind=int)
+    for name, v in (("shapes", shapes), ("outfits", outfits), ("per_motion", per_motion)):
+        check_param(name, v, kind=bool)
+    if augment is not None and not isinstance(augment, AugmentPolicy):
+        raise TypeError(f"'augment' must be an AugmentPolicy or None, got {type(augment).__name__} instead")
+    g = torch.Generator().manual_seed(int(seed))
+    people: dict[int, tuple] = {}
+    out = []
+    for i, spec in enumerate(specs):
+        if not isinstance(spec, SequenceSpec):
+            raise TypeError(f"'specs[{i}]' must be a SequenceSpec, got {type(spec).__name__} instead")
+        key = id(spec.motion) if per_motion else i
+        if key not in people:
+            shape = sample_body_shape(g) if shapes else spec.body_shape
+            outfit = sample_outfit(g, **(outfit_probs or {})) if outfits else spec.outfit
+            people[key] = (shape, outfit)
+        aug_seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=g))
+        shape, outfit = people[key]
+        out.append(replace(spec, body_shape=shape, outfit=outfit,
+                           augment=augment if augment is not None else spec.augment,
+                           augment_seed=aug_seed if augment is not None else spec.augment_seed))
     return out
 
 
