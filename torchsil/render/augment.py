@@ -120,7 +120,7 @@ def _blur_threshold(m: Tensor, sigma: Tensor, noise_amp: Tensor, thr: Tensor, no
     noise = torch.randn(b, 1, gh, gw, generator=g).to(dev)
     noise = F.interpolate(noise, size=(H, W), mode="bicubic", align_corners=False)
     noise = noise / noise.flatten(1).std(1).clamp_min(1e-6)[:, None, None, None]
-    x = x + noise_amp.float().to(dev)[:, None, None, None] * noise
+    x = x + noise_amp.float().to(dev)[:, None, None, None] * noise * 4 * x * (1 - x)  # at the edges only
     return (x[:, 0] >= thr.float().to(dev)[:, None, None]) & (x[:, 0] > 0)
 
 

@@ -546,8 +546,8 @@ def _dress(bld: "_Builder", outfit: Outfit, R: dict, *, legs, leg_parts, arms, h
     elif outfit.bag == "handbag":
         arm = next((a for a in arms if side_of(a) == outfit.bag_side), arms[0])
         _, el, wr = _split_arm(t, arm)
-        p1 = bld.virtual(arm[wr], (arm[el], -0.45))
-        p2 = bld.virtual(arm[wr], (arm[el], -0.95))
+        p1 = bld.virtual(arm[wr], (arm[el], -0.3))
+        p2 = bld.virtual(arm[wr], (arm[el], -0.8))
         bld.add(p1, p2, size, 0.9 * size, "bag", -1, outfit.bag_side)
     elif outfit.bag == "shoulder_bag":
         s = outfit.bag_side if outfit.bag_side in side_hip else hips[0][1]
