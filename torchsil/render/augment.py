@@ -88,8 +88,11 @@ class AugmentPolicy:
 
 
 NO_AUGMENT = AugmentPolicy()
-#: what real segmenter masks suffer, roughly: most have soft edges, many a few px of erosion or dilation
-REAL_MASKS = AugmentPolicy(p_shadow=0.2, p_feet=0.2, p_blur=0.8, p_morph=0.5, p_ragged=0.3, p_holes=0.15)
+#: what real segmenter masks suffer, roughly: most have soft edges, many a pixel of erosion or dilation, some a
+#: shadow, cut feet, ragged edges or a small hole. Gentle enough that 4-6 px limbs at 128 x 128 survive.
+REAL_MASKS = AugmentPolicy(p_shadow=0.2, shadow_strength=0.1, p_feet=0.15, feet_fraction=0.05, p_blur=0.8,
+                           blur_sigma=1.5, edge_noise=0.15, noise_sigma=2.0, threshold=0.1, p_morph=0.4,
+                           morph_radius=1, p_ragged=0.3, ragged_strength=0.03, p_holes=0.1, holes_strength=0.02)
 
 
 def disc_kernel(radius: int, *, device: torch.device | str | None = None) -> Tensor:

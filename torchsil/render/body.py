@@ -527,7 +527,7 @@ def _dress(bld: "_Builder", outfit: Outfit, R: dict, *, legs, leg_parts, arms, h
 
     r_crown = R["head"][1]
     if outfit.hair == "long":
-        bld.add(head_point(r_crown, 0.012), head_point(outfit.hair_length, 0.045), r_crown * 1.08, 0.04,
+        bld.add(head_point(r_crown, 0.012), head_point(outfit.hair_length, 0.045), r_crown * 1.08, 0.05,
                 "hair", -1, "center")
     elif outfit.hair == "bun":
         p = head_point(0.035, r_crown + 0.01)
