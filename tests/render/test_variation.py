@@ -146,6 +146,19 @@ class TestShapedBody:
                 lim = (top + 0.4 * (bottom - top)).long()
                 assert (rows[added] <= lim[:, None, None].expand_as(added)[added]).all(), outfit
 
+    def test_sampled_people_on_every_skeleton(self, motion):
+        sk = motion.skeleton
+        idx = torch.linspace(0, motion.num_frames - 1, 4).long()
+        az = torch.tensor([0.0, 60.0, 150.0, 270.0], dtype=F64)
+        for seed in range(4):
+            g = torch.Generator().manual_seed(seed)
+            body = body_model(sk, shape=sample_body_shape(g), outfit=sample_outfit(g))
+            masks = render(motion, body, idx, az)
+            for m in masks:
+                n = cv2.connectedComponents(m.numpy().astype(np.uint8), connectivity=8)[0] - 1
+                assert n == 1, (seed, n)
+            assert not (masks[:, 0].any() or masks[:, -1].any() or masks[:, :, 0].any() or masks[:, :, -1].any())
+
     def test_pushed_points_lie_behind(self, motion):
         sk = motion.skeleton
         rest = rest_points(sk)

@@ -3,6 +3,8 @@
 ``body``         capsule body model for any skeleton
 ``camera``       pinhole camera at azimuth / elevation / distance looking at the body
 ``silhouettes``  batched capsule rasteriser → masks [B, H, W]
+``variation``    seeded body shapes and outfits (clothes, hair, bags) for the body model
 ``corrupt``      seeded silhouette corruptions (holes, shadows, ragged edges, occluders)
+``augment``      seeded training augmentation towards real segmenter masks (blur, morphology, shadows, ...)
 ``dataset``      (poses, azimuths, silhouettes, outline points) from motions × views, cached by config hash
 """
