@@ -9,11 +9,14 @@ descriptor z to the nearest training z is taken; the median over frames is repor
 * ``real``: the green-screen clip, chroma-keyed (HSV green → background, opening and closing, the largest
   person component) and framed as the CLI frames video for the tracker (``training_framing``).
 
-and their ratio real / synthetic (the gap; issue 15's goal is <= 1.5 without losing synthetic accuracy).
+and their ratio real / synthetic (the gap; issue 15's goal is <= 1.5 without losing synthetic accuracy), and
+real / the plain set's synthetic distance (which does not move when a set's own synthetic distance does).
+``--sets`` also offers ``plain+varied+augment`` (both, twice the masks).
 
-Run from the repository root (about 5 minutes on one thread):
+Run from the repository root (about 3 minutes on one idle thread; 12 on the shared 2-core machine):
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/domain_gap.py
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/domain_gap.py --sets plain plain+varied+augment
 """
 from __future__ import annotations
 
@@ -73,6 +76,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--views", type=int, default=4, help="training azimuths per clip")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sets", nargs="+", default=["plain", "varied", "varied+augment"],
+                    choices=["plain", "varied", "varied+augment", "plain+varied+augment"],
+                    help="training sets to compare (plain+varied+augment: both, twice the masks)")
     ap.add_argument("--save-masks", type=Path, default=None, help="write the framed real masks to this .npz")
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -84,9 +90,10 @@ def main() -> None:
     camera = Camera(image_size=(128, 128))
     views = [360.0 * i / args.views for i in range(args.views)]
     plain = [SequenceSpec(m, az) for m in motions for az in views]
-    sets = {"plain": plain,
-            "varied": vary_sequences(plain, args.seed),
-            "varied+augment": vary_sequences(plain, args.seed, augment=REAL_MASKS)}
+    varied_aug = vary_sequences(plain, args.seed, augment=REAL_MASKS)
+    sets = {"plain": plain, "varied": vary_sequences(plain, args.seed), "varied+augment": varied_aug,
+            "plain+varied+augment": plain + varied_aug}
+    sets = {k: sets[k] for k in args.sets}
     test_set = build_silhouette_set([SequenceSpec(test, 0.0)], codec, camera=camera, use_cache=False,
                                     progress=False)
 
@@ -118,7 +125,7 @@ def main() -> None:
     print(f"\nmedian nearest-training-z distance ({args.views} views, {len(TRAIN)} clips, "
           f"{time.perf_counter() - t0:.0f} s):")
     print(f"{'training set':15s} {'synthetic':>9s} {'real':>8s} {'real/syn':>8s} {'real/plain syn':>14s}")
-    base = rows[0][2]
+    base = next((syn for name, _, syn, _ in rows if name == "plain"), rows[0][2])
     for name, _, syn, rl in rows:
         print(f"{name:15s} {syn:9.4f} {rl:8.4f} {rl / syn:8.2f} {rl / base:14.2f}")
 
