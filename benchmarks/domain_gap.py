@@ -120,14 +120,14 @@ def main() -> None:
             z_real = desc(rp, rv)
         syn, rl = nn_median(z_syn, z_train), nn_median(z_real, z_train)
         rows.append((name, len(s), syn, rl))
-        print(f"  {name:15s} {len(s):5d} training masks: synthetic {syn:.4f}, real {rl:.4f}, ratio {rl / syn:.2f}")
+        print(f"  {name:22s} {len(s):5d} training masks: synthetic {syn:.4f}, real {rl:.4f}, ratio {rl / syn:.2f}")
 
     print(f"\nmedian nearest-training-z distance ({args.views} views, {len(TRAIN)} clips, "
           f"{time.perf_counter() - t0:.0f} s):")
-    print(f"{'training set':15s} {'synthetic':>9s} {'real':>8s} {'real/syn':>8s} {'real/plain syn':>14s}")
+    print(f"{'training set':22s} {'synthetic':>9s} {'real':>8s} {'real/syn':>8s} {'real/plain syn':>14s}")
     base = next((syn for name, _, syn, _ in rows if name == "plain"), rows[0][2])
     for name, _, syn, rl in rows:
-        print(f"{name:15s} {syn:9.4f} {rl:8.4f} {rl / syn:8.2f} {rl / base:14.2f}")
+        print(f"{name:22s} {syn:9.4f} {rl:8.4f} {rl / syn:8.2f} {rl / base:14.2f}")
 
 
 if __name__ == "__main__":
