@@ -7,8 +7,27 @@ import pytest
 import torch
 
 from torchsil.descriptors.contour import outline_points_batch
-from torchsil.descriptors.shape_context import (ANGULAR_OFFSET, R_INNER, R_OUTER, ShapeContext, radial_edges, shape_context,
-                                    silhouette_height)
+from torchsil.descriptors import shape_context as sc_module
+from torchsil.descriptors.shape_context import (ANGULAR_OFFSET, R_INNER, R_OUTER, ShapeContext, angular_thresholds,
+                                                kernel_backend, radial_edges, shape_context, silhouette_height)
+
+BACKENDS = ["torch", "c"] if kernel_backend() == "c" else ["torch"]
+
+
+def _angle_bin(X, Y, n_angular):
+    """The documented angular rule for one vector (X, Y) (image-up as up), in Python floats."""
+    edges = sorted(((4 * a - 1) % (4 * n_angular), a) for a in range(n_angular))  # (a − ¼)/A turns, in quarters·A
+    tangents = [[], [], [], []]
+    for m, _ in edges:
+        q = m // n_angular
+        tangents[q].append(math.tan((m - q * n_angular) / n_angular * (math.pi / 2)))
+    lower = Y < 0 or (Y == 0 and X < 0)
+    Xp, Yp = (-X, -Y) if lower else (X, Y)
+    odd = Xp <= 0
+    p, q = (Yp, -Xp) if odd else (Xp, Yp)
+    quad = 2 * lower + odd
+    c = sum(len(t) for t in tangents[:quad]) + sum(q >= p * t for t in tangents[quad])
+    return (edges[0][1] - 1 + c) % n_angular
 
 
 def shape_context_loop(points, valid=None, n_radial=5, n_angular=12, r_inner=R_INNER, r_outer=R_OUTER):
@@ -17,14 +36,12 @@ def shape_context_loop(points, valid=None, n_radial=5, n_angular=12, r_inner=R_I
     P = points.detach().cpu().double().tolist()
     V = [[True] * N for _ in range(B)] if valid is None else valid.cpu().tolist()
     out = torch.zeros(B, N, n_radial * n_angular, dtype=torch.float64)
-    e0 = radial_edges(n_radial, r_inner, r_outer)[0]
-    c_r = (n_radial - 1) / math.log((r_outer / r_inner) ** 2) if n_radial > 1 else 1.0
     for b in range(B):
         vs = [P[b][i][1] for i in range(N) if V[b][i]]
         h = max(vs) - min(vs) if vs else 0.0
         if h <= 0:
             continue
-        loge0 = math.log((h * e0) * (h * e0))
+        T = [(h * e) * (h * e) for e in radial_edges(n_radial, r_inner, r_outer)]  # squared edges
         for i in range(N):
             if not V[b][i]:
                 continue
@@ -32,14 +49,13 @@ def shape_context_loop(points, valid=None, n_radial=5, n_angular=12, r_inner=R_I
             for j in range(N):
                 if j == i or not V[b][j]:
                     continue
-                dx = P[b][i][0] - P[b][j][0]
-                dy = P[b][j][1] - P[b][i][1]
-                d2 = dx * dx + dy * dy
-                r = 0 if d2 == 0 else min(max(math.floor((math.log(d2) - loge0) * c_r) + 1, 0), n_radial)
+                X = P[b][j][0] - P[b][i][0]
+                Y = P[b][i][1] - P[b][j][1]
+                d2 = X * X + Y * Y
+                r = sum(d2 >= t for t in T)
                 if r == n_radial:
                     continue
-                a = math.floor((math.atan2(dy, dx) + math.pi) * (n_angular / (2 * math.pi)) + ANGULAR_OFFSET)
-                hist[r * n_angular + a % n_angular] += 1
+                hist[r * n_angular + _angle_bin(X, Y, n_angular)] += 1
             total = sum(hist)
             if total:
                 out[b, i] = torch.tensor(hist, dtype=torch.float64) * (1.0 / total)  # as the fast code
@@ -66,14 +82,121 @@ def test_matches_loop_reference_float64():
     valid[2] = False  # a silhouette without valid points
     ref = shape_context_loop(pts, valid)
     for block in (None, 37 * 37, 100, 1):
-        assert torch.equal(shape_context(pts, valid, block=block), ref)
+        assert torch.equal(shape_context(pts, valid, block=block, backend="torch"), ref)
+    if "c" in BACKENDS:
+        assert torch.equal(shape_context(pts, valid, backend="c"), ref)
 
 
 @pytest.mark.parametrize("settings", [dict(n_radial=1, n_angular=1), dict(n_radial=3, n_angular=7, r_inner=0.05,
                                                                          r_outer=0.6)])
-def test_matches_loop_reference_other_bins(settings):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_matches_loop_reference_other_bins(settings, backend):
     pts = _random_points(2, 25, 2)
-    assert torch.equal(shape_context(pts, **settings), shape_context_loop(pts, None, **settings))
+    assert torch.equal(shape_context(pts, backend=backend, **settings), shape_context_loop(pts, None, **settings))
+
+
+@pytest.mark.parametrize("n_angular", [12, 7, 8, 1, 5])
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_points_on_edges(n_angular, backend):
+    # A pair exactly on an angular edge in float64 (q = p·t with the rule's rounded tangent t, so the rule's
+    # sign test ties) goes to the bin above the edge; so do the pixel-grid directions and the axes, whose
+    # bins are known from the angle alone (the edges are 3.75° or more away from them for A = 12).
+    tangents, base, first = angular_thresholds(n_angular)
+    vecs, expect = [], []
+    for quad in range(4):
+        for k, t in enumerate(tangents[quad]):
+            p = 2.0 ** math.floor(math.log2(5.0 / math.hypot(1.0, t)))  # a power of 2: q = fl(p·t) = p·t
+            q = p * t
+            X, Y = [(p, q), (-q, p), (-p, -q), (q, -p)][quad]  # rotate (p, q) by quad·π/2: exact
+            vecs.append((X, Y))
+            expect.append((first - 1 + base[quad] + k + 1) % n_angular)
+    w = 360.0 / n_angular
+    for deg in [0, 45, 90, 135, 180, 225, 270, 315, 26.565051177, 63.434948823, 18.434948949, 71.565051177]:
+        for sign in (1, -1):
+            ang = (sign * deg) % 360
+            t = math.radians(ang)
+            vecs.append((6.0 * math.cos(t), 6.0 * math.sin(t)))
+            expect.append(int(math.floor((ang / w + ANGULAR_OFFSET))) % n_angular)
+    # point 0 at the origin (so that u_1 − u_0 = X and v_0 − v_1 = Y exactly), the other end of each vector as
+    # point 1, two far points fixing the height to 100
+    pts = torch.tensor([[[0.0, 0.0], [X, -Y], [-60.0, -50.0], [-60.0, 50.0]] for X, Y in vecs],
+                       dtype=torch.float64)
+    out = shape_context(pts, n_angular=n_angular, backend=backend)
+    ref = shape_context_loop(pts, n_angular=n_angular)
+    assert torch.equal(out, ref)
+    got = out[:, 0].argmax(-1) % n_angular
+    on_edge = len(expect) - 24
+    assert got[:on_edge].tolist() == expect[:on_edge]
+    if n_angular == 12:  # the grid directions: far from every edge, so the bin is the interval rule's
+        assert got[on_edge:].tolist() == expect[on_edge:]
+    # the opposite pair (point 1 seen from point 0's other side) is in the opposite bin when A is even
+    if n_angular % 2 == 0:
+        back = out[:, 1].argmax(-1) % n_angular
+        assert ((back - got) % n_angular == n_angular // 2).all()
+
+
+def _old_rule(points, n_radial=5, n_angular=12):
+    """The rule before the sign tests: floor of log d² and of atan2 (float64, vectorised, no padding)."""
+    p = points.double()
+    B, N, _ = p.shape
+    h = p[..., 1].amax(1) - p[..., 1].amin(1)
+    e0 = radial_edges(n_radial, R_INNER, R_OUTER)[0]
+    c_r = (n_radial - 1) / math.log((R_OUTER / R_INNER) ** 2)
+    dx = p[:, :, None, 0] - p[:, None, :, 0]
+    dy = p[:, None, :, 1] - p[:, :, None, 1]
+    d2 = dx * dx + dy * dy
+    r = ((d2.log() - torch.log((h * e0) ** 2)[:, None, None]) * c_r).floor().add(1).clamp(0, n_radial)
+    a = ((torch.atan2(dy, dx) + math.pi) * (n_angular / (2 * math.pi)) + ANGULAR_OFFSET).floor() % n_angular
+    ok = (r < n_radial) & ~torch.eye(N, dtype=torch.bool)
+    idx = torch.where(ok, r * n_angular + a, n_radial * n_angular).long()
+    hist = torch.zeros(B, N, n_radial * n_angular + 1, dtype=torch.float64).scatter_add_(
+        2, idx, torch.ones_like(idx, dtype=torch.float64))[..., :-1]
+    return hist / hist.sum(-1, keepdim=True).clamp_min(1.0)
+
+
+def test_same_bins_as_the_atan2_log_rule(stick_batch):
+    # the sign-test rule is the atan2/floor-log rule with the rounding at the edges pinned down: on outlines
+    # and random points they differ only for pairs within a rounding of an edge (a rare row, by one pair)
+    p, v, _ = outline_points_batch(stick_batch[:8], 300)
+    assert bool(v.all())
+    for pts in (p.double(), _random_points(4, 200, 11)):
+        diff = (shape_context(pts) - _old_rule(pts)).abs().amax(-1)
+        assert (diff > 1e-9).float().mean() < 0.002
+
+
+@pytest.mark.skipif("c" not in BACKENDS, reason="no C compiler here: the torch ops are the only backend")
+def test_kernel_equals_torch_ops_float32(stick_batch):
+    p, v, _ = outline_points_batch(stick_batch[:12], 400)
+    v[0, 350:] = False
+    assert torch.equal(shape_context(p, v, backend="c"), shape_context(p, v, backend="torch"))
+    assert torch.equal(shape_context(p * 3.0, v, backend="c"), shape_context(p * 3.0, v, backend="torch"))
+
+
+def test_kernel_builds_fresh_and_falls_back(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCHSIL_CACHE", str(tmp_path))
+    fresh = sc_module._CKernel()
+    pts = _random_points(2, 30, 12)
+    if fresh.available():  # a compiler is here: a fresh build in an empty cache works
+        assert list(tmp_path.glob("shape_context_*.so"))
+        assert torch.equal(fresh.counts(pts, torch.ones(2, 30, dtype=torch.bool),
+                                        sc_module._radial_thresholds(silhouette_height(pts, torch.ones(2, 30, dtype=torch.bool)),
+                                                                     5, R_INNER, R_OUTER), 5, 12).double(),
+                           sc_module._shape_context_torch(pts, torch.ones(2, 30, dtype=torch.bool),
+                                                          None, sc_module._radial_thresholds(
+                                                              silhouette_height(pts, torch.ones(2, 30, dtype=torch.bool)),
+                                                              5, R_INNER, R_OUTER),
+                                                          torch.ones(2, 30, dtype=torch.bool), 5, 12, 1000))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    broken = sc_module._CKernel()
+    assert not broken.available() and "no-such-compiler" in broken.why_not(pts)
+    monkeypatch.delenv("CC")
+    monkeypatch.setenv("TORCHSIL_SC_KERNEL", "torch")
+    off = sc_module._CKernel()
+    assert not off.available() and "TORCHSIL_SC_KERNEL" in off.why_not(pts)
+    monkeypatch.setattr(sc_module, "_kernel", off)  # no kernel: "auto" uses torch ops, "c" says why not
+    assert torch.equal(shape_context(pts), shape_context_loop(pts))
+    with pytest.raises(RuntimeError, match="C shape-context kernel is not available"):
+        shape_context(pts, backend="c")
 
 
 def test_loop_reference_float32_inputs():
@@ -193,3 +316,7 @@ def test_exception():
         ShapeContext(n_angular=0)
     with pytest.raises(ValueError, match="'block' parameter"):
         shape_context(pts, block=0)
+    with pytest.raises(ValueError, match="'backend' parameter"):
+        shape_context(pts, backend="cuda")
+    with pytest.raises(RuntimeError, match="float32/float64 CPU tensors"):
+        shape_context(pts.to(torch.bfloat16), backend="c")

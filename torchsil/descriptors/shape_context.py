@@ -38,14 +38,22 @@ in cache, with in-place arithmetic and one ``scatter_add`` per block; the same c
 """
 from __future__ import annotations
 
+import ctypes
+import hashlib
 import math
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
 
 import torch
 from torch import Tensor, nn
 
 from torchsil._checks import check_param, check_shape
 
-__all__ = ["shape_context", "ShapeContext", "radial_edges", "silhouette_height", "check_sizes",
+__all__ = ["shape_context", "ShapeContext", "radial_edges", "angular_thresholds", "silhouette_height", "check_sizes",
+           "kernel_backend",
            "N_RADIAL", "N_ANGULAR", "R_INNER", "R_OUTER"]
 
 N_RADIAL = 5  # paper: 5 radial bins
@@ -107,92 +115,331 @@ def _check_settings(n_radial, n_angular, r_inner, r_outer) -> None:
     check_param("r_inner", r_inner, kind=(int, float), low=0.0, high=r_outer, low_open=True, high_open=True)
 
 
-def _radial_constants(h: Tensor, n_radial: int, r_inner: float, r_outer: float) -> tuple[Tensor, float]:
-    """``log(e_0²)`` per silhouette and the factor ``c_r`` that maps ``log(d²) − log(e_0²)`` to radial bins."""
-    edges = radial_edges(n_radial, r_inner, r_outer)
-    e0 = h * edges[0]  # [B]
-    c_r = (n_radial - 1) / math.log((r_outer / r_inner) ** 2) if n_radial > 1 else 1.0
-    return torch.log(e0 * e0), c_r
+def angular_thresholds(n_angular: int) -> tuple[list[list[float]], list[int], int]:
+    """The angular bin edges of the binning rule, per quadrant: ``(tangents, base, first)``.
 
+    The lower edge of bin a is at the angle ``β_a = (a − ¼)·2π/A`` (mod 2π). Quadrant Q covers angles
+    ``[Q·π/2, (Q+1)·π/2)``; ``tangents[Q]`` lists ``tan(β − Q·π/2)`` for the edges β in it (ascending) and
+    ``base[Q]`` counts the edges in the quadrants before it. ``first`` is the bin whose edge is the smallest
+    angle in ``[0, 2π)``; the bin at angle θ is ``(first − 1 + c) mod A`` with c the number of edges ≤ θ.
 
-def _angular_bin(dx: Tensor, dy: Tensor, n_angular: int) -> Tensor:
-    """Unwrapped angular bin in [0, A] (A means bin 0) of the vectors (−dx, dy); in place on a fresh atan2."""
-    return torch.atan2(dy, dx).add_(math.pi).mul_(n_angular / (2.0 * math.pi)).add_(ANGULAR_OFFSET).floor_()
-
-
-def _pair_bins(u: Tensor, v: Tensor, ui: Tensor, vi: Tensor, pen: Tensor, loge0: Tensor, c_r: float,
-               n_radial: int, n_angular: int) -> Tensor:
-    """Flat bin index of every (row i, column j) pair: ``r·(A+1) + a``, r = R for pairs outside the region.
-
-    Shapes: u, v, pen ``[B, N]`` (columns j); ui, vi ``[B, r]`` (rows i); loge0 ``[B]`` → ``[B, r, N]`` int64.
+    Example:
+        >>> t, base, first = angular_thresholds(12)
+        >>> [round(x, 4) for x in t[0]], base, first
+        ([0.4142, 1.3032, 7.5958], [0, 3, 6, 9], 1)
     """
-    dx = ui[:, :, None] - u[:, None, :]  # [B, r, N]  u_i − u_j  (the vector j − i, negated)
-    dy = v[:, None, :] - vi[:, :, None]  # [B, r, N]  v_j − v_i  (= −(up component of j − i))
-    a = _angular_bin(dx, dy, n_angular)  # [B, r, N] in [0, A]
-    d2 = dx.mul_(dx).addcmul_(dy, dy).add_(pen[:, None, :])  # [B, r, N] squared distance (+inf: no vote)
-    rb = d2.log_().sub_(loge0[:, None, None]).mul_(c_r).floor_().add_(1.0).clamp_(0.0, float(n_radial))
-    return rb.mul_(n_angular + 1).add_(a).long()  # [B, r, N]
+    # edge a at (a − ¼)/A turns = m/(4A) quarter turns with m = (4a − 1) mod 4A, in integers so that edges a
+    # quarter turn apart get the very same tangent (the rule then commutes with exact rotations by π/2)
+    tangents: list[list[float]] = [[], [], [], []]
+    edges = sorted(((4 * a - 1) % (4 * n_angular), a) for a in range(n_angular))
+    for m, _ in edges:
+        q = m // n_angular
+        tangents[q].append(math.tan((m - q * n_angular) / n_angular * (math.pi / 2)))
+    base = [sum(len(t) for t in tangents[:q]) for q in range(4)]
+    return tangents, base, edges[0][1]
 
 
-def _shape_context_all(points: Tensor, valid: Tensor, n_radial: int, n_angular: int, r_inner: float,
-                       r_outer: float, block: int | None) -> Tensor:
-    """Shape contexts of a batch, at most ``block`` pairs (i, j) at a time (all at once for None)."""
+def _self_bin(n_angular: int) -> int:
+    """Angular bin of the zero vector under the rule (a point and itself, or coincident points): quadrant 1 with
+    every edge of it passed, i.e. the bin just below the angle π (A // 2 with the quarter-bin offset)."""
+    tangents, base, first = angular_thresholds(n_angular)
+    return (first - 1 + base[1] + len(tangents[1])) % n_angular
+
+
+def _radial_thresholds(h: Tensor, n_radial: int, r_inner: float, r_outer: float) -> Tensor:
+    """Squared radial edges ``T_k = (h·e_k)²`` per silhouette, in the dtype of ``h``: ``[B]`` → ``[B, R]``."""
+    edges = torch.tensor(radial_edges(n_radial, r_inner, r_outer), dtype=h.dtype, device=h.device)
+    e = h[:, None] * edges[None, :]
+    return e * e
+
+
+def _pair_bins(u: Tensor, v: Tensor, ui: Tensor, vi: Tensor, votes: Tensor, T: Tensor, tq: Tensor, base: Tensor,
+               first: int, n_radial: int, n_angular: int) -> Tensor:
+    """Flat bin index ``r·A + a`` of every (row i, column j) pair (the rule of :func:`shape_context`); r = R for
+    pairs outside the region or with a column that does not vote.
+
+    Shapes: u, v, votes ``[B, N]`` (columns j); ui, vi ``[B, r]`` (rows i); T ``[B, R]``; tq ``[4, K]`` (edge
+    tangents per quadrant, padded with +inf); base ``[4]`` long → ``[B, r, N]`` int64.
+    """
+    X = u[:, None, :] - ui[:, :, None]  # [B, r, N]  u_j − u_i
+    Y = vi[:, :, None] - v[:, None, :]  # [B, r, N]  v_i − v_j: image-up component of j − i
+    d2 = X * X
+    d2 = d2 + Y * Y  # two roundings, no fused multiply-add: the rule's d²
+    rb = torch.zeros(d2.shape, dtype=torch.long, device=d2.device)
+    for k in range(n_radial):
+        rb += d2 >= T[:, k, None, None]
+    rb = torch.where(votes[:, None, :], rb, n_radial)
+    lower = (Y < 0) | ((Y == 0) & (X < 0))  # angle in [π, 2π): reflect through the origin (exact)
+    Xp, Yp = torch.where(lower, -X, X), torch.where(lower, -Y, Y)
+    odd = Xp <= 0  # quadrant 1 (or 3 before reflecting): rotate by −π/2 (exact)
+    p, q = torch.where(odd, Yp, Xp), torch.where(odd, -Xp, Yp)  # both ≥ 0; angle in the quadrant atan(q / p)
+    quad = lower.long() * 2 + odd.long()  # [B, r, N] in 0..3
+    c = base[quad]
+    tq = tq.to(p.dtype)
+    for k in range(tq.shape[1]):
+        c += q >= p * tq[quad, k] if tq.shape[0] > 1 else q >= p * tq[0, k]
+    return rb * n_angular + torch.remainder(c + (first - 1), n_angular)  # [B, r, N]
+
+
+def _angular_tables(n_angular: int, device) -> tuple[Tensor, Tensor, int]:
+    tangents, base, first = angular_thresholds(n_angular)
+    K = max(len(t) for t in tangents)
+    if all(t == tangents[0] for t in tangents):  # A divisible by 4: the same edges in every quadrant
+        tq = torch.tensor([tangents[0]], dtype=torch.float64, device=device).reshape(1, K)
+    else:
+        tq = torch.tensor([t + [math.inf] * (K - len(t)) for t in tangents], dtype=torch.float64, device=device)
+    return tq, torch.tensor(base, dtype=torch.long, device=device), first
+
+
+def _shape_context_torch(points: Tensor, valid: Tensor, h: Tensor, T: Tensor, votes: Tensor, n_radial: int,
+                         n_angular: int, block: int | None) -> Tensor:
+    """Counts ``[B, N, R·A]`` (points' dtype) in torch ops, at most ``block`` pairs at a time (None: all)."""
     B, N, _ = points.shape
     R, A = n_radial, n_angular
-    width = (R + 1) * (A + 1)  # per row: R rings + 1 ring "outside"; A angular columns + 1 that wraps to 0
-    h = silhouette_height(points, valid)  # [B]
-    loge0, c_r = _radial_constants(h, R, r_inner, r_outer)
-    votes = valid & (h > 0)[:, None]  # [B, N] points that vote (a flat silhouette has no regions)
-    zero = torch.zeros((), dtype=points.dtype, device=points.device)
-    pen = torch.where(votes, zero, zero + math.inf)  # [B, N] added to d²: +inf sends a pair outside
+    width = (R + 1) * A  # per row: R rings + 1 ring "outside"
+    tq, base, first = _angular_tables(A, points.device)
     u, v = points[..., 0], points[..., 1]  # [B, N]
     if block is None:
-        bins = _pair_bins(u, v, u, v, pen, loge0, c_r, R, A)  # [B, N, N]
+        bins = _pair_bins(u, v, u, v, votes, T, tq, base, first, R, A)  # [B, N, N]
         hist = torch.zeros(B, N, width, dtype=points.dtype, device=points.device)
         hist = hist.scatter_add(2, bins, torch.ones_like(bins, dtype=points.dtype))  # [B, N, width]
-        return _normalise(hist, votes, valid, R, A)
-    # blocks small enough to stay in cache: several silhouettes, or a run of rows of one silhouette; the
-    # counts of one group of silhouettes are finished before the next group starts (small temporaries)
+        return _drop_self(hist, votes, R, A)
     sils = max(1, block // (N * N))
     rows = N if sils > 1 else max(1, min(N, block // N))
     ones = torch.ones(min(sils, B), rows, N, dtype=points.dtype, device=points.device)
     out = torch.empty(B, N, R * A, dtype=points.dtype, device=points.device)
     for b0 in range(0, B, sils):
         b1 = min(b0 + sils, B)
-        ub, vb, pb, lb = u[b0:b1], v[b0:b1], pen[b0:b1], loge0[b0:b1]
+        ub, vb, wb, Tb = u[b0:b1], v[b0:b1], votes[b0:b1], T[b0:b1]
         hist = torch.zeros(b1 - b0, N, width, dtype=points.dtype, device=points.device)
         for s in range(0, N, rows):
             e = min(s + rows, N)
-            bins = _pair_bins(ub, vb, ub[:, s:e], vb[:, s:e], pb, lb, c_r, R, A)  # [b, e − s, N]
+            bins = _pair_bins(ub, vb, ub[:, s:e], vb[:, s:e], wb, Tb, tq, base, first, R, A)  # [b, e − s, N]
             hist[:, s:e].scatter_add_(2, bins, ones[:b1 - b0, :e - s])
-        out[b0:b1] = _normalise(hist, votes[b0:b1], valid[b0:b1], R, A)
+        out[b0:b1] = _drop_self(hist, votes[b0:b1], R, A)
     return out
 
 
-def _normalise(hist: Tensor, votes: Tensor, valid: Tensor, R: int, A: int) -> Tensor:
-    """Counts ``[b, N, (R+1)·(A+1)]`` → histograms ``[b, N, R·A]``: wrap, drop self and outside, normalise."""
+def _drop_self(hist: Tensor, votes: Tensor, R: int, A: int) -> Tensor:
+    """Counts ``[b, N, (R+1)·A]`` with self pairs → ``[b, N, R·A]``: drop the outside ring and the self votes."""
     b, N, _ = hist.shape
-    h4 = hist.view(b, N, R + 1, A + 1)  # in place on the counts
-    h4[..., 0] += h4[..., A]  # angular column A is angle 2π − ¼ bin ... 2π: bin 0
-    # each voting point also met itself (distance 0, which bins as radial 0, angular A // 2): take it out
-    h4[:, :, 0, A // 2] -= votes.to(hist.dtype)
-    counts = h4[:, :, :R, :A]  # [b, N, R, A] view without the "outside" ring and the wrap column
-    scale = valid.to(hist.dtype) / counts.sum(dim=(2, 3)).clamp(min=1.0)  # [b, N] 1 / points in region
-    return (counts * scale[:, :, None, None]).reshape(b, N, R * A)
+    h3 = hist.view(b, N, R + 1, A)
+    # each voting point also met itself (the zero vector: radial 0, angular _self_bin): take it out
+    h3[:, :, 0, _self_bin(A)] -= votes.to(hist.dtype)
+    return h3[:, :, :R].reshape(b, N, R * A)
+
+
+def _normalise(counts: Tensor, valid: Tensor) -> Tensor:
+    """Counts ``[b, N, R·A]`` → histograms: each row divided by the points in its region; padding rows zero."""
+    scale = valid.to(counts.dtype) / counts.sum(dim=2).clamp(min=1.0)  # [b, N] 1 / points in region
+    return counts * scale[:, :, None]
+
+
+_C_SOURCE = r"""
+#include <stdint.h>
+/* Shape-context counts: the binning rule of torchsil.descriptors.shape_context, pairs (i, j) and (j, i) at once.
+   Points come sorted by v (order[] maps back to their rows), so the j loop stops at the first j with
+   (v_i - v_j)^2 >= the outer squared edge: every later pair has d^2 >= that too (rounding is monotone).
+   Built with -ffp-contract=off: every product and sum is rounded on its own, as in torch and in Python. */
+#define SC_KERNEL(NAME, REAL)                                                                                  \
+void NAME(const REAL *pts, const uint8_t *votes, const int64_t *order, const REAL *T, const REAL *tq,         \
+          const int64_t *base, int64_t B, int64_t N, int64_t R, int64_t A, int64_t K, int64_t nq,             \
+          int64_t first, int64_t self_bin, int32_t *out) {                                                     \
+    for (int64_t b = 0; b < B; ++b) {                                                                          \
+        const REAL *P = pts + b * N * 2, *Tb = T + b * R;                                                      \
+        const uint8_t *w = votes + b * N;                                                                      \
+        const int64_t *o = order + b * N;                                                                      \
+        int32_t *O = out + b * N * R * A;                                                                      \
+        const REAL t_out = Tb[R - 1];                                                                          \
+        for (int64_t i = 0; i < N; ++i) {                                                                      \
+            if (!w[i]) continue;                                                                               \
+            const REAL ui = P[2 * i], vi = P[2 * i + 1];                                                       \
+            int32_t *Oi = O + o[i] * R * A;                                                                    \
+            for (int64_t j = i + 1; j < N; ++j) {                                                              \
+                const REAL Y = vi - P[2 * j + 1];                                                              \
+                const REAL y2 = Y * Y;                                                                         \
+                if (!(y2 < t_out)) break;                                                                      \
+                const REAL X = P[2 * j] - ui;                                                                  \
+                const REAL x2 = X * X;                                                                         \
+                const REAL d2 = x2 + y2;                                                                       \
+                if (!(d2 < t_out) || !w[j]) continue;                                                          \
+                int64_t r = 0;                                                                                 \
+                for (int64_t k = 0; k < R - 1; ++k) r += d2 >= Tb[k];                                          \
+                const int lower = (Y < 0) | ((Y == 0) & (X < 0));                                              \
+                const REAL Xp = lower ? -X : X, Yp = lower ? -Y : Y;                                           \
+                const int odd = Xp <= 0;                                                                       \
+                const REAL p = odd ? Yp : Xp, q = odd ? -Xp : Yp;                                              \
+                const int64_t q_ij = 2 * lower + odd, q_ji = 2 * (1 - lower) + odd;                            \
+                int64_t c_ij = base[q_ij], c_ji = base[q_ji];                                                  \
+                if (nq == 1) {                                                                                 \
+                    int64_t c = 0;                                                                             \
+                    for (int64_t k = 0; k < K; ++k) { const REAL pt = p * tq[k]; c += q >= pt; }               \
+                    c_ij += c; c_ji += c;                                                                      \
+                } else {                                                                                       \
+                    for (int64_t k = 0; k < K; ++k) {                                                          \
+                        const REAL pt_ij = p * tq[q_ij * K + k], pt_ji = p * tq[q_ji * K + k];                 \
+                        c_ij += q >= pt_ij; c_ji += q >= pt_ji;                                                \
+                    }                                                                                          \
+                }                                                                                              \
+                int64_t a_ij = first - 1 + c_ij, a_ji = first - 1 + c_ji;                                      \
+                a_ij += (a_ij < 0) * A; a_ij -= (a_ij >= A) * A;  /* c in [0, A]: one wrap at most */         \
+                a_ji += (a_ji < 0) * A; a_ji -= (a_ji >= A) * A;                                               \
+                const int zero = (X == 0) & (Y == 0);  /* coincident points */                                 \
+                a_ij = zero ? self_bin : a_ij; a_ji = zero ? self_bin : a_ji;                                  \
+                Oi[r * A + a_ij] += 1;                                                                         \
+                O[(o[j] * R + r) * A + a_ji] += 1;                                                             \
+            }                                                                                                  \
+        }                                                                                                      \
+    }                                                                                                          \
+}
+SC_KERNEL(sc_counts_f32, float)
+SC_KERNEL(sc_counts_f64, double)
+"""
+
+
+class _CKernel:
+    """The C counting kernel, compiled with the system C compiler at first use and loaded with ctypes.
+
+    No torch headers, no ninja, no download: one C file, ``cc -O3 -shared -fPIC -ffp-contract=off``, cached
+    under ``$TORCHSIL_CACHE`` (default ``~/.cache/torchsil``, else the temp folder) by a hash of the source.
+    Where there is no compiler or the build fails, :func:`shape_context` uses its torch ops instead (same
+    results). ``TORCHSIL_SC_KERNEL=torch`` turns the kernel off.
+    """
+
+    def __init__(self) -> None:
+        self._lib = None
+        self._error: str | None = None
+        self._tried = False
+        self._lock = threading.Lock()
+
+    def _build(self) -> None:
+        if os.environ.get("TORCHSIL_SC_KERNEL", "").lower() == "torch":
+            self._error = "turned off by TORCHSIL_SC_KERNEL=torch"
+            return
+        cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+        if cc is None:
+            self._error = "no C compiler (cc, gcc or clang) on PATH"
+            return
+        tag = hashlib.sha1((_C_SOURCE + cc).encode()).hexdigest()[:16]
+        folders = [os.environ.get("TORCHSIL_CACHE"), os.path.join(os.path.expanduser("~"), ".cache", "torchsil"),
+                   os.path.join(tempfile.gettempdir(), f"torchsil-{os.getuid() if hasattr(os, 'getuid') else 0}")]
+        errors = []
+        for folder in [f for f in folders if f]:
+            lib = os.path.join(folder, f"shape_context_{tag}.so")
+            try:
+                if not os.path.exists(lib):
+                    os.makedirs(folder, exist_ok=True)
+                    with tempfile.TemporaryDirectory(dir=folder) as tmp:
+                        src, so = os.path.join(tmp, "sc.c"), os.path.join(tmp, "sc.so")
+                        with open(src, "w") as f:
+                            f.write(_C_SOURCE)
+                        subprocess.run([cc, "-O3", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math",
+                                        "-o", so, src], check=True, capture_output=True, timeout=120)
+                        os.replace(so, lib)  # atomic: a concurrent build leaves one complete file
+                self._lib = ctypes.CDLL(lib)
+                for name in ("sc_counts_f32", "sc_counts_f64"):
+                    fn = getattr(self._lib, name)
+                    fn.restype = None
+                    fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 8 + [ctypes.c_void_p]
+                return
+            except (OSError, subprocess.SubprocessError) as e:
+                errors.append(f"{folder}: {type(e).__name__}: {e}")
+        self._error = "; ".join(errors)
+
+    def available(self) -> bool:
+        with self._lock:
+            if not self._tried:
+                self._tried = True
+                self._build()
+        return self._lib is not None
+
+    def why_not(self, points: Tensor) -> str:
+        if points.device.type != "cpu" or points.dtype not in (torch.float32, torch.float64):
+            return f"it takes float32/float64 CPU tensors, got {points.dtype} on {points.device}"
+        if _tracing():
+            return "not while tracing or exporting"
+        return self._error or "unknown"
+
+    def usable(self, points: Tensor) -> bool:
+        return (points.device.type == "cpu" and points.dtype in (torch.float32, torch.float64) and not _tracing()
+                and self.available())
+
+    def counts(self, points: Tensor, votes: Tensor, T: Tensor, n_radial: int, n_angular: int) -> Tensor:
+        """Counts ``[B, N, R·A]`` int32 of the pairs (i ≠ j) of the rule."""
+        B, N, _ = points.shape
+        tq, base, first = _angular_tables(n_angular, "cpu")
+        real = points.dtype
+        order = points[..., 1].detach().argsort(dim=1)  # [B, N] rows by v: the j loop stops early
+        pts = points.detach().gather(1, order[..., None].expand(B, N, 2)).contiguous()
+        w = votes.gather(1, order).contiguous().view(torch.uint8)
+        Tc = T.detach().to(real).contiguous()
+        tqc = tq.to(real).contiguous()
+        out = torch.zeros(B, N, n_radial * n_angular, dtype=torch.int32)
+        fn = self._lib.sc_counts_f32 if real == torch.float32 else self._lib.sc_counts_f64
+        fn(pts.data_ptr(), w.data_ptr(), order.data_ptr(), Tc.data_ptr(), tqc.data_ptr(), base.data_ptr(), B, N, n_radial,
+           n_angular, tq.shape[1], tq.shape[0], first, _self_bin(n_angular), out.data_ptr())
+        return out
+
+
+def _tracing() -> bool:
+    return bool(torch.compiler.is_compiling() or torch.compiler.is_exporting() or torch.jit.is_tracing()
+                or torch.jit.is_scripting())
+
+
+_kernel = _CKernel()
+
+
+def kernel_backend() -> str:
+    """``"c"`` when the compiled counting kernel is in use on CPU, else ``"torch"`` (builds it on first call)."""
+    return "c" if _kernel.available() else "torch"
+
+
+def _shape_context_all(points: Tensor, valid: Tensor, n_radial: int, n_angular: int, r_inner: float,
+                       r_outer: float, block: int | None, backend: str) -> Tensor:
+    """Shape contexts of a batch: counts by the C kernel or in torch ops, then normalised."""
+    h = silhouette_height(points, valid)  # [B]
+    T = _radial_thresholds(h, n_radial, r_inner, r_outer)  # [B, R]
+    votes = valid & (h > 0)[:, None]  # [B, N] points that vote (a flat silhouette has no regions)
+    counts = None
+    if backend != "torch" and _kernel.usable(points):
+        counts = _kernel.counts(points, votes, T, n_radial, n_angular)  # [B, N, R·A] int32
+        if counts is not None:
+            counts = counts.to(points.dtype)
+    if counts is None:
+        if backend == "c":
+            raise RuntimeError("backend='c' was asked for but the C shape-context kernel is not available here: "
+                               + _kernel.why_not(points))
+        counts = _shape_context_torch(points, valid, h, T, votes, n_radial, n_angular, block)
+    return _normalise(counts, valid)
 
 
 def shape_context(points: Tensor, valid: Tensor | None = None, *, n_radial: int = N_RADIAL,
                   n_angular: int = N_ANGULAR, r_inner: float = R_INNER, r_outer: float = R_OUTER,
-                  block: int | None = DEFAULT_BLOCK) -> Tensor:
+                  block: int | None = DEFAULT_BLOCK, backend: str = "auto") -> Tensor:
     """Log-polar local shape context at every outline point (paper §2; bins as in the module docstring).
 
-    Exact binning rule (the test's loop reference follows it operation for operation): for i ≠ j, both
-    valid, with ``dx = u_i − u_j``, ``dy = v_j − v_i`` and ``d² = dx² + dy²``,
+    Exact binning rule (the test's loop reference follows it operation for operation; every operation is
+    one IEEE rounding in the points' dtype, no fused multiply-add, no transcendental function): for i ≠ j,
+    both voting, with ``X = u_j − u_i`` and ``Y = v_i − v_j`` (the vector j − i, image-up as up),
 
-    - radial ``r = clamp(floor((log d² − log e_0²) · c_r) + 1, 0, R)`` with ``c_r = (R − 1) / log((r_outer /
-      r_inner)²)`` (this is bin r of :func:`radial_edges`; r = R means outside the region),
-    - angular ``a = floor((atan2(dy, dx) + π) · A / 2π + ¼) mod A`` (atan2 of the negated vector plus π is the
-      angle of j − i in [0, 2π], counter-clockwise from image-right with image-up as up).
+    - radial: ``d² = X·X + Y·Y`` (each product rounded, then the sum) against the squared edges
+      ``T_k = (h·e_k)²`` of :func:`radial_edges`: ``r = #{k : d² ≥ T_k}``; r = R means outside the region;
+    - angular: reflect into the upper half plane, ``(X', Y') = −(X, Y)`` when ``Y < 0`` or (``Y = 0`` and
+      ``X < 0``), else ``(X, Y)`` (quadrant offset 2 when reflected); then rotate by −π/2 when ``X' ≤ 0``:
+      ``(p, q) = (Y', −X')`` (offset +1), else ``(p, q) = (X', Y')``. With Q the quadrant (0..3),
+      ``c = base[Q] + #{k : q ≥ p·t_{Q,k}}`` where ``t_{Q,k}`` are the tangents of the edges in quadrant Q
+      (:func:`angular_thresholds`, rounded to the dtype), and the bin is ``a = (first − 1 + c) mod A``.
+      This is the edge rule of the module docstring, ``[(a − ¼)·w, (a + ¾)·w)``, evaluated with sign tests:
+      no edge lies exactly on a pixel-grid direction (their tangents are irrational), so only a pair within
+      a rounding of an edge can go either way, and it goes the same way in every exact implementation.
+      Coincident points (X = Y = 0) count in bin ``(0, A // 2)``.
+
+    (Until this rule, radial and angular bins were ``floor`` of ``log d²`` and ``atan2``: the same bins except
+    for pairs within an ulp of an edge, where the result depended on the libm's rounding.)
+
+    The counting runs in a small C kernel (compiled at first use with the system C compiler, pairs i < j
+    once, no temporaries) for float32/float64 CPU tensors, and in torch ops otherwise (other devices, other
+    dtypes, while exporting, ``backend="torch"``, or where no compiler is found); both give the same counts.
 
     Args:
         points (Tensor[B, N, 2]): outline points ``(u, v)`` in pixels, float.
@@ -201,8 +448,10 @@ def shape_context(points: Tensor, valid: Tensor | None = None, *, n_radial: int 
         n_angular: angular bins A.
         r_inner: innermost radial edge, as a fraction of the silhouette height.
         r_outer: region radius, as a fraction of the silhouette height.
-        block: most pairs (i, j) evaluated at once (several silhouettes, or runs of rows of one); small blocks
-            stay in cache. None evaluates all ``B·N²`` pairs in one go (used while exporting).
+        block: torch ops only: most pairs (i, j) evaluated at once (several silhouettes, or runs of rows of one);
+            small blocks stay in cache. None evaluates all ``B·N²`` pairs in one go (used while exporting).
+        backend: "auto" (the C kernel where it applies, else torch ops), "torch", or "c" (an error where the
+            kernel does not apply).
 
     Returns:
         Tensor[B, N, R·A]: histograms (flat index ``r·A + a``), each summing to 1, or all zero for a point whose
@@ -228,9 +477,10 @@ def shape_context(points: Tensor, valid: Tensor | None = None, *, n_radial: int 
     _check_settings(n_radial, n_angular, r_inner, r_outer)
     if block is not None:
         check_param("block", block, kind=int, low=1)
+    check_param("backend", backend, choices=("auto", "torch", "c"))
     if torch.compiler.is_exporting():
         block = None
-    return _shape_context_all(points, valid, n_radial, n_angular, float(r_inner), float(r_outer), block)
+    return _shape_context_all(points, valid, n_radial, n_angular, float(r_inner), float(r_outer), block, backend)
 
 
 class ShapeContext(nn.Module):
