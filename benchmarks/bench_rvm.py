@@ -5,7 +5,8 @@ Run (from the repository root; about 3 minutes on 2 cores)::
     OMP_NUM_THREADS=2 PYTHONPATH=. python benchmarks/bench_rvm.py            # writes docs/rvm_benchmark.md
     OMP_NUM_THREADS=2 PYTHONPATH=. python benchmarks/bench_rvm.py --quick    # fewer draws / outputs
 
-Peers, used where they install and import (``pip install fastrvm sklearn-rvm``), otherwise listed as skipped:
+Peers, used where they install and import (``pip install fastrvm sklearn-rvm``, e.g. ``pip install --target
+/tmp/peers fastrvm`` and ``PYTHONPATH=.:/tmp/peers``), otherwise listed as skipped:
 - ``fastrvm.RVR``: Tipping & Faul's fast marginal-likelihood RVM (C++ SparseBayes), single output;
 - ``sklearn_rvm.EMRVR``: the original EM re-estimation RVM (Tipping 2001), single output.
 
@@ -19,6 +20,12 @@ Problems:
    ``--peer-outputs`` outputs only (a full run of 55 would take about an hour for EMRVR); their vectors are
    counted as the union over the outputs they fitted (and the mean per output), their time as measured and
    extrapolated linearly to 55 outputs. Errors are RMS in degrees, averaged over the outputs in that row.
+3. Defaults on generated sparse problems (:func:`sparse_problem`): the tracker-shaped one (1,000 histogram-like
+   100-D inputs, 55 outputs from 40 true centres plus noise 5 % of the target's sd, kernel width set so that the
+   median kernel value is 1/20) that ``nu = M sigma2 / 2`` with the ridge noise estimate did not prune (1,000 of
+   1,000 kept), and variations it was not tuned on (other output counts, noise, input dimension, centre count,
+   inputs with a latent structure), plus a 1-D Friedman-like curve. KernelRVR with every default except gamma;
+   RMS against the noise-free target, as a fraction of the target's sd; fastrvm on the first outputs.
 """
 from __future__ import annotations
 
@@ -54,6 +61,81 @@ def at_problem(n: int, seed: int, m: int = 55, d: int = 100) -> tuple[np.ndarray
     logits = lat @ Wz + 0.3 * rng.standard_normal((n, d))
     z = np.exp(logits - logits.max(1, keepdims=True))
     return z / z.sum(1, keepdims=True), x
+
+
+def sparse_problem(n: int, seed: int, m: int = 55, d: int = 100, centres: int = 40, noise: float = 0.05,
+                   latent: bool = False):
+    """(Z [n, d], Y [n, m], Z_test [n, d], F_test [n, m] noise free, gamma, sd): Y = K(Z, C) W + noise.
+
+    Inputs are soft histograms (softmax of Gaussian logits; with ``latent``, logits from a 6-D gait-like
+    latent as :func:`at_problem`), the ``centres`` rows C are drawn from the training inputs, W ~ N(0, 1),
+    gamma makes the median kernel value between training inputs 1/20, the noise sd is ``noise`` times the
+    sd of the noise-free targets.
+    """
+    rng = np.random.default_rng(seed)
+    Wz = 1.5 * rng.standard_normal((6, d))
+
+    def draw(k):
+        ph, hd = rng.uniform(0, 2 * np.pi, k), rng.uniform(0, 2 * np.pi, k)
+        lat = np.stack([np.cos(ph), np.sin(ph), np.cos(hd), np.sin(hd), np.cos(2 * ph), np.sin(2 * ph)], 1)
+        logits = lat @ Wz + 0.3 * rng.standard_normal((k, d)) if latent else rng.standard_normal((k, d))
+        z = np.exp(logits - logits.max(1, keepdims=True))
+        return z / z.sum(1, keepdims=True)
+
+    Z, Zt = draw(n), draw(n)
+    C = Z[rng.choice(n, centres, replace=False)]
+    sq = ((Z[:, None] - Z[None]) ** 2).sum(-1)
+    gamma = math.log(20.0) / float(np.median(sq[np.triu_indices(n, 1)]))
+    W = rng.standard_normal((centres, m))
+    F, Ft = (np.exp(-gamma * ((A[:, None] - C[None]) ** 2).sum(-1)) @ W for A in (Z, Zt))
+    sd = float(F.std())
+    return Z, F + noise * sd * rng.standard_normal(F.shape), Zt, Ft, gamma, sd
+
+
+def friedman_1d(n: int, seed: int, noise: float = 0.3):
+    """A 1-D Friedman-like curve 10 sin(pi x) + 20 (x - 0.5)^2 on [0, 1], noise ``noise`` x its sd; test grid."""
+    rng = np.random.default_rng(seed)
+    f = lambda x: 10 * np.sin(np.pi * x) + 20 * (x - 0.5) ** 2  # noqa: E731
+    x, xt = rng.uniform(0, 1, n), np.linspace(0, 1, 1000)
+    sd = float(f(x).std())
+    return x[:, None], f(x) + noise * sd * rng.standard_normal(n), xt[:, None], f(xt)[:, None], 20.0, sd
+
+
+SPARSE_PROBLEMS = {  # name: (generator, kwargs, true centres or None)
+    "tracker-shaped: 1000 x 100-D, 55 outputs, 40 centres, noise 5 %": (sparse_problem, dict(n=1000, seed=0), 40),
+    "10 outputs": (sparse_problem, dict(n=1000, seed=1, m=10), 40),
+    "3 outputs": (sparse_problem, dict(n=1000, seed=5, m=3), 40),
+    "noise 20 %, 50-D": (sparse_problem, dict(n=1000, seed=2, d=50, noise=0.2), 40),
+    "600 inputs, 60 centres": (sparse_problem, dict(n=600, seed=6, centres=60), 60),
+    "latent-structured inputs": (sparse_problem, dict(n=1000, seed=3, latent=True), 40),
+    "Friedman-like 1-D, 200 points, noise 30 %": (friedman_1d, dict(n=200, seed=4), None),
+}
+
+
+def bench_sparse(peers: dict, peer_outputs: int) -> list[dict]:
+    rows = []
+    for name, (make, kw, true_k) in SPARSE_PROBLEMS.items():
+        Z, Y, Zt, Ft, gamma, sd = make(**kw)
+        Y2 = Y if Y.ndim == 2 else Y[:, None]
+        t0 = time.perf_counter()
+        m = KernelRVR(gamma=gamma).fit(torch.as_tensor(Z), torch.as_tensor(Y2))
+        t = time.perf_counter() - t0
+        err = float(np.sqrt(np.mean((m.predict(torch.as_tensor(Zt)).numpy() - Ft) ** 2)))
+        row = dict(problem=name, n=len(Z), m=Y2.shape[1], true_k=true_k, kept=m.relevance_.numel(),
+                   rel=err / sd, t=t, rounds=len(m.noise_path_), peer="")
+        make_peer = peers.get("fastrvm RVR")
+        if make_peer is not None:
+            k = min(peer_outputs, Y2.shape[1])
+            errs, union = [], set()
+            for j in range(k):
+                p = _fit_peer(make_peer(gamma), Z, Y2[:, j])
+                errs.append(float(np.sqrt(np.mean((p.predict(Zt) - Ft[:, j]) ** 2))))
+                union |= set(np.asarray(p.relevance_).tolist())
+            mine = float(np.sqrt(np.mean((m.predict(torch.as_tensor(Zt)).numpy()[:, :k] - Ft[:, :k]) ** 2)))
+            row["peer"] = (f"first {k}: fastrvm {float(np.sqrt(np.mean(np.square(errs)))) / sd:.4f} ({len(union)} "
+                           f"vectors), KernelRVR {mine / sd:.4f}")
+        rows.append(row)
+    return rows
 
 
 def _peers() -> tuple[dict, list[str]]:
@@ -144,7 +226,8 @@ def bench_at(peer_outputs: int, emrvr_outputs: int, peers: dict) -> list[dict]:
     return rows
 
 
-def to_markdown(sinc: list[dict], at: list[dict], skipped: list[str], args, peer_outputs: int) -> str:
+def to_markdown(sinc: list[dict], at: list[dict], sparse: list[dict], skipped: list[str], args,
+                peer_outputs: int) -> str:
     lines = ["# RVM benchmark: KernelRVR (bridge, paper fig. 4) vs other RVMs", "",
              f"Produced by `benchmarks/bench_rvm.py` ({'--quick, ' if args.quick else ''}{args.draws} sinc draws, "
              f"torch {torch.__version__}, {torch.get_num_threads()} torch threads); fit times on this machine's CPU, "
@@ -163,8 +246,15 @@ def to_markdown(sinc: list[dict], at: list[dict], skipped: list[str], args, peer
         all55 = "" if math.isnan(r["err"]) else f"{r['err']:.3f}"
         lines.append(f"| {r['method']} | {r['outputs']} | {all55} | {r['err_sub']:.3f} | {r['vec']} | "
                      f"{r['vec_per']:.1f} | {r['t']:.1f} | {r['t55']:.0f} | {r['note']} |")
+    lines += ["", "## Defaults on generated sparse problems (RMS vs the noise-free target, / target sd)", "",
+              "| problem | N | outputs | true centres | vectors kept | RMS / sd | noise rounds | fit time (s) | "
+              "fastrvm on the first outputs (RMS / sd) |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in sparse:
+        lines.append(f"| {r['problem']} | {r['n']} | {r['m']} | {r['true_k'] or ''} | {r['kept']} | {r['rel']:.4f} | "
+                     f"{r['rounds']} | {r['t']:.1f} | {r['peer']} |")
     lines += ["", "Peers skipped: " + ("; ".join(skipped) if skipped else "none"), "",
-              "Notes: KernelRVR uses nu = 'auto' (M × the ridge noise estimate / 2) and the bias column always kept. "
+              "Notes: KernelRVR uses nu = 'auto' (nu = sigma2 M (1 + ln M) / 2 with sigma2 re-estimated from the "
+              "sparse fits, see KernelRVR) and the bias column always kept. "
               "'ridge, full basis' is step 0 of the bridge algorithm alone (nu = 0, every training point kept). "
               "Peer times for 55 outputs are extrapolated linearly from the outputs they fitted.", ""]
     return "\n".join(lines)
@@ -183,7 +273,8 @@ def main() -> None:
     peers, skipped = _peers()
     sinc = bench_sinc(args.draws, peers)
     at = bench_at(args.peer_outputs, args.emrvr_outputs, peers)
-    md = to_markdown(sinc, at, skipped, args, args.peer_outputs)
+    sparse = bench_sparse(peers, args.peer_outputs)
+    md = to_markdown(sinc, at, sparse, skipped, args, args.peer_outputs)
     print(md)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(md)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchsil.learning.rvr import KernelRVR, gaussian_kernel
+from torchsil.learning.rvr import KernelRVR, auto_nu, gaussian_kernel
 
 
 def sinc_draw(seed: int, n: int = 100, noise: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
@@ -93,8 +93,54 @@ def test_constructor_only_stores_and_fit_validates():
 
 
 def test_auto_nu_tracks_the_noise():
-    """nu="auto" = M * sigma2 / 2 with sigma2 estimated from the ridge fit: close to the true 0.1^2."""
+    """nu="auto" = sigma2 (1 + ln M) M / 2 (M / 2 for one output) with sigma2 re-estimated from the sparse fits:
+    close to the true 0.1^2, and falling from the first (largest) estimate."""
     fits = [KernelRVR(gamma=0.1).fit(*sinc_draw(s)) for s in range(4)]
     est = [f.sigma2_ for f in fits]
     assert 0.006 < sum(est) / len(est) < 0.014
     assert all(f.nu_ == pytest.approx(0.5 * f.sigma2_) for f in fits)
+    for f in fits:
+        s2 = [p[0] for p in f.noise_path_]
+        assert s2 == sorted(s2, reverse=True) and s2[-1] == f.sigma2_ and len(s2) >= 2
+    assert auto_nu(0.02, 10) == pytest.approx(0.5 * 0.02 * 10 * (1 + math.log(10)))
+    with pytest.raises(ValueError, match="'n_outputs'"):
+        auto_nu(0.02, 0)
+
+
+def _sparse_problem(n, d, m, centres, noise, seed):
+    """Y = K(Z, C) W + noise: soft-histogram inputs, C drawn from them, median kernel value 1/20."""
+    g = torch.Generator().manual_seed(seed)
+    def draw(k):
+        return torch.softmax(torch.randn(k, d, generator=g, dtype=torch.float64), 1)
+    Z, Zt = draw(n), draw(n)
+    C = Z[torch.randperm(n, generator=g)[:centres]]
+    sq = torch.cdist(Z, Z).square()
+    gamma = math.log(20.0) / float(sq[torch.triu_indices(n, n, 1).unbind()].median())
+    W = torch.randn(centres, m, generator=g, dtype=torch.float64)
+    F, Ft = gaussian_kernel(Z, C, gamma) @ W, gaussian_kernel(Zt, C, gamma) @ W
+    sd = float(F.std())
+    return Z, F + noise * sd * torch.randn(F.shape, generator=g, dtype=torch.float64), Zt, Ft, gamma, sd
+
+
+@pytest.mark.parametrize("m,noise,seed,most", [(30, 0.05, 0, 25), (4, 0.1, 1, 40)])
+def test_defaults_prune_a_multi_output_sparse_problem(m, noise, seed, most):
+    # the tracker-shaped failure of nu = M sigma2 / 2 with the ridge noise estimate (it kept every column)
+    Z, Y, Zt, Ft, gamma, sd = _sparse_problem(500, 60, m, 20, noise, seed)
+    rvr = KernelRVR(gamma=gamma).fit(Z, Y)
+    assert 20 <= rvr.relevance_.numel() <= most  # 20 true centres (few outputs: a looser pruning, measured 35)
+    assert float((rvr.predict(Zt) - Ft).square().mean().sqrt()) < 0.1 * sd
+
+
+def test_defaults_do_not_collapse_a_dense_problem():
+    # a wiggly 1-D curve that needs many narrow kernels: the defaults must keep them and fit as well as the ridge
+    g = torch.Generator().manual_seed(3)
+    x = torch.rand(300, generator=g, dtype=torch.float64) * 10
+    f = lambda t: torch.sin(2.1 * t) + 0.7 * torch.sin(5.3 * t + 1.0) + 0.4 * torch.cos(8.9 * t)  # noqa: E731
+    y = f(x) + 0.05 * torch.randn(300, generator=g, dtype=torch.float64)
+    xt = torch.linspace(0.2, 9.8, 500, dtype=torch.float64)
+    rvr = KernelRVR(gamma=20.0).fit(x, y)
+    ridge = KernelRVR(gamma=20.0, nu=0.0).fit(x, y)
+    err = float((rvr.predict(xt) - f(xt)).square().mean().sqrt())
+    err_ridge = float((ridge.predict(xt) - f(xt)).square().mean().sqrt())
+    assert rvr.relevance_.numel() >= 40
+    assert err < 1.5 * err_ridge and err < 0.1

@@ -27,14 +27,24 @@ i.e. "roughly the size of a limb". ``r_inner = 0.02``: for a 110 px tall person 
 ~1 px spacing of 400 points), the middle ones the far side of a limb (limb widths are 0.06-0.1 h) and the
 outer ring the neighbouring limb.
 
-Rounding. float32 atan2 and log differ by an ulp between torch on CPU, CUDA and ONNX Runtime, so a pair lying
-within that of a bin edge can land in the neighbouring bin (measured on stick-figure outlines: about one
-histogram row in 2000 differs between torch and ONNX Runtime, by one pair; z then moves by ~1e-4). The
-quarter-bin offset keeps that rare: without it, every diagonal outline run sat on an edge.
+Rounding. The bins are decided by comparisons of rounded products and sums only (squared distance against
+squared radii; the angle by a quadrant from signs, then ``q ≥ p·tan β`` against the edges of that quadrant:
+:func:`shape_context` gives the exact rule), so torch on CPU and CUDA, the C kernel, the Python loop reference
+and ONNX Runtime, which all round float32/float64 products and sums the same way (IEEE, no fused
+multiply-add), put every pair in the same bin. Before, bins were ``floor`` of ``log d²`` and of ``atan2``,
+whose last-ulp rounding differs between libms (about one histogram row in 2000 differed between torch and ONNX
+Runtime, by one pair); the two rules give the same bins except for a pair within a rounding of an edge. The
+quarter-bin offset keeps such pairs rare between float32 and float64: without it, every diagonal outline run
+sat on an edge.
 
-Speed. All pairs (i, j) are evaluated (``B·N²``), in blocks of about 40 000 pairs so that the temporaries stay
-in cache, with in-place arithmetic and one ``scatter_add`` per block; the same code without blocks is what
-``torch.onnx.export`` traces.
+Speed. On CPU (float32/float64) the counts come from a small C kernel compiled at first use with the system C
+compiler and loaded with ctypes (no torch headers, no download; ``kernel_backend()`` says whether it is in use,
+``TORCHSIL_SC_KERNEL=torch`` turns it off): the points of a silhouette sorted by v, each pair i < j evaluated
+once and counted for both ends (the reverse vector's bin follows exactly), the loop over j stopped at the
+first point whose vertical distance alone puts it outside the region. Elsewhere (other devices and dtypes,
+export, no compiler) all pairs (i, j) are evaluated in torch ops, in blocks of about 40 000 pairs so that the
+temporaries stay in cache, with one ``scatter_add`` per block; the same code without blocks is what
+``torch.onnx.export`` traces. ``benchmarks/bench_descriptor.py`` measures both against a naive dense version.
 """
 from __future__ import annotations
 

@@ -6,6 +6,7 @@ bridge trainer with other RVM implementations (``benchmarks/bench_rvm.py``).
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -15,7 +16,7 @@ from torch import Tensor
 from torchsil._checks import check_param, check_shape
 from torchsil.learning.bridge import fit_bridge
 
-__all__ = ["KernelRVR", "gaussian_kernel"]
+__all__ = ["KernelRVR", "gaussian_kernel", "auto_nu"]
 
 
 def gaussian_kernel(X: Tensor, C: Tensor, gamma: float) -> Tensor:
@@ -44,13 +45,23 @@ class KernelRVR:
 
     Args:
         gamma: kernel ``exp(-gamma ||x - x'||^2)``; "scale" uses ``1 / (d * X.var())`` (scikit-learn's SVR rule).
-        nu: the ``nu log ||w_j||`` prior strength in squared output units; "auto" uses ``nu = M * sigma2 / 2``
-            with ``sigma2 = RSS / (N - tr H)``, the noise variance estimated from the ridge fit of step 0 (H its
-            hat matrix). The Bayesian reading of the bridge objective suggests ``2 sigma2 M``, but this MAP fit
-            prunes harder than a marginal-likelihood RVM; measured test RMS (vectors) for nu = f * M * sigma2:
-            sinc, 30 draws: f = 1: 0.0350 (5.5), f = 1/2: 0.0339 (5.9), f = 1/4: 0.0337 (6.4); the A&T-shaped
-            problem of ``benchmarks/bench_rvm.py``: f = 2: 3.10° (107), 1: 2.94° (143), 1/2: 2.77° (194),
-            1/4: 2.68° (278).
+        nu: the ``nu log ||w_j||`` prior strength in squared output units. "auto" estimates it from the data:
+            ``nu = sigma2 * M * (1 + ln M) / 2`` (:func:`auto_nu`) with the noise variance sigma2 re-estimated
+            from the sparse fits, RVM fashion: start from the per-output variance of Y (all of it taken for
+            noise: a large nu, few columns), then ``sigma2 = RSS / (N - k)`` of the fit with k kept columns
+            (Tipping's re-estimate with every kept column a well-determined parameter), never below the ridge
+            estimate ``RSS / (N - tr H)`` of step 0, until it falls by less than 10 % (usually 2-4 bridge fits;
+            ``noise_path_`` lists them). Why: in the bridge objective a column stays when it lowers the RSS
+            by more than about 2 nu, and with the Bayesian reading of :func:`fit_bridge` (Notes) a pure-noise
+            column lowers it by sigma2 times a chi-square with M degrees of freedom. ``M sigma2 / 2`` (the
+            previous default, the RVM's ``q^2 > s`` test summed over the outputs) sits at that chi-square's
+            mean: with one output it is the measured best on Tipping's sinc (30 draws: 0.0339 RMS, 5.9
+            vectors; 1.0: 0.0350, 5.5), but with M = 55 half of the noise columns pass it, and where the ridge
+            interpolates (N close to the number of columns, a kernel matrix near the identity) its noise
+            estimate is low too: the tracker-shaped problem of ``benchmarks/bench_rvm.py`` kept 1,000 of
+            1,000 columns. The ``(1 + ln M)`` factor keeps the sinc value at M = 1 and grows with M; with the
+            re-estimated sigma2 that problem keeps its 40 true centres (docs/rvm_benchmark.md has it and the
+            variations it was not tuned on).
         bias: add a constant column that is always kept (the intercept).
         ridge, max_iter, tol, prune_tol: passed to :func:`fit_bridge`.
         device: where to fit; None: the device of ``X`` (CPU for NumPy input).
@@ -59,7 +70,8 @@ class KernelRVR:
     Fitted attributes:
         relevance_ (Tensor[k] long, indices into the training X), relevance_vectors_ ([k, d]), coef_ ([k, M],
         or [k] for 1-D targets), intercept_ ([M] or scalar tensor), gamma_, nu_, sigma2_ (the noise estimate,
-        when nu="auto"), n_iter_, converged_, history_.
+        when nu="auto"), noise_path_ (nu="auto": ``(sigma2, kept columns)`` per bridge fit), n_iter_,
+        converged_, history_ (of the last bridge fit).
 
     Notes:
         paper symbols: coef_ is the transpose of the weight matrix A of fig. 4 restricted to the kept
@@ -143,13 +155,13 @@ class KernelRVR:
         if self.bias:
             Phi = torch.cat([Phi, torch.ones(N, 1, dtype=Phi.dtype, device=Phi.device)], 1)
             always_keep[-1] = True
+        fit = dict(ridge=self.ridge, max_iter=self.max_iter, tol=self.tol, prune_tol=self.prune_tol,
+                   always_keep=always_keep, progress=self.progress)
         if self.nu == "auto":
-            self.sigma2_ = _noise_variance(Phi, Y_t, self.ridge)
-            self.nu_ = 0.5 * M * self.sigma2_
+            res, self.nu_, self.sigma2_, self.noise_path_ = _fit_auto_nu(Phi, Y_t, fit)
         else:
             self.nu_ = float(self.nu)
-        res = fit_bridge(Phi, Y_t, self.nu_, ridge=self.ridge, max_iter=self.max_iter, tol=self.tol,
-                         prune_tol=self.prune_tol, always_keep=always_keep, progress=self.progress)
+            res = fit_bridge(Phi, Y_t, self.nu_, **fit)
         is_kernel = res.keep < N
         self.relevance_ = res.keep[is_kernel]
         self.relevance_vectors_ = X_t[self.relevance_]
@@ -173,6 +185,44 @@ class KernelRVR:
         out = K @ coef + (self.intercept_ if not self._y_1d else self.intercept_[None])
         out = out[:, 0] if self._y_1d else out
         return out.cpu().numpy() if isinstance(X, np.ndarray) else out
+
+
+def auto_nu(sigma2: float, n_outputs: int) -> float:
+    """The default prior strength ``nu = sigma2 * M * (1 + ln M) / 2`` for noise variance sigma2 and M outputs
+    (the reasoning: :class:`KernelRVR`, argument ``nu``).
+
+    Example:
+        >>> auto_nu(0.01, 1), round(auto_nu(0.01, 55), 4)
+        (0.005, 1.377)
+    """
+    check_param("sigma2", sigma2, kind=(int, float), low=0.0)
+    check_param("n_outputs", n_outputs, kind=int, low=1)
+    return 0.5 * sigma2 * n_outputs * (1.0 + math.log(n_outputs))
+
+
+def _fit_auto_nu(Phi: Tensor, Y: Tensor, fit: dict, max_rounds: int = 8):
+    """Bridge fits with ``nu = auto_nu(sigma2, M)`` and the noise variance re-estimated from the sparse fit.
+
+    Starts from the per-output variance of Y (all of it noise: a large nu, a very sparse fit) and sets
+    ``sigma2 = RSS / (N - k)`` of the fit with k kept columns (Tipping's re-estimate with every kept column a
+    well-determined parameter), never below the ridge estimate of :func:`_noise_variance`; stops when sigma2
+    falls by less than 10 %. Returns (the last fit, nu, sigma2, [(sigma2, kept columns) per round]).
+    """
+    N, M = Y.shape
+    floor = _noise_variance(Phi, Y, fit["ridge"])
+    sigma2 = max(float(Y.to(torch.float64).var(dim=0, unbiased=False).mean()), floor)
+    path = []
+    for _ in range(max_rounds):
+        nu = auto_nu(sigma2, M)
+        res = fit_bridge(Phi, Y, nu, **fit)
+        k = res.keep.numel()
+        R = (Y - Phi[:, res.keep] @ res.weights).to(torch.float64)
+        new = max(float((R * R).sum()) / M / max(N - k, 1), floor)
+        path.append((sigma2, k))
+        if new >= 0.9 * sigma2:
+            break
+        sigma2 = new
+    return res, nu, sigma2, path
 
 
 def _noise_variance(Phi: Tensor, Y: Tensor, ridge: float) -> float:
