@@ -175,20 +175,32 @@ def _pair_bins(u: Tensor, v: Tensor, ui: Tensor, vi: Tensor, votes: Tensor, T: T
     Y = vi[:, :, None] - v[:, None, :]  # [B, r, N]  v_i − v_j: image-up component of j − i
     d2 = X * X
     d2 = d2 + Y * Y  # two roundings, no fused multiply-add: the rule's d²
-    rb = torch.zeros(d2.shape, dtype=torch.long, device=d2.device)
-    for k in range(n_radial):
+    rb = (d2 >= T[:, 0, None, None]).to(torch.int32)  # [B, r, N] squared edges passed: the ring
+    for k in range(1, n_radial):
         rb += d2 >= T[:, k, None, None]
     rb = torch.where(votes[:, None, :], rb, n_radial)
-    lower = (Y < 0) | ((Y == 0) & (X < 0))  # angle in [π, 2π): reflect through the origin (exact)
-    Xp, Yp = torch.where(lower, -X, X), torch.where(lower, -Y, Y)
-    odd = Xp <= 0  # quadrant 1 (or 3 before reflecting): rotate by −π/2 (exact)
-    p, q = torch.where(odd, Yp, Xp), torch.where(odd, -Xp, Yp)  # both ≥ 0; angle in the quadrant atan(q / p)
-    quad = lower.long() * 2 + odd.long()  # [B, r, N] in 0..3
-    c = base[quad]
+    # the quadrant's reflection / rotation of the rule maps (X, Y) to (|X|, |Y|) or, in quadrants 1 and 3,
+    # to (|Y|, |X|); quadrant 1 holds X ≤ 0 < Y and the zero vector, quadrant 3 X ≥ 0 > Y
+    lower = (Y < 0) | ((Y == 0) & (X < 0))  # quadrants 2, 3
+    odd = ~(((X > 0) & (Y >= 0)) | ((X < 0) & (Y <= 0)))  # quadrants 1, 3
+    aX, aY = X.abs(), Y.abs()
+    p, q = torch.where(odd, aY, aX), torch.where(odd, aX, aY)  # both ≥ 0; angle in the quadrant atan(q / p)
     tq = tq.to(p.dtype)
-    for k in range(tq.shape[1]):
-        c += q >= p * tq[quad, k] if tq.shape[0] > 1 else q >= p * tq[0, k]
-    return rb * n_angular + torch.remainder(c + (first - 1), n_angular)  # [B, r, N]
+    if tq.shape[0] == 1:  # the same edges in every quadrant: base[Q] = Q·K
+        K = tq.shape[1]
+        c = lower.to(torch.int32) * (2 * K) + odd.to(torch.int32) * K
+        for k in range(K):
+            c += q >= p * tq[0, k]
+    else:
+        quad = lower.long() * 2 + odd.long()  # [B, r, N] in 0..3
+        c = base[quad]
+        for k in range(tq.shape[1]):
+            c = c + (q >= p * tq[quad, k])
+    a = c + (first - 1)  # in [first − 1, A + first − 1]: one wrap at most (cheaper than a remainder)
+    a = torch.where(a >= n_angular, a - n_angular, a)
+    if first == 0:
+        a = torch.where(a < 0, a + n_angular, a)
+    return (rb * n_angular + a).long()  # [B, r, N]
 
 
 def _angular_tables(n_angular: int, device) -> tuple[Tensor, Tensor, int]:
