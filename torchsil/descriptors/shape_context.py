@@ -263,20 +263,20 @@ _C_SOURCE = r"""
    Points come sorted by v (order[] maps back to their rows), so the j loop stops at the first j with
    (v_i - v_j)^2 >= the outer squared edge: every later pair has d^2 >= that too (rounding is monotone).
    Built with -ffp-contract=off: every product and sum is rounded on its own, as in torch and in Python. */
-#define SC_KERNEL(NAME, REAL)                                                                                  \
-void NAME(const REAL *pts, const uint8_t *votes, const int64_t *order, const REAL *T, const REAL *tq,         \
-          const int64_t *base, int64_t B, int64_t N, int64_t R, int64_t A, int64_t K, int64_t nq,             \
-          int64_t first, int64_t self_bin, int32_t *out) {                                                     \
+/* RR, KK: the ring and tangent counts when known at compile time (the default 5 x 12 bins), else the
+   run-time R, K. A pair outside the region (or with a column that does not vote) is counted in ring R, which
+   the caller drops: no unpredictable branch in the inner loop. */
+#define SC_BODY(REAL, RR, KK)                                                                                  \
     for (int64_t b = 0; b < B; ++b) {                                                                          \
         const REAL *P = pts + b * N * 2, *Tb = T + b * R;                                                      \
         const uint8_t *w = votes + b * N;                                                                      \
         const int64_t *o = order + b * N;                                                                      \
-        int32_t *O = out + b * N * R * A;                                                                      \
+        int32_t *O = out + b * N * (R + 1) * A;                                                                \
         const REAL t_out = Tb[R - 1];                                                                          \
         for (int64_t i = 0; i < N; ++i) {                                                                      \
             if (!w[i]) continue;                                                                               \
             const REAL ui = P[2 * i], vi = P[2 * i + 1];                                                       \
-            int32_t *Oi = O + o[i] * R * A;                                                                    \
+            int32_t *Oi = O + o[i] * (R + 1) * A;                                                              \
             for (int64_t j = i + 1; j < N; ++j) {                                                              \
                 const REAL Y = vi - P[2 * j + 1];                                                              \
                 const REAL y2 = Y * Y;                                                                         \
@@ -284,9 +284,9 @@ void NAME(const REAL *pts, const uint8_t *votes, const int64_t *order, const REA
                 const REAL X = P[2 * j] - ui;                                                                  \
                 const REAL x2 = X * X;                                                                         \
                 const REAL d2 = x2 + y2;                                                                       \
-                if (!(d2 < t_out) || !w[j]) continue;                                                          \
                 int64_t r = 0;                                                                                 \
-                for (int64_t k = 0; k < R - 1; ++k) r += d2 >= Tb[k];                                          \
+                for (int64_t k = 0; k < (RR); ++k) r += d2 >= Tb[k];                                           \
+                r = w[j] ? r : R;                                                                              \
                 const int lower = (Y < 0) | ((Y == 0) & (X < 0));                                              \
                 const REAL Xp = lower ? -X : X, Yp = lower ? -Y : Y;                                           \
                 const int odd = Xp <= 0;                                                                       \
@@ -295,10 +295,10 @@ void NAME(const REAL *pts, const uint8_t *votes, const int64_t *order, const REA
                 int64_t c_ij = base[q_ij], c_ji = base[q_ji];                                                  \
                 if (nq == 1) {                                                                                 \
                     int64_t c = 0;                                                                             \
-                    for (int64_t k = 0; k < K; ++k) { const REAL pt = p * tq[k]; c += q >= pt; }               \
+                    for (int64_t k = 0; k < (KK); ++k) { const REAL pt = p * tq[k]; c += q >= pt; }            \
                     c_ij += c; c_ji += c;                                                                      \
                 } else {                                                                                       \
-                    for (int64_t k = 0; k < K; ++k) {                                                          \
+                    for (int64_t k = 0; k < (KK); ++k) {                                                       \
                         const REAL pt_ij = p * tq[q_ij * K + k], pt_ji = p * tq[q_ji * K + k];                 \
                         c_ij += q >= pt_ij; c_ji += q >= pt_ji;                                                \
                     }                                                                                          \
@@ -309,10 +309,17 @@ void NAME(const REAL *pts, const uint8_t *votes, const int64_t *order, const REA
                 const int zero = (X == 0) & (Y == 0);  /* coincident points */                                 \
                 a_ij = zero ? self_bin : a_ij; a_ji = zero ? self_bin : a_ji;                                  \
                 Oi[r * A + a_ij] += 1;                                                                         \
-                O[(o[j] * R + r) * A + a_ji] += 1;                                                             \
+                O[(o[j] * (R + 1) + r) * A + a_ji] += 1;                                                       \
             }                                                                                                  \
         }                                                                                                      \
-    }                                                                                                          \
+    }
+
+#define SC_KERNEL(NAME, REAL)                                                                                  \
+void NAME(const REAL *pts, const uint8_t *votes, const int64_t *order, const REAL *T, const REAL *tq,         \
+          const int64_t *base, int64_t B, int64_t N, int64_t R, int64_t A, int64_t K, int64_t nq,             \
+          int64_t first, int64_t self_bin, int32_t *out) {                                                     \
+    if (R == 5 && K == 3 && nq == 1) { SC_BODY(REAL, 5, 3) }                                                   \
+    else { SC_BODY(REAL, R, K) }                                                                               \
 }
 SC_KERNEL(sc_counts_f32, float)
 SC_KERNEL(sc_counts_f64, double)
@@ -388,6 +395,8 @@ class _CKernel:
 
     def counts(self, points: Tensor, votes: Tensor, T: Tensor, n_radial: int, n_angular: int) -> Tensor:
         """Counts ``[B, N, R·A]`` int32 of the pairs (i ≠ j) of the rule."""
+        if not self.usable(points):
+            raise RuntimeError("the C shape-context kernel is not available here: " + self.why_not(points))
         B, N, _ = points.shape
         tq, base, first = _angular_tables(n_angular, "cpu")
         real = points.dtype
@@ -396,11 +405,11 @@ class _CKernel:
         w = votes.gather(1, order).contiguous().view(torch.uint8)
         Tc = T.detach().to(real).contiguous()
         tqc = tq.to(real).contiguous()
-        out = torch.zeros(B, N, n_radial * n_angular, dtype=torch.int32)
+        out = torch.zeros(B, N, (n_radial + 1) * n_angular, dtype=torch.int32)  # ring R: outside, dropped
         fn = self._lib.sc_counts_f32 if real == torch.float32 else self._lib.sc_counts_f64
         fn(pts.data_ptr(), w.data_ptr(), order.data_ptr(), Tc.data_ptr(), tqc.data_ptr(), base.data_ptr(), B, N, n_radial,
            n_angular, tq.shape[1], tq.shape[0], first, _self_bin(n_angular), out.data_ptr())
-        return out
+        return out[..., :n_radial * n_angular]
 
 
 def _tracing() -> bool:
