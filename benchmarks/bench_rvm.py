@@ -124,7 +124,7 @@ def bench_sparse(peers: dict, peer_outputs: int) -> list[dict]:
         row = dict(problem=name, n=len(Z), m=Y2.shape[1], true_k=true_k, kept=m.relevance_.numel(),
                    rel=err / sd, t=t, rounds=len(m.noise_path_), peer="")
         make_peer = peers.get("fastrvm RVR")
-        if make_peer is not None:
+        if make_peer is not None and peer_outputs > 0:
             k = min(peer_outputs, Y2.shape[1])
             errs, union = [], set()
             for j in range(k):
@@ -135,6 +135,7 @@ def bench_sparse(peers: dict, peer_outputs: int) -> list[dict]:
             row["peer"] = (f"first {k}: fastrvm {float(np.sqrt(np.mean(np.square(errs)))) / sd:.4f} ({len(union)} "
                            f"vectors), KernelRVR {mine / sd:.4f}")
         rows.append(row)
+        print(f"{name}: {row['kept']} kept, RMS / sd {row['rel']:.4f} {row['peer']}", flush=True)
     return rows
 
 
@@ -265,6 +266,8 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=10, help="sinc draws to average")
     ap.add_argument("--peer-outputs", type=int, default=5, help="A&T outputs fitted by fastrvm (one model each)")
     ap.add_argument("--emrvr-outputs", type=int, default=1, help="A&T outputs fitted by EMRVR (~75 s each)")
+    ap.add_argument("--sparse-peer-outputs", type=int, default=2,
+                    help="outputs fastrvm fits on each generated sparse problem (0: none; slow on 1,000 points)")
     ap.add_argument("--quick", action="store_true", help="3 draws, 2 fastrvm outputs, no EMRVR on A&T")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "rvm_benchmark.md")
     args = ap.parse_args()
@@ -272,8 +275,10 @@ def main() -> None:
         args.draws, args.peer_outputs, args.emrvr_outputs = 3, 2, 0
     peers, skipped = _peers()
     sinc = bench_sinc(args.draws, peers)
+    print("sinc done", flush=True)
     at = bench_at(args.peer_outputs, args.emrvr_outputs, peers)
-    sparse = bench_sparse(peers, args.peer_outputs)
+    print("A&T done", flush=True)
+    sparse = bench_sparse(peers, args.sparse_peer_outputs)
     md = to_markdown(sinc, at, sparse, skipped, args, args.peer_outputs)
     print(md)
     args.out.parent.mkdir(parents=True, exist_ok=True)
