@@ -42,6 +42,7 @@ from torchsil._checks import check_param
 from torchsil.mocap.motion import Motion
 from torchsil.mocap.rotations import matrix_to_euler_continuous, quat_slerp, quat_to_matrix
 from torchsil.mocap.skeleton import Skeleton
+from torchsil.runtime.conventions import MAX_MOTION_FRAMES
 
 __all__ = ["JOINTS", "SCALE", "ROTATION_ORDERS", "humanoid_skeleton", "load_deepmimic", "default_clips",
            "motions_dir"]
@@ -179,19 +180,22 @@ def load_deepmimic(path_or_name: str | os.PathLike, repeat: int = 1) -> Motion:
     Args:
         path_or_name: a clip file, or a name from :func:`default_clips` (``"humanoid3d_walk"``,
             ``"walker/turn_left0"``).
-        repeat: number of cycles (:meth:`torchsil.mocap.motion.Motion.repeat`); more than 1 only for looping clips.
+        repeat: number of cycles (:meth:`torchsil.mocap.motion.Motion.repeat`); more than 1 only for looping clips,
+            and the result may have at most :data:`torchsil.runtime.conventions.MAX_MOTION_FRAMES` frames.
 
     Returns:
         the motion on :func:`humanoid_skeleton`, ``loop`` from the clip's ``"Loop"`` field, ``name`` the clip name.
 
     Raises:
         FileNotFoundError: no such clip.
-        ValueError: a malformed clip (naming the file and the frame), or ``repeat > 1`` on a non-looping clip.
+        ValueError: a malformed clip (naming the file and the frame), ``repeat > 1`` on a non-looping clip, or a
+            ``repeat`` whose result would exceed ``MAX_MOTION_FRAMES`` (checked before the cycles are built).
 
     Shape:
         root_positions ``[T, 3]``, euler_deg ``[T, 13, 3]``.
     """
-    check_param("repeat", repeat, kind=int, low=1)
+    # every cycle adds at least one frame, so a count above the cap is refused before the file is read
+    check_param("repeat", repeat, kind=int, low=1, high=MAX_MOTION_FRAMES)
     path = _resolve(path_or_name).resolve()
     try:
         doc = json.loads(path.read_text())
@@ -247,5 +251,9 @@ def load_deepmimic(path_or_name: str | os.PathLike, repeat: int = 1) -> Motion:
     if repeat > 1:
         if not motion.loop:
             raise ValueError(f"'repeat' must be 1 for clip {name!r}, which does not loop (\"Loop\": \"none\"), got {repeat}")
+        n_frames = repeat * (motion.num_frames - 1) + 1
+        if n_frames > MAX_MOTION_FRAMES:
+            raise ValueError(f"'repeat' = {repeat} cycles of clip {name!r} ({motion.num_frames} frames) would be "
+                             f"{n_frames} frames, more than MAX_MOTION_FRAMES = {MAX_MOTION_FRAMES}")
         motion = motion.repeat(repeat)
     return motion

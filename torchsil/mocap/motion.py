@@ -20,7 +20,7 @@ from torchsil._checks import check_param, check_shape
 from torchsil.mocap.rotations import (euler_to_matrix, heading_tilt, matrix_to_euler_continuous, matrix_to_quat,
                         quat_slerp, quat_to_matrix, rotation_about, unwrap_degrees)
 from torchsil.mocap.skeleton import Skeleton
-from torchsil.runtime.conventions import AXIS_INDEX
+from torchsil.runtime.conventions import AXIS_INDEX, MAX_MOTION_FRAMES
 
 __all__ = ["Motion"]
 
@@ -203,11 +203,20 @@ class Motion:
 
         Returns:
             a new Motion with ``frame_time = 1 / fps``.
+
+        Raises:
+            ValueError: ``fps`` not positive, or the result would have more than
+                :data:`torchsil.runtime.conventions.MAX_MOTION_FRAMES` frames (checked before allocating).
         """
         check_param("fps", fps, kind=(int, float), low=0.0, low_open=True)
+        if not math.isfinite(fps):
+            raise ValueError(f"'fps' must be a finite positive number, got {fps!r} instead")
         T = self.num_frames
         dev, dt = self.euler_deg.device, self.euler_deg.dtype
         n_new = int(math.floor(self.duration * fps + 1e-6)) + 1
+        if n_new > MAX_MOTION_FRAMES:
+            raise ValueError(f"'fps' = {fps:g} would resample motion {self.name!r} ({self.duration:g} s) to {n_new} "
+                             f"frames, more than MAX_MOTION_FRAMES = {MAX_MOTION_FRAMES}")
         times = torch.arange(n_new, device=dev, dtype=torch.float64) / float(fps)
         pos = times / self.frame_time
         if T == 1:
@@ -248,10 +257,14 @@ class Motion:
         Heights and the root's tilt are not changed.
 
         Args:
-            n: number of cycles (>= 1).
+            n: number of cycles (>= 1), such that ``n · (T − 1) + 1`` is at most
+                :data:`torchsil.runtime.conventions.MAX_MOTION_FRAMES`.
 
         Returns:
             a new Motion (``loop`` stays True).
+
+        Raises:
+            ValueError: ``n`` below 1 or too large for the frame cap, or the clip does not loop or has 1 frame.
         """
         check_param("n", n, kind=int, low=1)
         if not self.loop:
@@ -259,6 +272,11 @@ class Motion:
         T = self.num_frames
         if T < 2:
             raise ValueError("repeat() needs a clip of at least 2 frames (the last frame is the seam)")
+        n_frames = n * (T - 1) + 1
+        if n_frames > MAX_MOTION_FRAMES:
+            raise ValueError(f"'n' = {n} cycles of the {T}-frame motion {self.name!r} would be {n_frames} frames, "
+                             f"more than MAX_MOTION_FRAMES = {MAX_MOTION_FRAMES} (at most "
+                             f"{(MAX_MOTION_FRAMES - 1) // (T - 1)} cycles of this clip)")
         if n == 1:
             return self._replace(self.root_positions.clone(), self.euler_deg.clone())
         root_order = self.skeleton.rotation_orders[0]

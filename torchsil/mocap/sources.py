@@ -14,17 +14,23 @@ from torchsil.mocap.deepmimic import default_clips, load_deepmimic
 from torchsil.mocap.motion import Motion
 from torchsil.mocap.rotations import euler_to_matrix, matrix_to_euler_continuous
 from torchsil.mocap.skeleton import Skeleton
+from torchsil.runtime.conventions import MAX_MOTION_FRAMES
 
 __all__ = ["load_motion", "parse_spec", "align_to_skeleton", "MIN_FPS", "MAX_FPS", "MAX_RESAMPLED_FRAMES"]
 
 MIN_FPS, MAX_FPS = 1.0, 1000.0  # the rates a motion may be resampled to
-MAX_RESAMPLED_FRAMES = 200_000  # frames one resampled motion may have (1.9 h at 30 fps; ~30 MB per 10 joints)
+MAX_RESAMPLED_FRAMES = MAX_MOTION_FRAMES  # frames one motion may have (torchsil.runtime.conventions; kept by this name)
 
 _REPEAT = re.compile(r"^(?P<src>.+?):x(?P<n>\d+)$")
 
 
 def parse_spec(spec: str) -> tuple[str, int]:
-    """``"walker/turn_left0:x12"`` → ``("walker/turn_left0", 12)``; no suffix → repeat 1."""
+    """``"walker/turn_left0:x12"`` → ``("walker/turn_left0", 12)``; no suffix → repeat 1.
+
+    Raises:
+        ValueError: an empty spec, or a repeat count below 1 or above ``MAX_MOTION_FRAMES`` (every cycle adds at
+            least one frame, so a larger count can never fit; the exact frame count is checked on loading).
+    """
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"a motion spec must be a non-empty string (path or clip name), got {spec!r} instead")
     m = _REPEAT.match(spec)
@@ -32,6 +38,9 @@ def parse_spec(spec: str) -> tuple[str, int]:
         n = int(m["n"])
         if n < 1:
             raise ValueError(f"motion spec {spec!r}: the repeat count after ':x' must be >= 1")
+        if n > MAX_MOTION_FRAMES:
+            raise ValueError(f"motion spec {spec!r}: the repeat count after ':x' must be at most "
+                             f"MAX_MOTION_FRAMES = {MAX_MOTION_FRAMES}, got {n}")
         return m["src"], n
     return spec, 1
 
@@ -61,7 +70,7 @@ def load_motion(spec: str, *, fps: float | None = 30.0) -> Motion:
             raise FileNotFoundError(f"motion spec {spec!r}: no BVH file at {path}")
         motion = load_bvh(path)
         if repeat > 1:
-            motion = motion.repeat(repeat)
+            motion = motion.repeat(repeat)  # checks the frame cap before building the cycles
     elif path.suffix.lower() == ".txt" and path.is_file():
         motion = load_deepmimic(path, repeat=repeat)
     elif src in default_clips():

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 __all__ = ["UP_AXES", "AXIS_INDEX", "HORIZONTAL_FRAME", "TAIT_BRYAN_ORDERS", "axis_index", "horizontal_axes",
            "check_up", "MODEL_FORMAT", "MODEL_FORMAT_VERSION", "ONNX_FORMAT", "ONNX_FORMAT_VERSION",
-           "RuntimeFormatError"]
+           "RuntimeFormatError", "MAX_MOTION_FRAMES"]
 
 #: the vertical axes a world may have
 UP_AXES = ("y", "z")
@@ -37,6 +37,10 @@ AXIS_INDEX = {"x": 0, "y": 1, "z": 2, "X": 0, "Y": 1, "Z": 2}
 HORIZONTAL_FRAME = {"y": (2, 0, 1), "z": (0, 1, 2)}
 #: Euler orders with three distinct axes (outermost first), the ones matrix_to_euler decodes
 TAIT_BRYAN_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+#: frames one motion may have after Motion.resample or Motion.repeat (a ':xN' spec): 1.9 h at 30 fps, about
+#: 30 MB of float64 angles per 10 joints; checked before anything is allocated
+MAX_MOTION_FRAMES = 200_000
 
 #: model.pt "format" and the version this torchsil reads and writes
 MODEL_FORMAT = "torchsil-model"
