@@ -106,20 +106,22 @@ def main() -> None:
             sx, sy = (torch.rand(2, generator=g) * 124).long()
             blobs[b, sy:sy + 3, sx:sx + 3] = True
     x = (~blobs).float()[:, None]
-    k3 = torch.ones(3, 3)
-    ours = lambda: F.max_pool2d(x, 3, stride=1, padding=1)  # noqa: E731  (render/corrupt.py's dilation)
-    theirs = lambda: kornia.morphology.dilation(x, k3, border_type="constant", border_value=0.0)  # noqa: E731
-    _row("  3x3 dilation (max_pool2d)", float((ours() - theirs()).abs().max()),
-         _best_ms(ours, args.repeats), _best_ms(theirs, args.repeats))
-    m8 = blobs.numpy().astype(np.uint8)
+    for k in (3, 5):  # render/corrupt.py's two dilations (_ragged: 3 x 3, _holes: 5 x 5)
+        kernel = torch.ones(k, k)
+        ours = lambda: F.max_pool2d(x, k, stride=1, padding=k // 2)  # noqa: E731
+        theirs = lambda: kornia.morphology.dilation(x, kernel, border_type="constant", border_value=0.0)  # noqa: E731
+        _row(f"  {k}x{k} dilation (max_pool2d)", float((ours() - theirs()).abs().max()),
+             _best_ms(ours, args.repeats), _best_ms(theirs, args.repeats))
+    Bc = 8  # kornia's connected components take seconds per batch: 8 masks, timed once
+    m8 = blobs[:Bc].numpy().astype(np.uint8)
     cv_cc = lambda: [cv2.connectedComponents(m, connectivity=8)[0] for m in m8]  # noqa: E731
-    k_cc = lambda: kornia.contrib.connected_components(blobs.float()[:, None], num_iterations=200)  # noqa: E731
+    k_cc = lambda: kornia.contrib.connected_components(blobs[:Bc].float()[:, None], num_iterations=200)  # noqa: E731
     n_cv = cv_cc()
     labels = k_cc()
-    n_k = [len(torch.unique(labels[b])) for b in range(B)]  # background 0 counts once in both
-    print(f"  connected components: components agree on {sum(a == b for a, b in zip(n_cv, n_k))}/{B} masks "
-          "(kornia's are 4-connected, iterated max-pooling)")
-    _row("  connected components (cv2, 8-conn)", 0.0, _best_ms(cv_cc, args.repeats), _best_ms(k_cc, args.repeats))
+    n_k = [len(torch.unique(labels[b])) for b in range(Bc)]  # background 0 counts once in both
+    print(f"  connected components ({Bc} masks): component counts agree on "
+          f"{sum(a == b for a, b in zip(n_cv, n_k))}/{Bc} (kornia: iterated max-pooling, 200 iterations)")
+    _row("  connected components (cv2)", 0.0, _best_ms(cv_cc, args.repeats), _best_ms(k_cc, 1))
 
 
 if __name__ == "__main__":
