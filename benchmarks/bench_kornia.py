@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from kornia.geometry import conversions as KC
 from kornia.geometry.camera import project_points
 from kornia.geometry.linalg import transform_points
+from kornia.geometry.quaternion import Quaternion
 
 from torchsil.mocap import rotations as R
 from torchsil.render.camera import Camera, camera_frame, focal_length_px, project
@@ -82,6 +83,14 @@ def main() -> None:
                                       ("matrix_to_axis_angle", R.matrix_to_axis_angle, KC.rotation_matrix_to_axis_angle, M)):
             diff = float((ours(x) - theirs(x)).abs().max())
             _row("  " + name, diff, _best_ms(lambda: ours(x), args.repeats), _best_ms(lambda: theirs(x), args.repeats))
+        q1 = torch.randn(n, 4, generator=g, dtype=torch.float64)
+        q1 = q1 / q1.norm(dim=-1, keepdim=True)
+        t = torch.rand(n, generator=g, dtype=torch.float64)
+        ours = lambda: R.quat_slerp(q, q1, t)  # noqa: E731
+        theirs = lambda: Quaternion(q).slerp(Quaternion(q1), t).data  # noqa: E731
+        a, b = ours(), theirs()
+        diff = float(torch.minimum((a - b).abs().amax(-1), (a + b).abs().amax(-1)).max())  # q and -q: one rotation
+        _row("  quat_slerp (Quaternion.slerp)", diff, _best_ms(ours, args.repeats), _best_ms(theirs, args.repeats))
 
     print("-- camera projection (float64; B views x P points) --")
     cam = Camera()
