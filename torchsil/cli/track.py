@@ -28,7 +28,10 @@ were. User errors print one line ``torchsil track: error: ...`` and exit with st
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -38,6 +41,8 @@ import numpy as np
 
 from torchsil.cli._common import (CLIError, FPS_BOUNDS, check_device, check_fps, check_input_dir, check_input_file,
                                   check_not_overwriting, check_output_file, require_torch, say)
+from torchsil.runtime import quality as Q
+from torchsil.runtime import segment as S
 from torchsil.runtime import video as V
 from torchsil.runtime.atomic import atomic_path, atomic_write
 
@@ -55,6 +60,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--video", type=Path, help="a video file from a static camera (any format OpenCV reads)")
     src.add_argument("--masks", type=Path, help="a folder of mask PNGs (name order) or an .npz with array 'masks'")
+    src.add_argument("--frames", type=Path, help="a folder of images (.png .jpg ...; natural name order, as "
+                                                 "'torchsil segment --frames'), all of one size")
     p.add_argument("--out", required=True, type=Path, help="output .bvh (the .npz and .csv go next to it)")
     p.add_argument("--onnx", type=Path, help="track with the exported ONNX graphs in this folder (onnxruntime)")
     p.add_argument("--overlay", type=Path, help="write an overlay video (.mp4 or .avi): frame, silhouette, skeleton")
@@ -66,8 +73,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, help="use only the first N frames")
     p.add_argument("--max-height", type=int, default=480,
                    help="downscale taller videos to this height before segmentation (default 480)")
-    p.add_argument("--background", choices=("median", "mog2"), default="median",
-                   help="background model: temporal median (default) or OpenCV MOG2")
+    p.add_argument("--segmenter", choices=S.SEGMENTERS, default=None,
+                   help=f"person segmenter for --video / --frames (default: {S.default_segmenter()}, i.e. "
+                        f"'learned' where its models are installed; median / mog2: background subtraction, "
+                        f"static camera only)")
+    p.add_argument("--background", choices=("median", "mog2"), default=None,
+                   help="deprecated alias of --segmenter median / mog2 (kept for old scripts; says so on stderr)")
     p.add_argument("--device", default="cpu", help="torch device of the --model tracker (cpu, cuda, cuda:N)")
     p.add_argument("--quiet", action="store_true", help="no progress bars or stage messages")
     return p
@@ -83,6 +94,7 @@ class TrackInput:
         fps: frame rate used for the BVH frame time.
         frames: ``[T, H, W, 3]`` uint8 BGR video frames, or ``None`` for mask input.
         source: the input path, for messages.
+        segmenter: the segmenter's name (``None`` for mask input).
     """
 
     masks: np.ndarray
@@ -90,42 +102,92 @@ class TrackInput:
     fps: float
     frames: np.ndarray | None
     source: Path
+    segmenter: str | None = None
 
 
 
 
-def load_input(video: Path | None, masks: Path | None, *, fps: float | None = None, max_frames: int | None = None,
-               max_height: int | None = 480, background: str = "median", progress: bool = False) -> TrackInput:
+def read_frames(folder: Path, max_frames: int | None = None, *, max_height: int | None = 480) -> np.ndarray:
+    """The images of a folder as one clip, in the order and with the rules of ``torchsil segment --frames``.
+
+    Args:
+        folder: a folder of images (:func:`torchsil.cli.segment.list_frames`: natural name order).
+        max_frames: keep only the first images.
+        max_height: downscale taller images to this height (area interpolation, aspect kept), as
+            :func:`torchsil.runtime.video.read_video` does.
+
+    Returns:
+        ``[T, H, W, 3]`` uint8 BGR frames.
+
+    Raises:
+        CLIError: no image, an unreadable image, or images of different sizes (naming the first odd one).
+    """
+    from torchsil.cli.segment import SegmentCLIError, _read_image, list_frames
+
+    try:
+        files = list_frames(folder)[:max_frames]
+        frames = []
+        for f in files:
+            img = _read_image(f)
+            if max_height is not None and img.shape[0] > max_height:
+                width = max(1, int(round(img.shape[1] * max_height / img.shape[0])))
+                img = cv2.resize(img, (width, max_height), interpolation=cv2.INTER_AREA)
+            if frames and img.shape != frames[0].shape:
+                raise CLIError(f"--frames images must all have one size: '{f.name}' is {img.shape[1]}x"
+                               f"{img.shape[0]}, '{files[0].name}' {frames[0].shape[1]}x{frames[0].shape[0]}")
+            frames.append(img)
+    except SegmentCLIError as err:
+        raise CLIError(str(err)) from None
+    return np.stack(frames)
+
+
+def load_input(video: Path | None, masks: Path | None, *, frames: Path | None = None, fps: float | None = None,
+               max_frames: int | None = None, max_height: int | None = 480, segmenter: str | None = None,
+               background: str | None = None, progress: bool = False) -> TrackInput:
     """Read the input and find the person in every frame.
 
     Args:
-        video: a video file (exclusive with ``masks``).
+        video: a video file (exactly one of ``video``, ``masks``, ``frames``).
         masks: a folder of mask PNGs or an ``.npz`` (see :func:`torchsil.runtime.video.load_masks`).
-        fps: frame rate override (default: the video's, 30 for masks).
+        frames: a folder of images (:func:`read_frames`).
+        fps: frame rate override (default: the video's, 30 for masks and frames).
         max_frames: keep only the first frames.
         max_height: downscale taller videos to this height first (``None``: full size).
-        background: ``"median"`` or ``"mog2"`` (:func:`torchsil.runtime.video.extract_silhouettes`).
+        segmenter: ``"learned"``, ``"median"`` or ``"mog2"`` (:func:`torchsil.runtime.segment.make_segmenter`);
+            ``None``: ``background`` if given, else :func:`torchsil.runtime.segment.default_segmenter`.
+        background: deprecated alias of ``segmenter`` (``"median"`` or ``"mog2"``).
         progress: tqdm bar over frames.
 
     Returns:
         a :class:`TrackInput` with one entry per input frame.
 
     Raises:
-        torchsil.runtime.video.VideoError: unreadable or empty input.
+        torchsil.runtime.video.VideoError: unreadable or empty input. torchsil.runtime.segment.SegmenterError:
+        the learned segmenter's model files are missing.
     """
-    if (video is None) == (masks is None):
-        raise ValueError("exactly one of 'video' and 'masks' must be given")
+    if sum(v is not None for v in (video, masks, frames)) != 1:
+        raise ValueError("exactly one of 'video', 'masks' and 'frames' must be given")
     if fps is not None:
         V._check_param("fps", fps, kind=(int, float), low=FPS_BOUNDS[0], high=FPS_BOUNDS[1])
+    if masks is not None:
+        m = V.load_masks(masks)
+        if max_frames is not None:
+            m = m[:max_frames]
+        found = m.reshape(m.shape[0], -1).any(axis=1)
+        return TrackInput(m, found, float(fps or 30.0), None, Path(masks))
+    if background is not None and segmenter is not None and background != segmenter:
+        raise ValueError(f"'background' ({background!r}) is a deprecated alias of 'segmenter' ({segmenter!r}): "
+                         f"give one of them")
+    name = segmenter or background or S.default_segmenter()
+    seg = S.make_segmenter(name)
     if video is not None:
-        frames, video_fps = V.read_video(video, max_frames, max_height=max_height)
-        track = V.extract_silhouettes(frames, method=background, progress=progress)
-        return TrackInput(track.masks, track.found, float(fps or video_fps), frames, Path(video))
-    m = V.load_masks(masks)
-    if max_frames is not None:
-        m = m[:max_frames]
+        clip, clip_fps = V.read_video(video, max_frames, max_height=max_height)
+        source = Path(video)
+    else:
+        clip, clip_fps, source = read_frames(Path(frames), max_frames, max_height=max_height), 30.0, Path(frames)
+    m = S.segment_frames(clip, seg, progress=progress)
     found = m.reshape(m.shape[0], -1).any(axis=1)
-    return TrackInput(m, found, float(fps or 30.0), None, Path(masks))
+    return TrackInput(m, found, float(fps or clip_fps), clip, source, name)
 
 
 def _training_camera(payload: dict):
@@ -182,23 +244,31 @@ def _x_names(angle_names: Sequence[str]) -> list[str]:
 
 def write_tables(out: Path, *, x: np.ndarray, activity: np.ndarray, found: np.ndarray, coasted: np.ndarray,
                  reinitialised: np.ndarray, start_frame: int, fps: float, names: Sequence[str],
-                 transforms: np.ndarray) -> tuple[Path, Path]:
-    """Write ``out.npz`` and ``out.csv`` (one row per frame) beside the BVH, each atomically; return their paths."""
+                 transforms: np.ndarray, reprojection_iou: np.ndarray | None = None) -> tuple[Path, Path]:
+    """Write ``out.npz`` and ``out.csv`` (one row per frame) beside the BVH, each atomically; return their paths.
+
+    ``reprojection_iou`` ``[T]`` (:func:`torchsil.tracking.quality.reprojection_iou`; NaN where unknown, all NaN
+    when ``None``) goes into the .npz and into the CSV column ``reprojection_iou`` (empty where NaN).
+    """
     npz, csv_path = out.with_suffix(".npz"), out.with_suffix(".csv")
     total = activity.sum(axis=1)
+    iou = np.full(x.shape[0], np.nan) if reprojection_iou is None else np.asarray(reprojection_iou, np.float64)
+    if iou.shape != (x.shape[0],):
+        raise ValueError(f"'reprojection_iou' must have shape [{x.shape[0]}], got {list(iou.shape)} instead")
     heading = np.degrees(np.arctan2(x[:, 1], x[:, 0]))
     with atomic_write(npz, "wb") as fh:
         np.savez(fh, x=x, activity=activity, total_activity=total, found=found, coasted=coasted,
                  reinitialised=reinitialised, start_frame=np.int64(start_frame), fps=np.float64(fps),
-                 heading_deg=heading, x_names=np.array(names), transforms=transforms)
+                 heading_deg=heading, x_names=np.array(names), transforms=transforms, reprojection_iou=iou)
     with atomic_write(csv_path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["frame", "time_s", "found", "coasted", "reinitialised", "total_activity",
-                    "active_kernels", "heading_deg", *names])
+                    "active_kernels", "reprojection_iou", "heading_deg", *names])
         active = (activity > 1e-6 * np.maximum(total[:, None], 1e-300)).sum(axis=1)
         for t in range(x.shape[0]):
             w.writerow([t, f"{t / fps:.6f}", int(found[t]), int(coasted[t]), int(reinitialised[t]),
-                        f"{total[t]:.6g}", int(active[t]), f"{heading[t]:.4f}", *(f"{v:.6f}" for v in x[t])])
+                        f"{total[t]:.6g}", int(active[t]), f"{iou[t]:.4f}" if np.isfinite(iou[t]) else "",
+                        f"{heading[t]:.4f}", *(f"{v:.6f}" for v in x[t])])
     return npz, csv_path
 
 
@@ -246,12 +316,14 @@ def project_skeleton(motion, camera) -> np.ndarray:
 
 def write_overlay(path: Path, inp: TrackInput, uv_norm: np.ndarray, transforms: np.ndarray,
                   edges: Sequence[tuple[int, int]], coasted: np.ndarray, reinitialised: np.ndarray,
-                  total_activity: np.ndarray, *, progress: bool = False) -> Path:
+                  total_activity: np.ndarray, *, progress: bool = False,
+                  reprojection_iou: np.ndarray | None = None) -> Path:
     """Overlay video: the frame (or the mask in grey), the silhouette tinted, the tracked skeleton projected.
 
     The skeleton is projected into the normalised image by the training camera and mapped back to the frame by
     the inverse of the frame's normalisation (:func:`torchsil.runtime.video.normalisation_transforms`); frames without a
-    silhouette use the nearest frame's mapping and are drawn in grey. Written to a temporary file, then renamed.
+    silhouette use the nearest frame's mapping and are drawn in grey. The label shows the frame index, the total
+    kernel activity and, where known, the reprojection IoU. Written to a temporary file, then renamed.
     """
     fourcc = _OVERLAY_FOURCC.get(path.suffix.lower())
     if fourcc is None:
@@ -262,12 +334,13 @@ def write_overlay(path: Path, inp: TrackInput, uv_norm: np.ndarray, transforms: 
         if not writer.isOpened():
             raise CLIError(f"overlay '{path}' cannot be written (OpenCV has no '{fourcc}' writer here, or the "
                            f"folder is not writable)")
-        _draw_overlay(writer, inp, uv_norm, transforms, edges, coasted, reinitialised, total_activity, progress)
+        _draw_overlay(writer, inp, uv_norm, transforms, edges, coasted, reinitialised, total_activity, progress,
+                      reprojection_iou)
     return path
 
 
 def _draw_overlay(writer, inp: TrackInput, uv_norm, transforms, edges, coasted, reinitialised, total_activity,
-                  progress: bool) -> None:
+                  progress: bool, iou: np.ndarray | None = None) -> None:
     T, H, W = inp.masks.shape
     held = _held_transforms(transforms)
     thick = max(1, int(round(H / 240)))
@@ -293,8 +366,9 @@ def _draw_overlay(writer, inp: TrackInput, uv_norm, transforms, edges, coasted, 
                              cv2.LINE_AA)
                 for p in pts:
                     cv2.circle(img, (int(p[0]), int(p[1])), thick + 1, colour, -1, cv2.LINE_AA)
-            label = f"{t:5d}  activity {total_activity[t]:.3g}" + ("  coasting" if coasted[t] else "") + (
-                "  re-init" if reinitialised[t] else "")
+            label = f"{t:5d}  activity {total_activity[t]:.3g}" + (
+                f"  IoU {iou[t]:.2f}" if iou is not None and np.isfinite(iou[t]) else "") + (
+                "  coasting" if coasted[t] else "") + ("  re-init" if reinitialised[t] else "")
             cv2.putText(img, label, (8, 8 + 12 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, (255, 255, 255),
                         thick, cv2.LINE_AA)
             writer.write(img)
@@ -415,10 +489,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.overlay is not None and args.model is None:
         raise CLIError("--overlay draws the skeleton with torchsil's renderer: it needs --model (and torch)")
     # ---- inputs readable, outputs writable and distinct from the inputs
+    segmenter = _segmenter_choice(args)
     if args.model is not None:
         check_input_file(args.model, "--model", "model.pt file")
     if args.video is not None:
         check_input_file(args.video, "--video", "video file")
+    elif args.frames is not None:
+        check_input_dir(args.frames, "--frames", "folder of images")
     elif args.masks.is_dir():
         check_input_dir(args.masks, "--masks")
     else:
@@ -427,8 +504,8 @@ def _run(args: argparse.Namespace) -> int:
     outputs = {"--out": [out, out.with_suffix(".npz"), out.with_suffix(".csv")]}
     if args.overlay is not None:
         outputs["--overlay"] = [args.overlay]
-    check_not_overwriting(outputs, {"--video": args.video, "--masks": args.masks, "--model": args.model,
-                                    "--onnx": args.onnx, "--init": init_path})
+    check_not_overwriting(outputs, {"--video": args.video, "--masks": args.masks, "--frames": args.frames,
+                                    "--model": args.model, "--onnx": args.onnx, "--init": init_path})
     for flag, paths in outputs.items():
         for p in paths:
             check_output_file(p, flag)
@@ -460,18 +537,24 @@ def _run(args: argparse.Namespace) -> int:
                            f"folder comes from export_onnx alone): export again, or pass --model too")
 
     # ---- input
-    say(quiet, f"input {args.video or args.masks}")
-    inp = load_input(args.video, args.masks, fps=args.fps, max_frames=args.max_frames, max_height=args.max_height,
-                     background=args.background, progress=not quiet)
+    say(quiet, f"input {args.video or args.masks or args.frames}" + (f", segmenter {segmenter}" if args.masks is None
+                                                                      else ""))
+    clock = _Stages()
+    with clock("input"):
+        try:
+            inp = load_input(args.video, args.masks, frames=args.frames, fps=args.fps, max_frames=args.max_frames,
+                             max_height=args.max_height, segmenter=segmenter, progress=not quiet)
+        except S.SegmenterError as err:
+            raise CLIError(f"--segmenter {segmenter}: {err}") from None
     T = inp.masks.shape[0]
     if T < 2:
         raise CLIError(f"'{inp.source}' has {T} frame; tracking needs at least 2 frames")
     check_fps(inp.fps, "the input's frame rate")
-    if not inp.found.any():
-        raise CLIError(f"no person-sized silhouette found in any of the {T} frames of '{inp.source}'")
+    _refuse_lost_masks(inp)
     say(quiet, f"{T} frames at {inp.fps:g} fps, person found in {int(inp.found.sum())}")
 
     # ---- framing, tracking
+    clock.start("framing")
     camera = _training_camera(payload) if payload is not None else None
     if framing_size is not None:
         framing, size = framing_size
@@ -480,8 +563,10 @@ def _run(args: argparse.Namespace) -> int:
     centre = (framing.centre_u, framing.centre_v)
     norm = V.normalise_silhouettes(inp.masks, inp.found, size, framing.fill, centre=centre)
     transforms = V.normalisation_transforms(inp.masks, inp.found, size, framing.fill, centre=centre)
+    clock.stop()
 
     say(quiet, "tracking" + (f" with ONNX graphs in {args.onnx}" if args.onnx else ""))
+    clock.start("track")
     try:
         if onnx_tracker is not None:
             res = onnx_tracker.track(norm, init)
@@ -500,9 +585,15 @@ def _run(args: argparse.Namespace) -> int:
         raise CLIError(f"cannot track '{inp.source}': {err}") from None
     if x.shape[0] != T:
         raise RuntimeError(f"the tracker returned {x.shape[0]} frames for {T} input frames")
+    clock.stop()
+
+    # ---- quality: the tracked pose rendered back against the silhouette the tracker saw
+    with clock("reprojection"):
+        iou = _reprojection_iou(tracker, x, norm, camera, framing, args.device)
 
     # ---- outputs (each atomic)
     out.parent.mkdir(parents=True, exist_ok=True)
+    clock.start("write")
     motion = None
     try:
         if tracker is not None:
@@ -528,18 +619,102 @@ def _run(args: argparse.Namespace) -> int:
             names = _x_names(dec.angle_names)
         npz, csv_path = write_tables(out, x=x, activity=activity, found=inp.found, coasted=coasted,
                                      reinitialised=reinit, start_frame=start, fps=inp.fps, names=names,
-                                     transforms=transforms)
+                                     transforms=transforms, reprojection_iou=iou)
     except OSError as err:
         raise CLIError(f"cannot write outputs next to '{out}': {err}") from None
+    clock.stop()
     say(quiet, f"wrote {out}, {npz.name}, {csv_path.name} ({T} frames, started at frame {start}, "
                f"{int(coasted.sum())} coasted, {int(reinit.sum())} re-initialised)")
     if args.overlay is not None:
         args.overlay.parent.mkdir(parents=True, exist_ok=True)
         uv = project_skeleton(motion, camera)
         try:
-            write_overlay(args.overlay, inp, uv, transforms, skeleton_edges(tracker.codec.skeleton), coasted, reinit,
-                          activity.sum(axis=1), progress=not quiet)
+            with clock("overlay"):
+                write_overlay(args.overlay, inp, uv, transforms, skeleton_edges(tracker.codec.skeleton), coasted,
+                              reinit, activity.sum(axis=1), progress=not quiet, reprojection_iou=iou)
         except OSError as err:
             raise CLIError(f"cannot write --overlay '{args.overlay}': {err}") from None
         say(quiet, f"wrote {args.overlay}")
+    # ---- summary and warnings (the outputs are written either way)
+    floor = float((tracker or onnx_tracker).config.activity_floor)
+    say(quiet, Q.format_iou_summary(Q.iou_summary(iou)) + f"; times: {clock}")
+    for w in Q.check_track(inp.found, activity.sum(axis=1), iou, activity_floor=floor):
+        warn(f"{w}" + (f"; try another --segmenter than '{inp.segmenter}'" if inp.segmenter else
+                       "; check the masks (255 = person)"))
     return 0
+
+
+def warn(msg: str) -> None:
+    """One warning line on stderr (printed even with --quiet): ``torchsil track: warning: ...``."""
+    print(f"torchsil track: warning: {msg}", file=sys.stderr, flush=True)
+
+
+def _segmenter_choice(args: argparse.Namespace) -> str:
+    """--segmenter, or the deprecated --background (with a note on stderr), or the default segmenter."""
+    if args.background is not None:
+        if args.segmenter is not None and args.segmenter != args.background:
+            raise CLIError(f"--background {args.background} (deprecated) contradicts --segmenter {args.segmenter}: "
+                           f"give --segmenter alone")
+        warn(f"--background is deprecated and will be removed: use --segmenter {args.background}")
+        return args.background
+    return args.segmenter or S.default_segmenter()
+
+
+def _refuse_lost_masks(inp: TrackInput) -> None:
+    """CLIError when the masks cannot hold a person (:func:`torchsil.runtime.quality.check_masks`)."""
+    problem = Q.check_masks(inp.masks, inp.found)
+    if problem is None:
+        return
+    if inp.segmenter is not None:
+        others = [n for n in S.SEGMENTERS if n != inp.segmenter]
+        hint = f"the '{inp.segmenter}' segmenter failed here: try --segmenter {' or '.join(others)}"
+    else:
+        hint = "the masks must be white (255) on the person only"
+    raise CLIError(f"'{inp.source}': {problem}; {hint}")
+
+
+_IOU_NOTE = ("reprojection IoU needs torch's renderer (--model): written as NaN")
+
+
+def _reprojection_iou(tracker, x: np.ndarray, norm: np.ndarray, camera, framing: V.Framing,
+                      device: str = "cpu") -> np.ndarray:
+    """Per-frame reprojection IoU (:func:`torchsil.tracking.quality.reprojection_iou`) of the track against the
+    normalised silhouettes; all NaN, with one note on stderr, without torch (``--onnx`` alone)."""
+    if tracker is None:
+        warn(_IOU_NOTE)
+        return np.full(x.shape[0], np.nan)
+    import torch
+
+    from torchsil.tracking.quality import reprojection_iou
+
+    iou = reprojection_iou(tracker, torch.as_tensor(x, device=device), torch.as_tensor(norm, device=device),
+                           camera=camera, framing=(framing.fill, framing.centre_u, framing.centre_v))
+    return iou.cpu().numpy()
+
+
+class _Stages:
+    """Wall-clock seconds per stage, as ``input 3.1 s, track 2.0 s, ...``."""
+
+    def __init__(self) -> None:
+        self.times: dict[str, float] = {}
+        self._name: str | None = None
+        self._t0 = 0.0
+
+    def start(self, name: str) -> None:
+        self._name, self._t0 = name, time.perf_counter()
+
+    def stop(self) -> None:
+        if self._name is not None:
+            self.times[self._name] = self.times.get(self._name, 0.0) + time.perf_counter() - self._t0
+            self._name = None
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        self.start(name)
+        try:
+            yield
+        finally:
+            self.stop()
+
+    def __str__(self) -> str:
+        return ", ".join(f"{k} {v:.1f} s" for k, v in self.times.items())
