@@ -42,11 +42,12 @@ def run_main(capsys, *argv) -> tuple[int, str]:
 
 @pytest.fixture(scope="module")
 def synthetic_run(tiny_model, synthetic_video: SyntheticVideo, tmp_path_factory) -> dict:
-    """One `track` run on the synthetic video with an overlay; its outputs."""
+    """One `track` run on the synthetic video with an overlay; its outputs. Background subtraction: the learned
+    segmenter (the default) does not take the flat-coloured capsule figure for a person."""
     tmp = tmp_path_factory.mktemp("synthetic_run")
     out, overlay = tmp / "walk.bvh", tmp / "walk_overlay.mp4"
     rc = main(["track", "--model", str(tiny_model), "--video", str(synthetic_video.path), "--out", str(out),
-               "--overlay", str(overlay), "--quiet"])
+               "--overlay", str(overlay), "--segmenter", "median", "--quiet"])  # flat capsule figure: the
     return {"rc": rc, "out": out, "overlay": overlay}
 
 
@@ -67,7 +68,7 @@ def test_track_synthetic_video_end_to_end(tiny_model, synthetic_video: Synthetic
     data = np.load(out.with_suffix(".npz"))
     assert data["x"].shape == (T, tracker.pose_dim) and np.isfinite(data["x"]).all()
     assert data["activity"].shape[0] == T and data["found"].shape == (T,)
-    assert list(data["x_names"]) == list(rows[0].keys())[8:]
+    assert list(data["x_names"]) == list(rows[0].keys())[9:]  # 9 columns before x (reprojection_iou added)
     np.testing.assert_allclose([float(r["heading_cos"]) for r in rows], data["x"][:, 0], atol=1e-5)
     assert count_frames(overlay) == T
     cap = cv2.VideoCapture(str(overlay))

@@ -65,10 +65,10 @@ def test_track_onnx_without_torch(tiny_model, tiny_export, masks_npz, synthetic_
     assert free.skeleton.joint_names == ref.skeleton.joint_names and free.num_frames == N_FRAMES
     np.testing.assert_allclose(free.euler_deg.numpy(), ref.euler_deg.numpy(), atol=2e-6)
     assert free.frame_time == ref.frame_time
-    # a video in: segmentation is torch-free too
+    # a video in: segmentation is torch-free too (median: the learned segmenter sees no person in the capsule figure)
     res = subprocess.run([sys.executable, "-c", NO_TORCH, "track", "--onnx", str(tiny_export), "--video",
                           str(synthetic_video.path), "--max-frames", str(N_FRAMES), "--out", str(tmp_path / "v.bvh"),
-                          "--quiet"], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+                          "--segmenter", "median", "--quiet"], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert load_bvh(tmp_path / "v.bvh").num_frames == N_FRAMES
     # with torch blocked, what needs torch fails on one line instead of a traceback
