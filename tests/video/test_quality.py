@@ -237,12 +237,12 @@ def test_track_warns_when_lost(tiny_model, tmp_path, capsys):
         m[t, 60 + t:66 + t, 10:150] = True
     np.savez(tmp_path / "bars.npz", masks=m)
     rc = main(["track", "--model", str(tiny_model), "--masks", str(tmp_path / "bars.npz"), "--out",
-               str(tmp_path / "bars.bvh"), "--quiet"])
+               str(tmp_path / "lost.bvh"), "--quiet"])  # not bars.bvh: its .npz would be the input
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 0 and (tmp_path / "bars.csv").exists()
+    assert rc == 0 and (tmp_path / "lost.csv").exists()
     warnings = [line for line in err if line.startswith("torchsil track: warning:")]
     assert warnings and len(warnings) == len(err), err
-    iou = np.load(tmp_path / "bars.npz")["reprojection_iou"]
+    iou = np.load(tmp_path / "lost.npz")["reprojection_iou"]
     assert np.nanmedian(iou) < Q.LOW_IOU_MEDIAN or any("kernel activity" in w for w in warnings)
 
 
