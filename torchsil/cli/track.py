@@ -2,12 +2,15 @@
 
     torchsil track --model runs/default/model.pt --video walk.mp4 --out walk.bvh --overlay walk_overlay.mp4
     torchsil track --model runs/default/model.pt --masks masks/ --out walk.bvh
+    torchsil track --model runs/default/model.pt --frames shots/ --segmenter median --out walk.bvh
     torchsil track --onnx exports/default --video walk.mp4 --out walk.bvh        # no torch needed
 
-Pipeline: read the video → background subtraction with shadow suppression (:mod:`torchsil.runtime.video`) → silhouettes
-reframed as the training renders are framed → :meth:`torchsil.tracking.tracker.Tracker.track` (or the ONNX runtime) →
+Pipeline: read the video (or the images of ``--frames``, natural name order, one size) → the person segmenter
+``--segmenter`` (:mod:`torchsil.runtime.segment`: ``learned``, the default where its models are installed, or
+background subtraction ``median`` / ``mog2``; ``--background`` is a deprecated alias that still works and says so
+on stderr) → silhouettes reframed as the training renders are framed → :meth:`torchsil.tracking.tracker.Tracker.track` (or the ONNX runtime) →
 decode → BVH on the model's skeleton. Next to ``--out X.bvh`` it writes ``X.npz`` (pose vectors, kernel activity,
-flags) and ``X.csv`` (one row per input frame). Every input frame gives one output frame: frames without a
+flags, ``reprojection_iou``) and ``X.csv`` (one row per input frame). Every input frame gives one output frame: frames without a
 silhouette coast on the dynamics and are flagged (``found = 0``, ``coasted = 1``).
 
 With ``--onnx DIR`` and no ``--model`` nothing imports torch: the poses decode with
@@ -15,6 +18,17 @@ With ``--onnx DIR`` and no ``--model`` nothing imports torch: the poses decode w
 comes from meta.json (stored there by ``torchsil export``). ``--overlay`` draws the skeleton with torchsil's
 renderer and needs ``--model`` (and torch). With both ``--model`` and ``--onnx`` they must come from the same model
 (same pose layout, angle names, descriptor and kernel counts).
+
+Quality: each tracked pose is rendered with the training renderer and compared with the normalised silhouette
+the tracker saw (:func:`torchsil.tracking.quality.reprojection_iou`): ``reprojection_iou`` per frame (NaN, an empty
+CSV cell, where a frame coasted; all NaN with one note on stderr under ``--onnx`` alone, which has no renderer), on
+the overlay's text line, and summarised at the end (median, 10th percentile, fraction below 0.5). A run that looks
+lost (:mod:`torchsil.runtime.quality`) is refused (exit 2, one line, before tracking) when no frame has a person or
+when at least 90 % of the frames with a mask have one covering >= 85 % of the frame (or a box spanning >= 98 % of
+its width and height); it is warned about (one line each on stderr, even with --quiet; the outputs are written)
+when at least 90 % of the frames with a silhouette have a total kernel activity below the model's
+``activity_floor``, or when the median reprojection IoU is below 0.3 (the model's own rendered test sequence
+reaches about 0.8).
 
 The BVH's root stays at the origin and its heading is relative to the camera (azimuth 0): a silhouette carries
 neither the global position nor the camera's direction.
