@@ -228,6 +228,10 @@ def test_track_background_flag_deprecated(tiny_model, synthetic_video: Synthetic
     np.testing.assert_array_equal(np.load(tmp_path / "a.npz")["x"], np.load(tmp_path / "b.npz")["x"])
     rc = main(["track", *common, "--segmenter", "median", "--background", "mog2", "--out", str(tmp_path / "c.bvh")])
     assert rc == 2 and "contradicts" in capsys.readouterr().err
+    np.savez(tmp_path / "m.npz", masks=synthetic_video.truth[:4])
+    rc = main(["track", "--model", str(tiny_model), "--masks", str(tmp_path / "m.npz"), "--segmenter", "mog2",
+               "--out", str(tmp_path / "d.bvh"), "--quiet"])
+    assert rc == 2 and "--masks are used as they are" in capsys.readouterr().err
 
 
 def test_track_warns_when_lost(tiny_model, tmp_path, capsys):

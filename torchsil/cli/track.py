@@ -665,6 +665,9 @@ def warn(msg: str) -> None:
 
 def _segmenter_choice(args: argparse.Namespace) -> str:
     """--segmenter, or the deprecated --background (with a note on stderr), or the default segmenter."""
+    if args.masks is not None and (args.segmenter or args.background):
+        flag = "--segmenter" if args.segmenter else "--background"
+        raise CLIError(f"{flag} finds the person in --video or --frames; --masks are used as they are: drop {flag}")
     if args.background is not None:
         if args.segmenter is not None and args.segmenter != args.background:
             raise CLIError(f"--background {args.background} (deprecated) contradicts --segmenter {args.segmenter}: "

@@ -13,6 +13,7 @@ Everything that a deployed tracker needs lives here, and the torch side builds o
 ``segment``       person masks from frames: a learned backend (MediaPipe models on ONNX Runtime, shipped in
                   ``models/``) and the background subtraction of ``video``, behind one :class:`Segmenter`
 ``hypotheses``    multiple-hypothesis tracking over candidate poses: proposals, scores, second-order Viterbi, beam
+``quality``       is a run lost? checks on masks (refuse) and tracks (warn), the reprojection IoU summary
 
 The names below are imported lazily, so ``import torchsil.runtime.video`` does not load onnxruntime.
 """

@@ -2,4 +2,5 @@
 
 ``tracker``   :class:`Tracker`: dynamics predict, the regressor corrects; ``step`` with explicit state, ``track``
 ``model_io``  :func:`save_model`, :func:`load_model` (model.pt)
+``quality``   :func:`reprojection_iou`: the tracked pose rendered back against the silhouette it was tracked from
 """
