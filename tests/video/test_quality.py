@@ -108,9 +108,10 @@ def test_reprojection_iou_exception(walk):
 def test_reference_reprojection_iou(walk):
     codec, x = walk
     seen = render_poses(codec, x, image_size=(40, 40))
-    ref = reference_reprojection_iou(codec, x, seen, camera=Camera(image_size=(40, 40)))
+    ref = reference_reprojection_iou(codec, x, seen, camera=Camera(image_size=(40, 40)), per_frame=True)
     assert ref["median"] == ref["p10"] == 1.0 and ref["frac_below"] == 0.0 and ref["frames"] == len(x)
     assert len(ref["iou"]) == len(x)
+    assert "iou" not in reference_reprojection_iou(codec, x, seen)
 
 
 # ------------------------------------------------------------------------------------------ lost-run checks

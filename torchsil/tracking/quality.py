@@ -172,7 +172,8 @@ def reprojection_iou(tracker_or_codec: Any, x: Tensor, silhouettes: Any, *, came
     return mask_iou(rendered, obs)
 
 
-def reference_reprojection_iou(tracker: Any, x_hat: Tensor, silhouettes: Any, *, camera=None) -> dict:
+def reference_reprojection_iou(tracker: Any, x_hat: Tensor, silhouettes: Any, *, camera=None,
+                               per_frame: bool = False) -> dict:
     """The reference figure: reprojection IoU of a track of silhouettes rendered as training renders them.
 
     The training pipeline tracks its test sequence (rendered by :func:`torchsil.render.dataset.build_silhouette_set`
@@ -186,15 +187,18 @@ def reference_reprojection_iou(tracker: Any, x_hat: Tensor, silhouettes: Any, *,
         x_hat: the tracked poses of the test sequence.
         silhouettes: the test renders the track came from.
         camera: the camera they were rendered with (``renders.camera``).
+        per_frame: add ``"iou"``, the per-frame values as a list (4 digits).
 
     Returns:
         :func:`torchsil.runtime.quality.iou_summary` of the per-frame IoU (``median``, ``p10``, ``frac_below``,
-        ``threshold``, ``frames``) plus ``"iou"``: the per-frame values as a list.
+        ``threshold``, ``frames``), JSON-ready.
     """
+    check_param("per_frame", per_frame, kind=bool)
     from torchsil.runtime.quality import iou_summary
 
     iou = reprojection_iou(tracker, x_hat, silhouettes, camera=camera).cpu().numpy()
     out = iou_summary(iou)
-    out["iou"] = [round(float(v), 4) for v in iou]
+    if per_frame:
+        out["iou"] = [round(float(v), 4) for v in iou]
     return out
 
