@@ -47,8 +47,9 @@ def slow_render(codec, x: torch.Tensor, size: int) -> np.ndarray:
         body = body_model(motion.skeleton)
         pts = body_points(motion)
         up = motion.skeleton.up
-        out.append(render_silhouettes(pts, body, torch.zeros(1, dtype=pts.dtype), camera=Camera(image_size=(size, size)),
-                                      up=up, height=body.stature, target=standing_centre(pts, body, up))[0].numpy())
+        cam = Camera(image_size=(size, size))
+        out.append(render_silhouettes(pts, body, torch.zeros(1, dtype=pts.dtype), camera=cam, up=up,
+                                      height=body.stature, target=standing_centre(pts, body, up))[0].numpy())
     return np.stack(out)
 
 

@@ -8,10 +8,11 @@
 Pipeline: read the video (or the images of ``--frames``, natural name order, one size) → the person segmenter
 ``--segmenter`` (:mod:`torchsil.runtime.segment`: ``learned``, the default where its models are installed, or
 background subtraction ``median`` / ``mog2``; ``--background`` is a deprecated alias that still works and says so
-on stderr) → silhouettes reframed as the training renders are framed → :meth:`torchsil.tracking.tracker.Tracker.track` (or the ONNX runtime) →
+on stderr) → silhouettes reframed as the training renders are framed →
+:meth:`torchsil.tracking.tracker.Tracker.track` (or the ONNX runtime) →
 decode → BVH on the model's skeleton. Next to ``--out X.bvh`` it writes ``X.npz`` (pose vectors, kernel activity,
-flags, ``reprojection_iou``) and ``X.csv`` (one row per input frame). Every input frame gives one output frame: frames without a
-silhouette coast on the dynamics and are flagged (``found = 0``, ``coasted = 1``).
+flags, ``reprojection_iou``) and ``X.csv`` (one row per input frame). Every input frame gives one output frame:
+frames without a silhouette coast on the dynamics and are flagged (``found = 0``, ``coasted = 1``).
 
 With ``--onnx DIR`` and no ``--model`` nothing imports torch: the poses decode with
 :class:`torchsil.runtime.PoseDecoder`, the BVH is written by :mod:`torchsil.runtime.bvh`, and the training framing
@@ -60,7 +61,8 @@ from torchsil.runtime import segment as S
 from torchsil.runtime import video as V
 from torchsil.runtime.atomic import atomic_path, atomic_write
 
-__all__ = ["register", "run", "load_input", "training_framing", "TrackInput", "write_tables", "write_overlay",
+__all__ = ["register", "run", "load_input", "read_frames", "training_framing", "TrackInput", "write_tables",
+           "write_overlay",
            "project_skeleton", "skeleton_edges"]
 
 _OVERLAY_FOURCC = {".mp4": "mp4v", ".avi": "MJPG", ".mov": "mp4v", ".mkv": "MJPG"}

@@ -51,7 +51,7 @@ def _check_masks_found(masks: Any, found: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 def full_frame_masks(masks: np.ndarray) -> np.ndarray:
-    """Which masks cover the whole frame (area ≥ :data:`FULL_FRAME_AREA`, or a box spanning ≥ :data:`FULL_FRAME_SPAN`).
+    """Which masks cover the whole frame: area ≥ :data:`FULL_FRAME_AREA`, or a box spanning ≥ :data:`FULL_FRAME_SPAN`.
 
     Shape:
         ``[T, H, W]`` bool → ``[T]`` bool.
