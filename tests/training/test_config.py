@@ -93,9 +93,9 @@ def test_train_script_uses_the_config_flags(capsys):
     spec = importlib.util.spec_from_file_location("train_script", REPO / "train.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
-    with pytest.raises(SystemExit) as e:
-        script.main(["--dampings", "often"])
-    assert e.value.code == 2 and "--dampings" in capsys.readouterr().err
+    assert script.main(["--dampings", "often"]) == 2  # a usage error is one line, exit status 2
+    err = capsys.readouterr().err
+    assert "--dampings" in err and len(err.strip().splitlines()) == 1
     with pytest.raises(SystemExit) as e:
         script.main(["--help"])
     assert e.value.code == 0

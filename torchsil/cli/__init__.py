@@ -28,13 +28,29 @@ __all__ = ["main", "build_parser", "COMMANDS", "CLIError", "EXIT_USAGE"]
 COMMANDS = ("train", "export", "track", "segment")  # one module torchsil/cli/<name>.py each
 
 
+class UsageError(Exception):
+    """A malformed command line (unknown flag, bad value): reported on one line like every user error."""
+
+    def __init__(self, prog: str, message: str):
+        super().__init__(message)
+        self.prog = prog
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """``argparse`` whose usage errors become :class:`UsageError` (one line from :func:`main`, exit status 2)
+    instead of the usage block and ``SystemExit``; ``--help`` is unchanged."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise UsageError(self.prog, message)
+
+
 def _command_module(name: str) -> ModuleType:
     return importlib.import_module(f"{__name__}.{name}")
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``torchsil`` parser with one subparser per entry of :data:`COMMANDS`."""
-    parser = argparse.ArgumentParser(prog="torchsil", description="3D human pose tracking from silhouettes "
+    parser = OneLineParser(prog="torchsil", description="3D human pose tracking from silhouettes "
                                      "(Agarwal & Triggs, ICML 2004).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="{" + ",".join(COMMANDS) + "}")
     for name in COMMANDS:
@@ -57,11 +73,16 @@ def fail(command: str, msg: str) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``torchsil`` / ``python -m torchsil``; returns the exit status (0 ok, 2 bad input or usage)."""
     parser = build_parser()
-    args, extra = parser.parse_known_args(argv)
+    try:
+        args, extra = parser.parse_known_args(argv)
+    except UsageError as err:
+        msg = " ".join(str(err).split())
+        print(f"{err.prog}: error: {msg} (see '{err.prog} --help')", file=sys.stderr, flush=True)
+        return EXIT_USAGE
     if getattr(args, "_unavailable", None):
         return fail(args.command, args._unavailable)
     if extra:
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        return fail(args.command, f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(_command_module(args.command).run(args))
     except CLIError as err:

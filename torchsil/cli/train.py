@@ -59,9 +59,13 @@ def _check_spec(spec: str, fps: float, flag: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Check everything, train, print :func:`~torchsil.training.pipeline.summary_table`; return the exit status."""
-    from torchsil.mocap.bvh import BVHError
+    try:
+        from torchsil.mocap.bvh import BVHError
+        from torchsil.training.pipeline import summary_table, train
+    except ImportError as err:  # the deployment install (no torch): one line, not a traceback
+        raise CLIError(f"'train' needs a package that is not installed here ({err}); install torchsil[train]") \
+            from None
     from torchsil.training.config import config_from_args
-    from torchsil.training.pipeline import summary_table, train
 
     try:
         cfg = config_from_args(args)
