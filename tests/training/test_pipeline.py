@@ -9,11 +9,12 @@ from torchsil.tracking.model_io import load_model
 from torchsil.tracking.tracker import Tracker
 from torchsil.training.pipeline import TrainConfig, summary_table, train
 
-REPORT_KEYS = ["torchsil_version", "config", "data", "test", "val", "n_relevance", "n_candidates", "observation_only",
-               "autoinit", "hyperparameters", "dynamics", "cross_validation", "closed_loop_rounds", "descriptor",
+REPORT_KEYS = ["torchsil_version", "config", "data", "test", "val", "selection", "n_relevance", "n_candidates",
+               "observation_only", "peers", "autoinit", "hyperparameters", "dynamics", "cross_validation", "closed_loop_rounds", "descriptor",
                "damping_sweep", "machine", "timings_s"]
 STAGES = ["load motions", "render silhouettes", "fit descriptor", "describe silhouettes", "fit dynamics",
-          "fit observation-only RVM", "fit joint regressor (cross-validation)", "closed-loop refits", "evaluate",
+          "fit observation-only RVM", "fit peers", "fit joint regressor (cross-validation)", "closed-loop refits",
+          "model selection", "evaluate",
           "automatic initialisation", "save", "total"]
 
 
@@ -25,7 +26,7 @@ def test_report_keys_and_files(tiny_training):
     assert json.loads((out / "report.json").read_text()) == json.loads(json.dumps(report))
     for name in ("model.pt", "fig5_tracks.png", "fig2_activity.png", "strip.png"):
         assert (out / name).is_file(), name
-    assert list(report["test"]["error_deg"]) == ["joint", "dynamics_only", "observation_only", "mean_pose"]
+    assert list(report["test"]["error_deg"]) == ["joint", "dynamics_only", "observation_only", "mean_pose", "peers"]
     assert set(report["hyperparameters"]) >= {"beta_x", "beta_z", "beta_x0", "beta_z0", "beta_x_scale",
                                               "heading_weight", "beta_z_scale", "nu", "C", "dynamics_lam",
                                               "activity_floor"}
@@ -47,7 +48,10 @@ def test_model_round_trips(tiny_training):
     assert isinstance(tracker, Tracker) and isinstance(tiny_training.tracker, Tracker)
     assert tracker.config == tiny_training.tracker.config
     assert tracker.config.activity_floor == tiny_training.report["hyperparameters"]["activity_floor"] >= 0
-    assert tracker.regressor.num_relevance == tiny_training.report["n_relevance"]
+    report = tiny_training.report  # model.pt holds the shipped model (n_relevance: the joint model's)
+    shipped = "n_relevance" if report["selection"]["shipped"] == "joint" else "observation_only"
+    expected = report["n_relevance"] if shipped == "n_relevance" else report["observation_only"]["n_relevance"]
+    assert tracker.regressor.num_relevance == expected
 
 
 def test_train_checks_its_config(tmp_path):
@@ -56,3 +60,34 @@ def test_train_checks_its_config(tmp_path):
     with pytest.raises(ValueError, match="'views'"):
         train(TrainConfig(views=0, out=str(tmp_path)))
     assert not any(tmp_path.iterdir())  # nothing written before the config is checked
+
+
+PEERS = ["knn", "knn_median", "ridge", "mlp"]
+
+
+def test_report_peers_selection_autoinit(tiny_training):
+    report = tiny_training.report
+    t = report["test"]
+    assert list(t["error_deg"]["peers"]) == PEERS and list(report["peers"]) == PEERS
+    assert list(t["heading_rms_deg"]) == ["joint", "dynamics_only", "observation_only", "mean_pose", "peers"]
+    assert list(t["heading_rms_deg"]["peers"]) == PEERS
+    assert all(v >= 0 for v in t["heading_rms_deg"]["peers"].values())
+    sel = report["selection"]
+    assert sel["shipped"] in ("joint", "observation_only") and sel["shipped"] in sel["verdict"]
+    assert t["shipped"]["model"] == sel["shipped"]
+    assert set(sel["errors_deg"]) == {"joint", "observation_only", *PEERS}
+    groups = {w["group"] for w in sel["windows"]}
+    assert groups == {"val", "holdout"}, sel["windows"]  # the tiny config holds 20 % of each motion out
+    assert all(len(v) == len(sel["windows"]) for v in sel["window_errors_deg"].values())
+    assert sel["per_trial"] and all("selection_error_deg" in r for r in sel["per_trial"])
+    # the rule: the joint model is shipped only when it beats observation-only and every peer on the selection data
+    err = sel["errors_deg"]
+    joint_wins = err["joint"] < err["observation_only"] and err["joint"] <= min(err[k] for k in PEERS)
+    assert sel["shipped"] == ("joint" if joint_wins else "observation_only")
+    a = report["autoinit"]
+    assert a["tracker"] == sel["shipped"] and "+ 1 deg" in a["rule"]
+    assert 0.0 <= a["success_rate"] <= a["success_rate_2deg"] <= 1.0  # within 1 deg implies within 2 deg
+    assert a["best_peer"] in PEERS and a["best_peer_error_deg"] == min(t["error_deg"]["peers"].values())
+    assert a["auto_full_heading_rms_deg"] >= 0
+    text = summary_table(report)
+    assert "peer mlp" in text and "joint / best peer" in text and "model selection: shipped" in text

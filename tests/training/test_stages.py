@@ -1,11 +1,11 @@
 """Every training stage run alone, on the results of the stages before it (the shared tiny config).
 
-The chain below repeats :func:`torchsil.training.pipeline.train`'s stage calls one by one; with the same seeds it
-must reach the very numbers the pipeline reported (``tiny_training``), so the stages are the pipeline.
+The chain (tests/training/conftest.py: ``chain``) repeats :func:`torchsil.training.pipeline.train`'s stage calls
+one by one; with the same seeds it must reach the very numbers the pipeline reported (``tiny_training``), so the
+stages are the pipeline.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import pytest
@@ -13,32 +13,9 @@ import torch
 
 from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.tracking.tracker import Tracker
+from torchsil.mocap.pose import angle_error
 from torchsil.training import data as D, evaluation as E, selection as S
 from torchsil.training.report import StageTimer, build_report
-
-
-@pytest.fixture(scope="module")
-def chain(tiny_training, tmp_path_factory) -> dict:
-    cfg = dataclasses.replace(tiny_training.config, out=str(tmp_path_factory.mktemp("stages")))
-    torch.manual_seed(cfg.seed)  # as train() does
-    r: dict = {"config": cfg}
-    r["data"] = D.load_data(cfg, progress=False)
-    r["renders"] = D.render_sets(cfg, r["data"], progress=False)
-    r["descriptor"] = D.fit_training_descriptor(cfg, r["renders"], progress=False)
-    r["features"] = D.describe_silhouettes(cfg, r["renders"], r["descriptor"])
-    r["dynamics"] = S.fit_dynamics_stage(cfg, r["features"])
-    r["widths"] = S.reference_widths(r["features"].xs_train, r["features"].z_train, r["dynamics"].dynamics,
-                                     seed=cfg.seed)
-    r["observation"] = S.fit_observation_model(cfg, r["features"], r["widths"][1], progress=False)
-    r["problem"] = S.joint_problem(cfg, r["features"], r["dynamics"], r["observation"], r["data"].codec,
-                                   *r["widths"])
-    r["search"] = S.search_joint(r["problem"], progress=False)
-    r["refits"] = S.refit_closed_loop(r["problem"], r["search"])
-    r["tracker"] = r["problem"].with_activity_floor(r["refits"].activity_floor).make_tracker(r["refits"].regressor)
-    r["evaluation"] = E.evaluate(r["tracker"], r["features"])
-    r["autoinit"] = E.measure_autoinit(r["tracker"], r["features"], r["evaluation"].error_deg["joint"],
-                                       stride=cfg.autoinit_stride, progress=False)
-    return r
 
 
 def test_data_stages(chain):
@@ -97,7 +74,12 @@ def test_joint_search_and_refits(chain):
     assert bx.shape == (chain["data"].codec.dim,)
     torch.testing.assert_close(bx[:2], bx[2:3].expand(2) * search.params["heading_weight"])
     assert problem.make_tracker(search.regressor).config.activity_floor == 1e-6  # floor only after the refits
-    assert chain["tracker"].config.activity_floor == refits.activity_floor
+    assert chain["joint_tracker"].config.activity_floor == refits.activity_floor
+    # the search scores fits on the selection split; the chosen setting is refitted on everything
+    err, errs = problem.selection_error(search.cv_regressor)
+    assert err == pytest.approx(search.selection_error) and errs == pytest.approx(search.window_errors)
+    assert search.cv_rows[0]["selection_error_deg"] == pytest.approx(search.selection_error, abs=1e-4)
+    assert problem.cv_pairs[0].shape[0] < problem.base_pairs[0].shape[0]
 
 
 def test_sparsest_within_prefers_the_largest_key_within_tolerance():
@@ -117,6 +99,12 @@ def test_evaluation(chain):
     assert ev.joint.x.shape == f.x_test.shape and ev.val_joint.x.shape == f.x_val.shape
     assert [r["start_frame"] for r in auto.starts] == list(range(0, T - 1, cfg.autoinit_stride))
     assert auto.success_rate == sum(r["success"] for r in auto.starts) / len(auto.starts)
+    assert set(ev.peer_estimates) == {"knn", "knn_median", "ridge", "mlp"}
+    for k, v in ev.peer_estimates.items():
+        assert ev.error_deg["peers"][k] == pytest.approx(angle_error(v, f.x_test), abs=1e-3)
+        assert ev.heading_rms_deg["peers"][k] == pytest.approx(E.heading_rms(v, f.x_test), abs=1e-3)
+    assert all(r["success_2deg"] for r in auto.starts if r["success"])  # within 1 deg is within 2 deg
+    assert auto.success_rate_2deg == sum(r["success_2deg"] for r in auto.starts) / len(auto.starts)
     with pytest.raises(TypeError, match="'tracker'"):
         E.evaluate("tracker", f)
 
@@ -134,11 +122,11 @@ def test_stages_reproduce_the_pipeline(chain, tiny_training):
     report = build_report(c["config"], data=c["data"], renders=c["renders"], features=c["features"],
                           dynamics=c["dynamics"], widths=c["widths"], observation=c["observation"],
                           search=c["search"], refits=c["refits"], tracker=c["tracker"], evaluation=c["evaluation"],
-                          autoinit=c["autoinit"], damping_sweep=[])
+                          autoinit=c["autoinit"], damping_sweep=[], peers=c["peers"], selection=c["selection"])
     ref = tiny_training.report
     assert list(report) == [k for k in ref if k != "timings_s"]
     for key in ("test", "val", "n_relevance", "n_candidates", "hyperparameters", "cross_validation",
-                "closed_loop_rounds", "autoinit", "observation_only", "data"):
+                "closed_loop_rounds", "autoinit", "observation_only", "data", "selection", "peers"):
         assert report[key] == ref[key], key
     assert isinstance(c["tracker"], Tracker)
 

@@ -320,13 +320,14 @@ def fit_mlp(z_train: Tensor, x_train: Tensor, z_val: Tensor, x_val: Tensor, *, s
 
 
 def fit_peers(z_train: Tensor, x_train: Tensor, z_val: Tensor, x_val: Tensor, *, seed: int = 0,
-              names=PEER_NAMES) -> tuple[dict[str, Peer], dict[str, dict]]:
+              names=PEER_NAMES, mlp_max_epochs: int = 300) -> tuple[dict[str, Peer], dict[str, dict]]:
     """Fit the peers named in ``names`` (default all of :data:`PEER_NAMES`) on one training set.
 
     Args:
         z_train: Tensor[N, d], x_train: Tensor[N, m]: the training pairs (every view of every training frame).
         z_val: Tensor[V, d], x_val: Tensor[V, m]: the validation sequence (ridge's λ, the MLP's early stopping).
         seed: the MLP's seed.
+        mlp_max_epochs: the MLP's epoch cap (:func:`fit_mlp`'s ``max_epochs``; early stopping as there).
 
     Returns:
         {name: peer} and {name: diagnostics}.
@@ -350,5 +351,5 @@ def fit_peers(z_train: Tensor, x_train: Tensor, z_val: Tensor, x_val: Tensor, *,
         elif n == "ridge":
             peers[n], info[n] = fit_ridge(z_train, x_train, z_val, x_val)
         else:
-            peers[n], info[n] = fit_mlp(z_train, x_train, z_val, x_val, seed=seed)
+            peers[n], info[n] = fit_mlp(z_train, x_train, z_val, x_val, seed=seed, max_epochs=mlp_max_epochs)
     return peers, info

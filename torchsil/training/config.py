@@ -101,6 +101,13 @@ class TrainConfig:
     closed_loop_rounds: int = _opt(2, "refits on the tracker's own states on the training sequences")
     val_starts: int = _opt(4, "validation windows, each tracked from its own true first two poses")
     val_window: int = _opt(130, "frames per validation window")
+    holdout_fraction: float = _opt(0.2, "model selection: the last fraction of every training motion (all its views) "
+                                   "is held out of the regressor fits during the search and tracked closed-loop "
+                                   "beside the validation windows (0: the validation sequence only)")
+    holdout_views: int = _opt(2, "model selection: camera azimuths (evenly spread over the training views) at which "
+                              "each held-out block is tracked")
+    peer_mlp_max_epochs: int = _opt(120, "the MLP peer's epoch cap (early stopping on validation usually ends it "
+                                    "sooner; the epochs used are in report.json)")
     max_centres: int = _opt(1000, "candidate basis functions offered to the bridge (subsampled)")
     autoinit_stride: int = _opt(10, "stride of the start frames tried when measuring automatic initialisation")
     sweep_damping: bool = _opt(False, "also sweep s in [0, 1] on the test set (paper fig. 3)")
@@ -123,6 +130,9 @@ class TrainConfig:
         check_param("autoinit_stride", self.autoinit_stride, kind=int, low=1)
         check_param("val_starts", self.val_starts, kind=int, low=1)
         check_param("val_window", self.val_window, kind=int, low=3)
+        check_param("holdout_fraction", self.holdout_fraction, low=0.0, high=0.5)
+        check_param("holdout_views", self.holdout_views, kind=int, low=1)
+        check_param("peer_mlp_max_epochs", self.peer_mlp_max_epochs, kind=int, low=1)
         check_param("sparsity_tolerance", self.sparsity_tolerance, low=0.0)
         for s in self.dampings:
             if s != "learned":

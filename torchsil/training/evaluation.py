@@ -2,13 +2,15 @@
 initialisation, and the optional damping sweep (paper fig. 3).
 
 ``evaluate``          the joint tracker on the test sequence (from its true first two poses) against
-                      dynamics-only, observation-only and mean-pose estimates → :class:`Evaluation`
-``measure_autoinit``  tracks started with ``init="auto"`` from every ``autoinit_stride``-th frame → :class:`AutoInit`
+                      dynamics-only, observation-only and mean-pose estimates and the peers (per frame); the
+                      shipped tracker too when it is not the joint one → :class:`Evaluation`
+``measure_autoinit``  tracks started with ``init="auto"`` from every ``autoinit_stride``-th frame, judged
+                      absolutely (within 1 degree of the track from the true poses) → :class:`AutoInit`
 ``sweep_damping``     test error against the damping s of C = s·I, other hyperparameters as chosen
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from torch import Tensor
 from tqdm.auto import tqdm
@@ -20,7 +22,7 @@ from torchsil.training.data import Features
 from torchsil.training.selection import JointProblem
 
 __all__ = ["Evaluation", "AutoInit", "evaluate", "measure_autoinit", "sweep_damping", "dynamics_rollout",
-           "DAMPING_SWEEP"]
+           "heading_rms", "DAMPING_SWEEP", "AUTOINIT_TOLERANCE_DEG"]
 
 #: the damping values s of the fig. 3 sweep
 DAMPING_SWEEP = (0.0, 0.5, 0.8, 0.9, 0.95, 0.98, 1.0)
@@ -31,28 +33,38 @@ class Evaluation:
     """Test-sequence estimates and their errors (degrees), and the joint tracker's validation track.
 
     ``estimates``: ``joint``, ``dynamics_only``, ``observation_only``, ``mean_pose`` → Tensor[T, m];
-    ``error_deg`` / ``error_deg_varying_angles``: mean RMS error of each over all angles / the angles that vary
-    by more than 1 degree in training (``varying``, Tensor[n_angles] bool); ``per_angle_rms_deg``: by angle name.
+    ``peer_estimates``: {peer name: Tensor[T, m]}; ``error_deg`` / ``error_deg_varying_angles``: mean RMS error of
+    each estimate over all angles / the angles that vary by more than 1 degree in training (``varying``,
+    Tensor[n_angles] bool), the peers' under ``"peers"``; ``heading_rms_deg``: the heading's RMS error of each
+    (the peers' under ``"peers"``); ``per_angle_rms_deg``: by angle name; ``shipped``: the shipped tracker's test
+    track when it is not the joint one (else None).
     """
 
     joint: TrackResult
     estimates: dict[str, Tensor]
     varying: Tensor
-    error_deg: dict[str, float]
-    error_deg_varying_angles: dict[str, float]
+    error_deg: dict
+    error_deg_varying_angles: dict
     per_angle_rms_deg: dict[str, dict[str, float]]
     val_joint: TrackResult
+    peer_estimates: dict[str, Tensor] = field(default_factory=dict)
+    heading_rms_deg: dict = field(default_factory=dict)
+    shipped: TrackResult | None = None
 
 
 @dataclass(frozen=True)
 class AutoInit:
-    """Automatic initialisation: the success rule, one row per start frame, the success rate, the full-length
-    auto-initialised track."""
+    """Automatic initialisation: the success rule, one row per start frame, the success rate (within 1 degree of
+    the track from the true poses) and the old 2-degree rate, the full-length auto-initialised track, its error and
+    heading RMS."""
 
     rule: str
     starts: list[dict]
     success_rate: float
     full: TrackResult
+    success_rate_2deg: float = 0.0
+    full_error_deg: float = 0.0
+    full_heading_rms_deg: float = 0.0
 
 
 def dynamics_rollout(dynamics: Dynamics, x: Tensor) -> Tensor:
@@ -63,8 +75,15 @@ def dynamics_rollout(dynamics: Dynamics, x: Tensor) -> Tensor:
     return out
 
 
-def evaluate(tracker: Tracker, features: Features) -> Evaluation:
-    """Track the test sequence (re-initialising when lost) and score it and the baselines; track validation too."""
+def heading_rms(x_est: Tensor, x_true: Tensor) -> float:
+    """The heading's RMS error (degrees; from the (cos θ, sin θ) pair through atan2, eq. 5's first angle)."""
+    return float(per_angle_error(x_est, x_true)[0])
+
+
+def evaluate(tracker: Tracker, features: Features, peers: dict | None = None, shipped: Tracker | None = None
+             ) -> Evaluation:
+    """Track the test sequence (re-initialising when lost) and score it, the baselines and the peers
+    ({name: Peer}, per frame); the ``shipped`` tracker too when it is another one; track validation too."""
     if not isinstance(tracker, Tracker):
         raise TypeError(f"'tracker' must be a Tracker, got {type(tracker).__name__} instead")
     if tracker.codec is None:
@@ -78,29 +97,53 @@ def evaluate(tracker: Tracker, features: Features) -> Evaluation:
     mean_pose = x_train.mean(0, keepdim=True).expand_as(x_test)
     varying = per_angle_error(x_train, x_train.mean(0, keepdim=True).expand_as(x_train)) > 1.0
     estimates = {"joint": joint.x, "dynamics_only": dyn_only, "observation_only": obs_only, "mean_pose": mean_pose}
-    error_deg = {k: round(angle_error(v, x_test), 3) for k, v in estimates.items()}
-    error_varying = {k: round(angle_error(v, x_test, mask=varying), 3) for k, v in estimates.items()}
+    peer_estimates = {k: p.predict(f.z_test).to(x_test) for k, p in (peers or {}).items()}
+    everything = {**estimates, **peer_estimates}
+
+    def table(score) -> dict:
+        out = {k: score(v) for k, v in estimates.items()}
+        if peer_estimates:
+            out["peers"] = {k: score(v) for k, v in peer_estimates.items()}
+        return out
+    error_deg = table(lambda v: round(angle_error(v, x_test), 3))
+    error_varying = table(lambda v: round(angle_error(v, x_test, mask=varying), 3))
+    heading = table(lambda v: round(heading_rms(v, x_test), 3))
     per_angle = {k: dict(zip(codec.angle_names, [round(float(e), 3) for e in per_angle_error(v, x_test)]))
-                 for k, v in estimates.items()}
+                 for k, v in everything.items()}
     val_joint = tracker.track_observations(f.z_val, init=f.x_val[:2], reinit=True)
+    shipped_track = None
+    if shipped is not None and shipped is not tracker:
+        shipped_track = shipped.track_observations(f.z_test, init=x_test[:2], reinit=True)
     return Evaluation(joint=joint, estimates=estimates, varying=varying, error_deg=error_deg,
-                      error_deg_varying_angles=error_varying, per_angle_rms_deg=per_angle, val_joint=val_joint)
+                      error_deg_varying_angles=error_varying, per_angle_rms_deg=per_angle, val_joint=val_joint,
+                      peer_estimates=peer_estimates, heading_rms_deg=heading, shipped=shipped_track)
 
 
-def measure_autoinit(tracker: Tracker, features: Features, joint_error_deg: float, *, stride: int = 10,
+#: a start frame succeeds when its track's mean error is within this many degrees of the track from the true poses
+AUTOINIT_TOLERANCE_DEG = 1.0
+
+
+def measure_autoinit(tracker: Tracker, features: Features, reference_error_deg: float, *, stride: int = 10,
                      progress: bool = True) -> AutoInit:
     """Start ``init="auto"`` tracks of the test sequence at frames 0, stride, 2·stride, ...; a start succeeds
-    when its mean error is within 2 degrees of ``joint_error_deg`` (the track from the true poses)."""
+    when its mean error is within 1 degree (:data:`AUTOINIT_TOLERANCE_DEG`; the issue's target: >= 95 % of start
+    frames) of ``reference_error_deg`` (the same tracker's track from the true poses); the old 2-degree count is
+    kept beside it. Then the full-length auto-initialised track, its error and heading RMS."""
     x_test, z_test = features.x_test, features.z_test
-    rule = (f"success: mean error of the auto-initialised track <= {joint_error_deg:.2f} + 2 deg "
-            "(the track from the true poses + 2 deg)")
+    tol = AUTOINIT_TOLERANCE_DEG
+    rule = (f"success: mean error of the auto-initialised track <= {reference_error_deg:.2f} + {tol:g} deg "
+            f"(the track from the true poses + {tol:g} deg)")
     rows = []
     for s in tqdm(list(range(0, len(x_test) - 1, stride)), desc="auto-init", disable=not progress):
         res = tracker.track_observations(z_test, init="auto", start_frame=s)
         e = angle_error(res.x, x_test)
-        rows.append({"start_frame": s, "error_deg": round(e, 3), "success": e <= joint_error_deg + 2.0})
+        rows.append({"start_frame": s, "error_deg": round(e, 3), "success": e <= reference_error_deg + tol,
+                     "success_2deg": e <= reference_error_deg + 2.0})
     full = tracker.track_observations(z_test, init="auto")
-    return AutoInit(rule=rule, starts=rows, success_rate=sum(r["success"] for r in rows) / len(rows), full=full)
+    n = len(rows)
+    return AutoInit(rule=rule, starts=rows, success_rate=sum(r["success"] for r in rows) / n, full=full,
+                    success_rate_2deg=sum(r["success_2deg"] for r in rows) / n,
+                    full_error_deg=angle_error(full.x, x_test), full_heading_rms_deg=heading_rms(full.x, x_test))
 
 
 def sweep_damping(problem: JointProblem, params: dict, *, values=DAMPING_SWEEP, progress: bool = True

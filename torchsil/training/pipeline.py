@@ -11,28 +11,38 @@ progress bar; each runs alone (see tests/training):
    the descriptor's codebook on training shape contexts; every silhouette described (z);
 4. :func:`~torchsil.training.selection.fit_dynamics_stage`: the dynamics (λ by validation);
 5. :func:`~torchsil.training.selection.fit_observation_model`: the observation-only RVM (β_z, ν by validation);
-6. :func:`~torchsil.training.selection.search_joint`: the joint regressor: training pairs from the dynamics and
-   tangent-weighted jitter, hyperparameters by closed-loop tracking error on the validation sequence;
-7. :func:`~torchsil.training.selection.refit_closed_loop`: rounds on the states the tracker itself visits
+6. :func:`~torchsil.training.baselines.fit_peer_models`: the per-frame peers (knn, knn_median, ridge, mlp) on the
+   same training pairs;
+7. :func:`~torchsil.training.selection.search_joint`: the joint regressor: training pairs from the dynamics and
+   tangent-weighted jitter, hyperparameters by closed-loop tracking error on the selection data (validation
+   windows + held-out blocks of the training motions, :func:`~torchsil.training.selection.selection_split`);
+8. :func:`~torchsil.training.selection.refit_closed_loop`: rounds on the states the tracker itself visits
    (METHOD.md §8, closed-loop drift);
-8. :mod:`~torchsil.training.evaluation`: the test sequence against the dynamics-only, observation-only and
-   mean-pose baselines; automatic initialisation over start frames; optionally the damping sweep (fig. 3);
-9. :mod:`~torchsil.training.report`: ``report.json``, ``model.pt`` and the plots.
+9. :func:`~torchsil.training.selection.select_model`: joint vs observation-only vs the peers on the selection
+   data (all fitted without the held-out blocks); the joint model is shipped only when it wins against both;
+10. :mod:`~torchsil.training.evaluation`: the test sequence against the dynamics-only, observation-only and
+   mean-pose baselines and the peers; automatic initialisation of the shipped tracker over start frames;
+   optionally the damping sweep (fig. 3);
+11. :mod:`~torchsil.training.report`: ``report.json``, ``model.pt`` and the plots.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 import torch
+from tqdm.auto import tqdm
 
+from torchsil.mocap.pose import angle_error
 from torchsil.tracking.tracker import Tracker
+from torchsil.training.baselines import fit_peer_models
 from torchsil.training.config import (DEFAULT_TEST, DEFAULT_TRAIN, DEFAULT_VAL, TrainConfig, add_config_arguments,
                                       config_from_args)
 from torchsil.training.data import describe_silhouettes, fit_training_descriptor, load_data, render_sets
 from torchsil.training.evaluation import evaluate, measure_autoinit, sweep_damping
 from torchsil.training.report import StageTimer, build_report, save_outputs, summary_table, write_json
-from torchsil.training.selection import (fit_dynamics_stage, fit_observation_model, joint_problem,
-                                         reference_widths, refit_closed_loop, search_joint)
+from torchsil.training.selection import (fit_dynamics_stage, fit_observation_model, fit_observation_split,
+                                         joint_problem, reference_widths, refit_closed_loop, search_joint,
+                                         select_model, selection_split, shipped_tracker)
 
 __all__ = ["TrainConfig", "train", "summary_table", "reference_widths", "add_config_arguments", "config_from_args",
            "DEFAULT_TRAIN", "DEFAULT_VAL", "DEFAULT_TEST"]
@@ -46,7 +56,8 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         progress: show tqdm progress bars (the stage announcements are printed either way).
 
     Returns:
-        the tracker and the report (the content of report.json).
+        the shipped tracker (the joint one, or the observation-only fallback: report ``selection.shipped``) and
+        the report (the content of report.json).
     """
     cfg = config or TrainConfig()
     if not isinstance(cfg, TrainConfig):
@@ -71,27 +82,38 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     beta_x0, beta_z0 = reference_widths(features.xs_train, features.z_train, dynamics.dynamics, seed=cfg.seed)
     with timer.stage("fit observation-only RVM"):
         observation = fit_observation_model(cfg, features, beta_z0, progress=progress)
-    problem = joint_problem(cfg, features, dynamics, observation, data.codec, beta_x0, beta_z0)
+    with timer.stage("fit peers"):
+        peers = fit_peer_models(cfg, features)
+    split = selection_split(cfg, features, [m.name for m in data.train])
+    problem = joint_problem(cfg, features, dynamics, observation, data.codec, beta_x0, beta_z0, split)
     with timer.stage("fit joint regressor (cross-validation)"):
         search = search_joint(problem, progress=progress)
     with timer.stage("closed-loop refits"):
         refits = refit_closed_loop(problem, search)
-    problem = problem.with_activity_floor(refits.activity_floor)
-    tracker = problem.make_tracker(refits.regressor)
+    with timer.stage("model selection"):
+        held_out = not bool(split.fit_rows.all())
+        peers_split = fit_peer_models(cfg, features, rows=split.fit_rows) if held_out else peers
+        selection = select_model(problem, search, fit_observation_split(problem, observation), peers_split.peers)
+    joint_tracker = problem.with_activity_floor(refits.activity_floor).make_tracker(refits.regressor)
+    tracker = shipped_tracker(problem, selection, joint_tracker)
+    tqdm.write(f"[torchsil] {selection.verdict}")
 
     with timer.stage("evaluate"):
-        evaluation = evaluate(tracker, features)
+        evaluation = evaluate(joint_tracker, features, peers.peers, shipped=tracker)
+    shipped_error = evaluation.error_deg["joint"] if evaluation.shipped is None else \
+        angle_error(evaluation.shipped.x, features.x_test)
     with timer.stage("automatic initialisation"):
-        autoinit = measure_autoinit(tracker, features, evaluation.error_deg["joint"], stride=cfg.autoinit_stride,
-                                    progress=progress)
+        autoinit = measure_autoinit(tracker, features, shipped_error, stride=cfg.autoinit_stride, progress=progress)
     damping_rows: list[dict] = []
     if cfg.sweep_damping:
         with timer.stage("damping sweep (fig. 3)"):
-            damping_rows = sweep_damping(problem, search.params, progress=progress)
+            damping_rows = sweep_damping(problem.with_activity_floor(refits.activity_floor), search.params,
+                                         progress=progress)
 
     report = build_report(cfg, data=data, renders=renders, features=features, dynamics=dynamics,
                           widths=(beta_x0, beta_z0), observation=observation, search=search, refits=refits,
-                          tracker=tracker, evaluation=evaluation, autoinit=autoinit, damping_sweep=damping_rows)
+                          tracker=tracker, evaluation=evaluation, autoinit=autoinit, damping_sweep=damping_rows,
+                          peers=peers, selection=selection)
     with timer.stage("save"):
         save_outputs(cfg, tracker, renders=renders, features=features, evaluation=evaluation,
                      damping_sweep=damping_rows)

@@ -22,13 +22,14 @@ from torch import Tensor
 from tqdm.auto import tqdm
 
 from torchsil import __version__
-from torchsil.mocap.pose import angle_error
+from torchsil.mocap.pose import angle_error, per_angle_error
 from torchsil.tracking.model_io import save_model
 from torchsil.tracking.tracker import Tracker
 from torchsil.training.config import TrainConfig
 from torchsil.training.data import Features, MotionData, Renders
 from torchsil.training.evaluation import AutoInit, Evaluation
-from torchsil.training.selection import DynamicsFit, JointSearch, ObservationFit, Refits
+from torchsil.training.baselines import PeerFit
+from torchsil.training.selection import DynamicsFit, JointSearch, ObservationFit, Refits, Selection
 
 __all__ = ["StageTimer", "build_report", "save_outputs", "write_json", "summary_table", "jsonable"]
 
@@ -88,10 +89,35 @@ def write_json(path: Path, data: dict) -> None:
 
 def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, features: Features,
                  dynamics: DynamicsFit, widths: tuple[float, float], observation: ObservationFit, search: JointSearch, refits: Refits,
-                 tracker: Tracker, evaluation: Evaluation, autoinit: AutoInit, damping_sweep: list[dict]) -> dict:
-    """The report: config, data sizes, test errors against the baselines, hyperparameters, cross-validation and
-    closed-loop rows, auto-initialisation, machine. ``timings_s`` is added by the caller after saving."""
+                 tracker: Tracker, evaluation: Evaluation, autoinit: AutoInit, damping_sweep: list[dict],
+                 peers: PeerFit | None = None, selection: Selection | None = None) -> dict:
+    """The report: config, data sizes, test errors against the baselines and the peers (and heading RMS), the
+    model selection (method, windows, per-trial errors, every competitor's selection error, the shipped model
+    and the verdict), hyperparameters, cross-validation and closed-loop rows, auto-initialisation of the shipped
+    tracker, machine. ``timings_s`` is added by the caller after saving."""
     codec, ev = data.codec, evaluation
+    shipped = selection.shipped if selection is not None else "joint"
+    shipped_x = ev.joint.x if ev.shipped is None else ev.shipped.x
+    shipped_err = round(angle_error(shipped_x, features.x_test), 3)
+    peer_errors = ev.error_deg.get("peers", {})
+    best_peer = min(peer_errors, key=peer_errors.get) if peer_errors else None
+    auto_full = round(autoinit.full_error_deg, 3)
+    autoinit_report = {
+        "tracker": shipped, "success_rate": round(autoinit.success_rate, 3),
+        "success_rate_2deg": round(autoinit.success_rate_2deg, 3), "rule": autoinit.rule,
+        "starts": autoinit.starts, "auto_full_error_deg": auto_full,
+        "auto_full_heading_rms_deg": round(autoinit.full_heading_rms_deg, 3),
+        "auto_full_start_frame": autoinit.full.start_frame}
+    if best_peer is not None:
+        autoinit_report.update(best_peer=best_peer, best_peer_error_deg=peer_errors[best_peer],
+                               auto_full_over_best_peer=round(auto_full / max(peer_errors[best_peer], 1e-9), 3))
+    selection_report = None
+    if selection is not None:
+        selection_report = {"method": selection.method, "windows": selection.windows,
+                            "per_trial": search.cv_rows, "chosen": {k: (str(v) if k == "C" else v)
+                                                                    for k, v in search.params.items()},
+                            "errors_deg": selection.errors, "window_errors_deg": selection.window_errors,
+                            "shipped": selection.shipped, "verdict": selection.verdict}
     beta_x0, beta_z0 = widths
     regressor = refits.regressor
     return {
@@ -110,16 +136,18 @@ def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, fea
             "error_deg": ev.error_deg,
             "error_deg_varying_angles": ev.error_deg_varying_angles,
             "per_angle_rms_deg": ev.per_angle_rms_deg,
+            "heading_rms_deg": ev.heading_rms_deg,
             "reinitialised_frames": int(ev.joint.reinitialised.sum()),
+            "shipped": {"model": shipped, "error_deg": shipped_err,
+                        "heading_rms_deg": round(float(per_angle_error(shipped_x, features.x_test)[0]), 3)},
         },
         "val": {"error_deg_joint": round(angle_error(ev.val_joint.x, features.x_val), 3)},
+        "selection": selection_report,
         "n_relevance": regressor.num_relevance,
         "n_candidates": int(refits.info["n_candidates"]),
         "observation_only": observation.info,
-        "autoinit": {"success_rate": round(autoinit.success_rate, 3), "rule": autoinit.rule,
-                     "starts": autoinit.starts,
-                     "auto_full_error_deg": round(angle_error(autoinit.full.x, features.x_test), 3),
-                     "auto_full_start_frame": autoinit.full.start_frame},
+        "peers": jsonable(peers.info) if peers is not None else {},
+        "autoinit": autoinit_report,
         "hyperparameters": {"beta_x": regressor.beta_x.tolist(), "beta_z": float(regressor.beta_z),
                             "beta_x0": float(beta_x0), "beta_z0": float(beta_z0),
                             **{k: (str(v) if k == "C" else v) for k, v in search.params.items()},
@@ -146,26 +174,51 @@ def save_outputs(config: TrainConfig, tracker: Tracker, *, renders: Renders, fea
 
 
 def summary_table(report: dict) -> str:
-    """A short human-readable summary of a report."""
+    """A short human-readable summary of a report: test errors and heading RMS of every model (the peers
+    included), joint against the better baseline and the best peer, the model selection's verdict, automatic
+    initialisation and the times."""
     e = report["test"]["error_deg"]
     ev = report["test"]["error_deg_varying_angles"]
+    hd = report["test"].get("heading_rms_deg", {})
+    peers = e.get("peers", {})
     lines = [
         f"test sequence: {report['data']['test']} ({report['data']['sizes']['test_frames']} frames); "
         f"train: {report['data']['sizes']['train_frames']} frames in {report['data']['sizes']['train_sequences']} sequences",
         "",
-        f"| {'model':<18} | mean RMS error (deg), all {len(report['data']['angle_names'])} angles | varying angles |",
-        "|---|---|---|",
+        f"| {'model':<18} | mean RMS error (deg), all {len(report['data']['angle_names'])} angles | varying angles "
+        "| heading RMS (deg) |",
+        "|---|---|---|---|",
     ]
+
+    def cell(table: dict, k: str, peer: bool) -> str:
+        v = (table.get("peers", {}) if peer else table).get(k)
+        return "-" if v is None else f"{v:.2f}"
     for k in ("joint", "dynamics_only", "observation_only", "mean_pose"):
-        lines.append(f"| {k:<18} | {e[k]:.2f} | {ev[k]:.2f} |")
+        lines.append(f"| {k:<18} | {e[k]:.2f} | {ev[k]:.2f} | {cell(hd, k, False)} |")
+    for k in peers:
+        lines.append(f"| {'peer ' + k:<18} | {peers[k]:.2f} | {cell(ev, k, True)} | {cell(hd, k, True)} |")
     better = min(e["dynamics_only"], e["observation_only"])
-    lines += [
-        "",
-        f"joint / better baseline: {e['joint'] / better:.2f}x   relevance vectors: {report['n_relevance']} of "
-        f"{report['n_candidates']} offered ({report['n_relevance'] / max(1, report['n_candidates']):.1%})",
-        f"automatic initialisation: {report['autoinit']['success_rate']:.0%} of start frames "
-        f"({report['autoinit']['rule']})",
-        f"total time: {report['timings_s']['total']:.0f} s  ("
-        + ", ".join(f"{k} {v:.0f}s" for k, v in report["timings_s"].items() if k != "total") + ")",
-    ]
+    lines += ["", f"joint / better baseline: {e['joint'] / better:.2f}x   relevance vectors: {report['n_relevance']} of "
+              f"{report['n_candidates']} offered ({report['n_relevance'] / max(1, report['n_candidates']):.1%})"]
+    if peers:
+        best = min(peers, key=peers.get)
+        lines.append(f"joint / best peer ({best}): {e['joint'] / max(peers[best], 1e-9):.2f}x")
+    sel = report.get("selection")
+    if sel:
+        shipped = report["test"].get("shipped", {})
+        lines.append(f"model selection: {sel['verdict']}")
+        if shipped:
+            lines.append(f"shipped model on test: {shipped['model']} {shipped['error_deg']:.2f} deg "
+                         f"(heading RMS {shipped['heading_rms_deg']:.2f})")
+    a = report["autoinit"]
+    auto = (f"automatic initialisation ({a.get('tracker', 'joint')}): {a['success_rate']:.0%} of start frames within "
+            f"1 deg, {a.get('success_rate_2deg', float('nan')):.0%} within 2 deg ({a['rule']}); full sequence "
+            f"{a['auto_full_error_deg']:.2f} deg")
+    if "auto_full_heading_rms_deg" in a:
+        auto += f", heading RMS {a['auto_full_heading_rms_deg']:.2f}"
+    if "best_peer" in a:
+        auto += f" (best peer {a['best_peer']} {a['best_peer_error_deg']:.2f} deg: {a['auto_full_over_best_peer']:.2f}x)"
+    lines += [auto,
+              f"total time: {report['timings_s']['total']:.0f} s  ("
+              + ", ".join(f"{k} {v:.0f}s" for k, v in report["timings_s"].items() if k != "total") + ")"]
     return "\n".join(lines)

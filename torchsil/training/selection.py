@@ -10,6 +10,31 @@
                          within ``sparsity_tolerance`` of the best validation error) → :class:`JointSearch`
 ``refit_closed_loop``    rounds on the states the tracker itself visits on the training sequences, kept only when
                          they track the validation sequence better; the track-loss floor → :class:`Refits`
+``select_model``         the shipped model: the joint regressor, or the observation-only one when the joint loses
+                         to it or to the best peer on the selection data → :class:`Selection`
+
+Selection data (:func:`selection_split`). Hyperparameters used to be chosen on the closed-loop error over the
+validation sequence alone, and a validation walk that does not turn did not warn of a joint model that fails on
+turns (issue 10). The selection data is now the validation windows AND held-out blocks of the training motions:
+the last ``holdout_fraction`` (default 20 %) of every training motion, in all its rendered views (the views of a
+motion are one group: a block held out of one view is held out of all), is left out of the regressor fits of the
+search and tracked closed-loop, from its true first two poses, at ``holdout_views`` camera azimuths (windows of at
+most ``val_window`` frames). A trial's *selection error* is the mean of the validation windows' mean eq.-5 error
+and the held-out windows' mean (the user's validation sequence weighs as much as all the training hold-outs).
+The chosen setting is then refitted on everything. Why blocks and not leave-one-motion-out: one fit per trial
+instead of one per motion (5x the search's cost on the default data, past the 10-minute budget), and a block at
+the end of a motion is a stretch of motion the fit has not seen, tracked exactly as at run time. Its limits: a
+block of a looping clip repeated with ``:xN`` repeats poses of the clip's earlier cycles (on the default
+DeepMimic data the straight walks' blocks are near-duplicates; turning clips differ in heading), and the dynamics
+(a linear model with a λ by validation) are fitted on all training frames. On real mocap the blocks are unseen.
+
+Shipping rule (:func:`decide_shipped`): the observation-only model, the chosen joint setting and the peers are
+all fitted on the same selection split (training less the held-out blocks) and scored on the same windows (the
+peers per frame, the first two frames of each window given, as the trackers get them). The joint model is shipped
+only when its selection error is below the observation-only model's and no worse than the best peer's; otherwise
+the observation-only regressor is shipped as the tracker's regressor (a ``SparseKernelRegressor`` with β_x = 0,
+C = 0, so ``Tracker(regressor=observation_regressor)`` tracks exactly as observation-only). When the best peer
+beats both, the verdict says so (a peer is no tracker: it has no dynamics and no track-loss signal).
 """
 from __future__ import annotations
 
@@ -30,9 +55,10 @@ from torchsil.tracking.tracker import Tracker, TrackerConfig, on_heading_circle
 from torchsil.training.config import TrainConfig, check_config
 from torchsil.training.data import Features
 
-__all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refits", "fit_dynamics_stage",
-           "reference_widths", "fit_observation_model", "joint_problem", "search_joint", "refit_closed_loop",
-           "sparsest_within", "closed_loop_x_hat"]
+__all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refits", "SelectionWindow",
+           "SelectionData", "Selection", "fit_dynamics_stage", "reference_widths", "fit_observation_model",
+           "selection_split", "joint_problem", "search_joint", "refit_closed_loop", "select_model", "decide_shipped",
+           "shipped_tracker", "sparsest_within", "closed_loop_x_hat", "window_error", "selection_score"]
 
 
 @dataclass(frozen=True)
@@ -54,13 +80,66 @@ class ObservationFit:
 
 @dataclass(frozen=True)
 class JointSearch:
-    """The chosen joint hyperparameters, the regressor fitted with them, its validation error and the trial rows."""
+    """The chosen joint hyperparameters; the regressor fitted with them on everything (``regressor``, ``info``)
+    and its validation-window error (``val_error``); the same setting fitted on the selection split
+    (``cv_regressor``) and its selection error and per-window errors; one row per trial."""
 
     params: dict
     regressor: SparseKernelRegressor
     info: dict
     val_error: float
     cv_rows: list[dict]
+    cv_regressor: SparseKernelRegressor
+    selection_error: float
+    window_errors: list[float]
+
+
+@dataclass(frozen=True)
+class SelectionWindow:
+    """One stretch of the selection data, tracked from its true first two poses.
+
+    ``group``: ``"val"`` (the validation sequence) or ``"holdout"`` (a held-out block of a training motion).
+
+    Shape:
+        z [T, d], x [T, m], T >= 3.
+    """
+
+    name: str
+    group: str
+    z: Tensor = field(repr=False)
+    x: Tensor = field(repr=False)
+
+
+@dataclass(frozen=True)
+class SelectionData:
+    """The selection data (module docstring): the windows, and the training data less the held-out blocks.
+
+    ``fit_xs`` / ``fit_zs``: the training sequences cut before their held-out block; ``fit_rows``: Tensor[N] bool
+    over the training rows (``Features.x_train``), True where a row is in the selection split.
+    """
+
+    method: str
+    windows: list[SelectionWindow]
+    fit_xs: list[Tensor] = field(repr=False)
+    fit_zs: list[Tensor] = field(repr=False)
+    fit_rows: Tensor = field(repr=False)
+
+    def describe(self) -> list[dict]:
+        """One row per window: name, group, frames."""
+        return [{"name": w.name, "group": w.group, "frames": int(w.x.shape[0])} for w in self.windows]
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Which model is shipped and why: the selection error of every competitor (``errors``: ``joint``,
+    ``observation_only`` and each peer), their per-window errors, the shipped model's name and the verdict."""
+
+    method: str
+    windows: list[dict]
+    errors: dict[str, float]
+    window_errors: dict[str, list[float]]
+    shipped: str
+    verdict: str
 
 
 @dataclass(frozen=True)
@@ -148,11 +227,85 @@ def closed_loop_x_hat(tracker: Tracker, z: Tensor, x_true: Tensor) -> Tensor:
     return x_hat
 
 
+def window_error(x_est: Tensor, window: SelectionWindow) -> float:
+    """The eq.-5 error of an estimate of a window; its first two frames are the true poses (as a tracker gets them)."""
+    x_est = x_est.clone()
+    x_est[:2] = window.x[:2].to(x_est)
+    return angle_error(x_est, window.x.to(x_est))
+
+
+def selection_score(windows: Sequence[SelectionWindow], errors: Sequence[float]) -> float:
+    """The selection error: the mean of the validation windows' mean error and the held-out windows' mean error
+    (either part alone when the other is empty)."""
+    parts = []
+    for group in ("val", "holdout"):
+        e = [err for w, err in zip(windows, errors) if w.group == group]
+        if e:
+            parts.append(sum(e) / len(e))
+    return float(sum(parts) / len(parts))
+
+
+def _chunks(start: int, stop: int, width: int) -> list[tuple[int, int]]:
+    """[start, stop) cut into pieces of at most ``width`` frames; a last piece under 3 frames joins the one before."""
+    cuts = [(s, min(s + width, stop)) for s in range(start, stop, width)]
+    if len(cuts) > 1 and cuts[-1][1] - cuts[-1][0] < 3:
+        cuts[-2:] = [(cuts[-2][0], cuts[-1][1])]
+    return cuts
+
+
+def selection_split(config: TrainConfig, features: Features, motion_names: Sequence[str] | None = None
+                    ) -> SelectionData:
+    """The selection data (module docstring): ``config.val_starts`` validation windows of ``config.val_window``
+    frames, plus the last ``config.holdout_fraction`` of every training motion held out of the fits and tracked
+    at ``config.holdout_views`` of the ``config.views`` azimuths.
+
+    The training sequences are motion-major (every view of motion 0, then of motion 1, ...), as
+    :func:`~torchsil.training.data.render_sets` makes them. A motion whose block would be under 3 frames (or
+    leave under 3) holds nothing out.
+
+    Raises:
+        ValueError: the training sequences are not ``views`` per motion.
+    """
+    check_config(config)
+    f, V = features, config.views
+    n_seq = len(f.xs_train)
+    if n_seq % V:
+        raise ValueError(f"'features' has {n_seq} training sequences, not {V} views per motion")
+    n_motions = n_seq // V
+    names = list(motion_names) if motion_names is not None else [f"motion{i}" for i in range(n_motions)]
+    n_val, w = len(f.x_val), config.val_window
+    starts = [int(s) for s in torch.linspace(0, n_val - w, config.val_starts).round().tolist()] if n_val > w else [0]
+    windows = [SelectionWindow(f"val[{s}:{min(s + w, n_val)}]", "val", f.z_val[s:s + w], f.x_val[s:s + w])
+               for s in starts]
+    views = sorted({int(round(v)) for v in torch.linspace(0, V, config.holdout_views + 1)[:-1].tolist()})
+    fit_xs, fit_zs, rows = [], [], []
+    for i in range(n_motions):
+        T = len(f.xs_train[i * V])
+        b = int(round(config.holdout_fraction * T))
+        cut = T - b if b >= 3 and T - b >= 3 else T
+        for v in range(V):
+            x, z = f.xs_train[i * V + v], f.zs_train[i * V + v]
+            fit_xs.append(x[:cut])
+            fit_zs.append(z[:cut])
+            rows.append(torch.arange(len(x), device=x.device) < cut)
+            if cut < T and v in views:
+                az = round(360.0 * v / V + config.val_azimuth_deg, 1)
+                windows += [SelectionWindow(f"{names[i]}@{az:g}deg[{a}:{e}]", "holdout", z[a:e], x[a:e])
+                            for a, e in _chunks(cut, T, w)]
+    has_holdout = any(wd.group == "holdout" for wd in windows)
+    method = ("validation windows + held-out blocks: the last {:.0%} of every training motion (all views) out of "
+              "the fits, tracked at {} azimuth(s); selection error = mean(val-window mean, held-out-window mean)"
+              .format(config.holdout_fraction, len(views)) if has_holdout else "validation windows only")
+    return SelectionData(method=method, windows=windows, fit_xs=fit_xs, fit_zs=fit_zs, fit_rows=torch.cat(rows))
+
+
 @dataclass(frozen=True)
 class JointProblem:
     """What fitting and validating a joint regressor needs (paper eq. 4: x = r(x̂, z)).
 
     ``params`` of :meth:`fit`: ``beta_x_scale``, ``heading_weight``, ``beta_z_scale``, ``nu``, ``C``.
+    ``base_pairs``: the training pairs of all training frames; ``cv_pairs``: those of the selection split
+    (``selection.fit_xs``), which the search fits on.
     """
 
     config: TrainConfig
@@ -165,6 +318,8 @@ class JointProblem:
     beta_z0: float
     val_starts: list[int]
     base_pairs: tuple[Tensor, Tensor, Tensor] = field(repr=False)
+    selection: SelectionData = field(repr=False)
+    cv_pairs: tuple[Tensor, Tensor, Tensor] = field(repr=False)
 
     def make_tracker(self, regressor: SparseKernelRegressor) -> Tracker:
         return Tracker(self.features.descriptor, self.dynamics, regressor, self.observation_regressor,
@@ -183,12 +338,18 @@ class JointProblem:
 
     def training_pairs(self, extra: list[Tensor] | None) -> tuple[Tensor, Tensor, Tensor]:
         """(x̂, z, x) pairs from the dynamics and jitter (plus ``extra`` x̂ sequences), x̂ on the heading circle."""
-        return _training_pairs(self.config, self.features, self.dynamics, self.tracker_config.heading_radius, extra)
+        f = self.features
+        return _training_pairs(self.config, f.xs_train, f.zs_train, self.dynamics, self.tracker_config.heading_radius,
+                               extra)
 
-    def fit(self, params: dict, extra: list[Tensor] | None = None) -> tuple[SparseKernelRegressor, dict]:
-        """Fit the joint regressor with these hyperparameters (on the base pairs unless ``extra`` states are given)."""
+    def fit(self, params: dict, extra: list[Tensor] | None = None, *, cv: bool = False
+            ) -> tuple[SparseKernelRegressor, dict]:
+        """Fit the joint regressor with these hyperparameters: on the base pairs, or with ``cv`` on the selection
+        split's pairs, or (``extra`` states given) on the base pairs plus those states' pairs."""
         cfg = self.config
-        xh, zz, xx = self.base_pairs if extra is None else self.training_pairs(extra)
+        if cv and extra is not None:
+            raise ValueError("'extra' states are for refits on all training frames, not for 'cv' fits")
+        xh, zz, xx = self.cv_pairs if cv else self.base_pairs if extra is None else self.training_pairs(extra)
         reg, info = fit_regressor(xh, zz, xx, beta_x=self.beta_x(params), beta_z=self.beta_z0 * params["beta_z_scale"],
                                   nu=params["nu"], C=params["C"], centres=cfg.max_centres, seed=cfg.seed,
                                   normalise=cfg.normalised_kernels)
@@ -207,37 +368,62 @@ class JointProblem:
             errs.append(angle_error(res.x, x_val[s:e]))
         return float(sum(errs) / len(errs))
 
+    def window_errors(self, regressor: SparseKernelRegressor) -> list[float]:
+        """Closed-loop error of every selection window (tracked from its true first two poses, no re-init)."""
+        tracker = self.make_tracker(regressor)
+        return [window_error(tracker.track_observations(w.z, init=w.x[:2], reinit=False).x, w)
+                for w in self.selection.windows]
 
-def _training_pairs(config: TrainConfig, features: Features, dynamics: Dynamics, heading_radius: float,
-                    extra: list[Tensor] | None) -> tuple[Tensor, Tensor, Tensor]:
-    xh, zz, xx = make_training_pairs(features.xs_train, features.zs_train, dynamics, n_jitter=config.n_jitter,
+    def selection_error(self, regressor: SparseKernelRegressor) -> tuple[float, list[float]]:
+        """:func:`selection_score` of :meth:`window_errors` (for a regressor fitted on the selection split)."""
+        errs = self.window_errors(regressor)
+        return selection_score(self.selection.windows, errs), errs
+
+
+def _training_pairs(config: TrainConfig, xs: list[Tensor], zs: list[Tensor], dynamics: Dynamics,
+                    heading_radius: float, extra: list[Tensor] | None) -> tuple[Tensor, Tensor, Tensor]:
+    xh, zz, xx = make_training_pairs(xs, zs, dynamics, n_jitter=config.n_jitter,
                                      jitter_scale=config.jitter_scale, tangent_scale=config.tangent_scale,
                                      seed=config.seed, extra_x_hat=extra)
     return on_heading_circle(xh, heading_radius), zz, xx  # training inputs on the states' manifold
 
 
 def joint_problem(config: TrainConfig, features: Features, dynamics: DynamicsFit, observation: ObservationFit,
-                  codec: PoseCodec, beta_x0: float, beta_z0: float) -> JointProblem:
-    """Set up the joint fits: tracker settings, the training pairs (the same for every CV trial; only
-    closed-loop refits add states) and the validation windows' start frames."""
+                  codec: PoseCodec, beta_x0: float, beta_z0: float, selection: SelectionData | None = None
+                  ) -> JointProblem:
+    """Set up the joint fits: tracker settings, the training pairs of all frames and of the selection split (the
+    same for every CV trial; only closed-loop refits add states), the validation windows' start frames and the
+    selection data (default: :func:`selection_split` of the config)."""
     check_config(config)
+    selection = selection if selection is not None else selection_split(config, features)
     tracker_config = TrackerConfig(n_points=config.n_points, heading_radius=codec.heading_scale)
-    base_pairs = _training_pairs(config, features, dynamics.dynamics, tracker_config.heading_radius, None)
+    radius = tracker_config.heading_radius
+    base_pairs = _training_pairs(config, features.xs_train, features.zs_train, dynamics.dynamics, radius, None)
+    held_out = bool(selection.fit_rows.numel()) and not bool(selection.fit_rows.all())
+    cv_pairs = _training_pairs(config, selection.fit_xs, selection.fit_zs, dynamics.dynamics, radius, None) \
+        if held_out else base_pairs
     n_val = len(features.x_val)
     val_starts = [int(s) for s in torch.linspace(0, n_val - config.val_window, config.val_starts).round().tolist()] \
         if n_val > config.val_window else [0]
     return JointProblem(config=config, features=features, dynamics=dynamics.dynamics,
                         observation_regressor=observation.regressor, codec=codec, tracker_config=tracker_config,
-                        beta_x0=beta_x0, beta_z0=beta_z0, val_starts=val_starts, base_pairs=base_pairs)
+                        beta_x0=beta_x0, beta_z0=beta_z0, val_starts=val_starts, base_pairs=base_pairs,
+                        selection=selection, cv_pairs=cv_pairs)
 
 
-def _trial_row(trial: dict, reg, err: float) -> dict:
+def _trial_row(trial: dict, reg, err: float, windows: Sequence[SelectionWindow], errs: Sequence[float]) -> dict:
+    def part(group):
+        e = [x for w, x in zip(windows, errs) if w.group == group]
+        return round(sum(e) / len(e), 4) if e else None
     return {"model": "joint", **{k: str(x) if k == "C" else x for k, x in trial.items()},
-            "n_relevance": reg.num_relevance if reg is not None else 0, "val_error_deg": round(err, 4)}
+            "n_relevance": reg.num_relevance if reg is not None else 0, "selection_error_deg": round(err, 4),
+            "val_windows_error_deg": part("val"), "holdout_error_deg": part("holdout")}
 
 
 def search_joint(problem: JointProblem, *, progress: bool = True) -> JointSearch:
-    """Coordinate sweeps over the joint hyperparameters, each scored by :meth:`JointProblem.validate`.
+    """Coordinate sweeps over the joint hyperparameters, each fitted on the selection split and scored by its
+    selection error (:meth:`JointProblem.selection_error`: the validation windows and the held-out blocks); the
+    chosen setting is then refitted on all training frames.
 
     Start: β_x scale 1, the first heading weight, the middle β_z scale and ν, the first C. Sweeps, each around
     the best so far: the kernel widths (β_x, β_z) jointly (they trade off, paper §4.2), the heading weight, C, and
@@ -264,12 +450,12 @@ def search_joint(problem: JointProblem, *, progress: bool = True) -> JointSearch
             sig = json.dumps(trial, sort_keys=True, default=str)
             if sig not in seen:
                 try:
-                    reg, info = problem.fit(trial, None)
-                    err = problem.validate(reg)
+                    reg, info = problem.fit(trial, None, cv=True)
+                    err, errs = problem.selection_error(reg)
                 except FloatingPointError:
-                    reg, info, err = None, {}, math.inf
-                seen[sig] = (err, reg, info)
-                rows.append(_trial_row(trial, reg, err))
+                    reg, info, err, errs = None, {}, math.inf, [math.inf] * len(problem.selection.windows)
+                seen[sig] = (err, reg, info, errs)
+                rows.append(_trial_row(trial, reg, err, problem.selection.windows, errs))
             trials.append((seen[sig][0], trial["nu"], trial, None))
             bar.update(1)
         if keys == ("nu",):  # sparsity: the largest ν within tolerance of the best validation error
@@ -278,10 +464,15 @@ def search_joint(problem: JointProblem, *, progress: bool = True) -> JointSearch
             params = dict(min(trials, key=lambda t: t[0])[2])
     bar.close()
     chosen = dict(params)
-    best_err, regressor, info = seen[json.dumps(chosen, sort_keys=True, default=str)]
-    if regressor is None:
+    best_err, cv_regressor, cv_info, errs = seen[json.dumps(chosen, sort_keys=True, default=str)]
+    if cv_regressor is None:
         raise FloatingPointError("every joint-regressor setting failed; widen the kernel grids")
-    return JointSearch(params=chosen, regressor=regressor, info=info, val_error=best_err, cv_rows=rows)
+    if problem.cv_pairs is problem.base_pairs:  # nothing held out: the search's fit is the full fit
+        regressor, info = cv_regressor, cv_info
+    else:
+        regressor, info = problem.fit(chosen, None)
+    return JointSearch(params=chosen, regressor=regressor, info=info, val_error=problem.validate(regressor),
+                       cv_rows=rows, cv_regressor=cv_regressor, selection_error=best_err, window_errors=errs)
 
 
 def refit_closed_loop(problem: JointProblem, search: JointSearch) -> Refits:
@@ -304,3 +495,93 @@ def refit_closed_loop(problem: JointProblem, search: JointSearch) -> Refits:
     act = problem.make_tracker(regressor).track_observations(f.z_val, init=f.x_val[:2], reinit=False).total_activity
     floor = float(torch.quantile(act.double(), 0.01)) * 1e-3
     return Refits(regressor=regressor, info=info, val_error=best_err, rows=rows, activity_floor=floor)
+
+
+def fit_observation_split(problem: JointProblem, observation: ObservationFit) -> SparseKernelRegressor:
+    """The observation-only regressor with its chosen β_z, ν refitted on the selection split's rows (the very
+    regressor of ``observation`` when nothing is held out)."""
+    cfg, f, rows = problem.config, problem.features, problem.selection.fit_rows
+    if bool(rows.all()):
+        return observation.regressor
+    x, z = f.x_train[rows.to(f.x_train.device)], f.z_train[rows.to(f.z_train.device)]
+    reg, _ = fit_regressor(x.new_zeros(x.shape), z, x, beta_x=0.0, beta_z=problem.beta_z0 * observation.info["beta_z_scale"],
+                           nu=observation.info["nu"], C=0.0, observation_only=True, centres=cfg.max_centres,
+                           seed=cfg.seed, normalise=cfg.normalised_kernels)
+    return reg.to(torch.device(cfg.device))
+
+
+def decide_shipped(errors: dict[str, float]) -> tuple[str, str]:
+    """The shipping rule on selection errors (module docstring).
+
+    Args:
+        errors: ``joint``, ``observation_only`` and any peers (other keys) → selection error (degrees).
+
+    Returns:
+        (``"joint"`` or ``"observation_only"``, the verdict: one line naming every competitor's error).
+
+    Example:
+        >>> decide_shipped({"joint": 5.0, "observation_only": 6.0, "knn": 7.0})[0]
+        'joint'
+        >>> decide_shipped({"joint": 5.0, "observation_only": 6.0, "knn": 4.0})[0]
+        'observation_only'
+    """
+    for k in ("joint", "observation_only"):
+        if k not in errors:
+            raise ValueError(f"'errors' must hold a '{k}' selection error, got keys {sorted(errors)}")
+    peers = {k: v for k, v in errors.items() if k not in ("joint", "observation_only")}
+    j, o = errors["joint"], errors["observation_only"]
+    best_peer = min(peers, key=lambda k: peers[k]) if peers else None
+    p = peers[best_peer] if best_peer else math.inf
+    ship_joint = math.isfinite(j) and j < o and j <= p
+    shipped = "joint" if ship_joint else "observation_only"
+    table = ", ".join(f"{k} {v:.2f}" for k, v in sorted(errors.items(), key=lambda kv: kv[1]))
+    if ship_joint:
+        why = "the joint model beats the observation-only model and every peer"
+    elif j >= o:
+        why = "the joint model loses to the observation-only model: FALLBACK to observation-only"
+    else:
+        why = f"the joint model loses to the peer {best_peer}: FALLBACK to observation-only"
+    verdict = f"shipped {shipped} ({why}); selection errors (deg): {table}"
+    if best_peer is not None and p < min(j, o):
+        verdict += (f". WARNING: the peer {best_peer} ({p:.2f} deg) beats both trackers on the selection data "
+                    f"(joint {j:.2f}, observation-only {o:.2f})")
+    return shipped, verdict
+
+
+def select_model(problem: JointProblem, search: JointSearch, observation_split: SparseKernelRegressor,
+                 peers_split: dict | None = None) -> Selection:
+    """Score the competitors on the selection data and apply :func:`decide_shipped`.
+
+    Args:
+        problem: the joint problem (its selection windows).
+        search: the joint search (its chosen setting's fit on the selection split and that fit's window errors).
+        observation_split: the observation-only regressor fitted on the selection split
+            (:func:`fit_observation_split`), tracked as a tracker's regressor.
+        peers_split: {name: Peer} fitted on the selection split (``Peer.predict(z) -> x``), scored per frame.
+
+    Returns:
+        the :class:`Selection`.
+    """
+    windows = problem.selection.windows
+    window_errors = {"joint": list(search.window_errors), "observation_only": problem.window_errors(observation_split)}
+    for name, peer in (peers_split or {}).items():
+        window_errors[name] = [window_error(peer.predict(w.z), w) for w in windows]
+    errors = {k: round(selection_score(windows, v), 4) for k, v in window_errors.items()}
+    shipped, verdict = decide_shipped(errors)
+    return Selection(method=problem.selection.method, windows=problem.selection.describe(), errors=errors,
+                     window_errors={k: [round(e, 4) for e in v] for k, v in window_errors.items()},
+                     shipped=shipped, verdict=verdict)
+
+
+def shipped_tracker(problem: JointProblem, selection: Selection, joint_tracker: Tracker) -> Tracker:
+    """The tracker to ship: ``joint_tracker`` itself, or (``selection.shipped == "observation_only"``) one with
+    the observation-only regressor (fitted on everything) as its regressor (β_x = 0, C = 0: it tracks exactly as
+    observation-only), its track-loss floor measured on its own validation track as the joint one's is."""
+    if selection.shipped == "joint":
+        return joint_tracker
+    if selection.shipped != "observation_only":
+        raise ValueError(f"'selection.shipped' must be 'joint' or 'observation_only', got {selection.shipped!r}")
+    obs, f = problem.observation_regressor, problem.features
+    act = problem.make_tracker(obs).track_observations(f.z_val, init=f.x_val[:2], reinit=False).total_activity
+    floor = float(torch.quantile(act.double(), 0.01)) * 1e-3
+    return problem.with_activity_floor(floor).make_tracker(obs)

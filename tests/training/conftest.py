@@ -1,0 +1,42 @@
+"""The stage chain shared by tests/training: train()'s stage calls one by one on the shared tiny config."""
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from torchsil.mocap.pose import angle_error
+from torchsil.training import baselines as B, data as D, evaluation as E, selection as S
+
+
+@pytest.fixture(scope="session")
+def chain(tiny_training, tmp_path_factory) -> dict:
+    cfg = dataclasses.replace(tiny_training.config, out=str(tmp_path_factory.mktemp("stages")))
+    torch.manual_seed(cfg.seed)  # as train() does
+    r: dict = {"config": cfg}
+    r["data"] = D.load_data(cfg, progress=False)
+    r["renders"] = D.render_sets(cfg, r["data"], progress=False)
+    r["descriptor"] = D.fit_training_descriptor(cfg, r["renders"], progress=False)
+    r["features"] = D.describe_silhouettes(cfg, r["renders"], r["descriptor"])
+    r["dynamics"] = S.fit_dynamics_stage(cfg, r["features"])
+    r["widths"] = S.reference_widths(r["features"].xs_train, r["features"].z_train, r["dynamics"].dynamics,
+                                     seed=cfg.seed)
+    r["observation"] = S.fit_observation_model(cfg, r["features"], r["widths"][1], progress=False)
+    r["peers"] = B.fit_peer_models(cfg, r["features"])
+    r["split"] = S.selection_split(cfg, r["features"], [m.name for m in r["data"].train])
+    r["problem"] = S.joint_problem(cfg, r["features"], r["dynamics"], r["observation"], r["data"].codec,
+                                   *r["widths"], r["split"])
+    r["search"] = S.search_joint(r["problem"], progress=False)
+    r["refits"] = S.refit_closed_loop(r["problem"], r["search"])
+    r["obs_split"] = S.fit_observation_split(r["problem"], r["observation"])
+    r["peers_split"] = B.fit_peer_models(cfg, r["features"], rows=r["split"].fit_rows)
+    r["selection"] = S.select_model(r["problem"], r["search"], r["obs_split"], r["peers_split"].peers)
+    r["joint_tracker"] = r["problem"].with_activity_floor(r["refits"].activity_floor).make_tracker(
+        r["refits"].regressor)
+    r["tracker"] = S.shipped_tracker(r["problem"], r["selection"], r["joint_tracker"])
+    r["evaluation"] = E.evaluate(r["joint_tracker"], r["features"], r["peers"].peers, shipped=r["tracker"])
+    ev = r["evaluation"]
+    ref = ev.error_deg["joint"] if ev.shipped is None else angle_error(ev.shipped.x, r["features"].x_test)
+    r["autoinit"] = E.measure_autoinit(r["tracker"], r["features"], ref, stride=cfg.autoinit_stride, progress=False)
+    return r

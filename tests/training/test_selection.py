@@ -1,0 +1,72 @@
+"""The model-selection stage: the selection split, the shipping rule, and the fallback when the joint model loses.
+
+Uses the stage chain of test_stages.py (the shared tiny config); the losing joint model is forced by a setting
+that prunes every relevance vector (ν huge, C = 0: x = 0 whatever the silhouette).
+"""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchsil.mocap.pose import angle_error
+from torchsil.training import selection as S
+
+
+def test_split_holds_out_the_end_of_every_motion_in_every_view(chain):
+    cfg, f, split = chain["config"], chain["features"], chain["split"]
+    V = cfg.views
+    assert len(split.fit_xs) == len(f.xs_train)
+    assert split.fit_rows.shape == (f.x_train.shape[0],) and split.fit_rows.dtype == torch.bool
+    for i in range(len(f.xs_train) // V):
+        cuts = {len(split.fit_xs[i * V + v]) for v in range(V)}
+        assert len(cuts) == 1  # every view of a motion is cut at the same frame: a motion is one group
+        T, cut = len(f.xs_train[i * V]), cuts.pop()
+        assert cut == T - round(cfg.holdout_fraction * T)
+    # a slow reference: the mask row by row
+    ref = torch.cat([torch.tensor([t < len(fx) for t in range(len(x))]) for x, fx in zip(f.xs_train, split.fit_xs)])
+    assert torch.equal(split.fit_rows, ref)
+    hold = [w for w in split.windows if w.group == "holdout"]
+    assert len(hold) == len(f.xs_train) // V * min(V, cfg.holdout_views)
+    for w in hold:  # each held-out window is a stretch of training frames that no fit row holds
+        assert not any(torch.equal(w.x[0], x) for x in f.x_train[split.fit_rows])
+
+
+def test_split_without_holdout_is_the_validation_windows(chain):
+    import dataclasses
+    cfg = dataclasses.replace(chain["config"], holdout_fraction=0.0)
+    split = S.selection_split(cfg, chain["features"])
+    assert {w.group for w in split.windows} == {"val"} and bool(split.fit_rows.all())
+    assert split.method == "validation windows only"
+
+
+def test_decide_shipped():
+    assert S.decide_shipped({"joint": 5.0, "observation_only": 6.0, "knn": 7.0})[0] == "joint"
+    shipped, verdict = S.decide_shipped({"joint": 6.5, "observation_only": 6.0, "knn": 7.0})
+    assert shipped == "observation_only" and "FALLBACK" in verdict and "WARNING" not in verdict
+    shipped, verdict = S.decide_shipped({"joint": 5.5, "observation_only": 6.0, "mlp": 5.0})
+    assert shipped == "observation_only" and "peer mlp" in verdict and "WARNING" in verdict
+    assert S.decide_shipped({"joint": math.inf, "observation_only": 9.0})[0] == "observation_only"
+    with pytest.raises(ValueError, match="'errors'"):
+        S.decide_shipped({"joint": 1.0})
+
+
+def test_a_losing_joint_model_is_not_shipped(chain):
+    problem, search, f = chain["problem"], chain["search"], chain["features"]
+    bad = dict(search.params, nu=1e15, C=0.0)  # every relevance vector pruned: x = 0
+    cv_bad, _ = problem.fit(bad, None, cv=True)
+    err, errs = problem.selection_error(cv_bad)
+    forced = S.JointSearch(params=bad, regressor=cv_bad, info={}, val_error=problem.validate(cv_bad),
+                           cv_rows=[], cv_regressor=cv_bad, selection_error=err, window_errors=errs)
+    sel = S.select_model(problem, forced, chain["obs_split"], chain["peers_split"].peers)
+    assert sel.errors["joint"] > sel.errors["observation_only"], sel.errors
+    assert sel.shipped == "observation_only" and "FALLBACK" in sel.verdict
+    joint_tracker = problem.make_tracker(cv_bad)
+    tracker = S.shipped_tracker(problem, sel, joint_tracker)
+    assert tracker is not joint_tracker and tracker.regressor is problem.observation_regressor
+    # the shipped fallback tracks exactly as observation-only (heading pair rescaled to its circle: same angle)
+    res = tracker.track_observations(f.z_test, init=f.x_test[:2], reinit=True)
+    obs = problem.observation_regressor(f.x_test.new_zeros(f.x_test.shape), f.z_test)[0]
+    assert angle_error(res.x[2:], obs[2:]) < 1e-3
+    assert angle_error(res.x[2:], f.x_test[2:]) == pytest.approx(angle_error(obs[2:], f.x_test[2:]), abs=1e-3)
