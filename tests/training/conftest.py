@@ -24,7 +24,7 @@ def chain(tiny_training, tmp_path_factory) -> dict:
                                      seed=cfg.seed)
     r["observation"] = S.fit_observation_model(cfg, r["features"], r["widths"][1], progress=False)
     r["peers"] = B.fit_peer_models(cfg, r["features"])
-    r["split"] = S.selection_split(cfg, r["features"], [m.name for m in r["data"].train])
+    r["split"] = S.selection_split(cfg, r["features"])
     r["problem"] = S.joint_problem(cfg, r["features"], r["dynamics"], r["observation"], r["data"].codec,
                                    *r["widths"], r["split"])
     r["search"] = S.search_joint(r["problem"], progress=False)

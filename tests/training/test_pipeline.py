@@ -10,7 +10,8 @@ from torchsil.tracking.tracker import Tracker
 from torchsil.training.pipeline import TrainConfig, summary_table, train
 
 REPORT_KEYS = ["torchsil_version", "config", "data", "test", "val", "selection", "n_relevance", "n_candidates",
-               "observation_only", "peers", "autoinit", "hyperparameters", "dynamics", "cross_validation", "closed_loop_rounds", "descriptor",
+               "observation_only", "peers", "autoinit", "hyperparameters", "dynamics", "cross_validation",
+               "closed_loop_rounds", "descriptor",
                "damping_sweep", "machine", "timings_s"]
 STAGES = ["load motions", "render silhouettes", "fit descriptor", "describe silhouettes", "fit dynamics",
           "fit observation-only RVM", "fit peers", "fit joint regressor (cross-validation)", "closed-loop refits",

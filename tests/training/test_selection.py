@@ -14,23 +14,29 @@ from torchsil.mocap.pose import angle_error
 from torchsil.training import selection as S
 
 
-def test_split_holds_out_the_end_of_every_motion_in_every_view(chain):
+def test_split_holds_out_the_end_of_every_cycle_in_every_view(chain):
     cfg, f, split = chain["config"], chain["features"], chain["split"]
     V = cfg.views
-    assert len(split.fit_xs) == len(f.xs_train)
     assert split.fit_rows.shape == (f.x_train.shape[0],) and split.fit_rows.dtype == torch.bool
-    for i in range(len(f.xs_train) // V):
-        cuts = {len(split.fit_xs[i * V + v]) for v in range(V)}
-        assert len(cuts) == 1  # every view of a motion is cut at the same frame: a motion is one group
-        T, cut = len(f.xs_train[i * V]), cuts.pop()
-        assert cut == T - round(cfg.holdout_fraction * T)
-    # a slow reference: the mask row by row
-    ref = torch.cat([torch.tensor([t < len(fx) for t in range(len(x))]) for x, fx in zip(f.xs_train, split.fit_xs)])
-    assert torch.equal(split.fit_rows, ref)
+    # a slow reference of the mask: frame by frame, every view of a motion alike (a motion is one group)
+    ref, n_windows = [], 0
+    for i, spec in enumerate(cfg.train):
+        repeats = int(spec.split(":x")[1]) if ":x" in spec else 1
+        T = len(f.xs_train[i * V])
+        period = T / repeats
+        held = [(t - period * int(t // period)) / period >= 1 - cfg.holdout_fraction - 1e-9 for t in range(T)]
+        runs = sum(1 for t in range(T) if held[t] and (t == 0 or not held[t - 1])
+                   and sum(held[t:t + 3]) == 3)  # held-out stretches of >= 3 frames (tiny: one per cycle)
+        n_windows += runs * min(V, cfg.holdout_views)
+        ref += [torch.tensor([not h for h in held])] * V
+    assert torch.equal(split.fit_rows, torch.cat(ref))
+    assert 0 < int((~split.fit_rows).sum()) < len(split.fit_rows)
     hold = [w for w in split.windows if w.group == "holdout"]
-    assert len(hold) == len(f.xs_train) // V * min(V, cfg.holdout_views)
-    for w in hold:  # each held-out window is a stretch of training frames that no fit row holds
-        assert not any(torch.equal(w.x[0], x) for x in f.x_train[split.fit_rows])
+    assert len(hold) == n_windows > 0
+    assert sum(len(x) for x in split.fit_xs) <= int(split.fit_rows.sum())
+    fit = f.x_train[split.fit_rows]
+    for w in hold:  # no held-out pose is among the fit rows (not even a repeat of it in another cycle or view)
+        assert torch.cdist(w.x.double(), fit.double()).min() > 0
 
 
 def test_split_without_holdout_is_the_validation_windows(chain):

@@ -69,7 +69,8 @@ class TrainConfig:
 
     train: Sequence[str] = _opt(DEFAULT_TRAIN, "training motions: .bvh or DeepMimic .txt paths or clip names; "
                                 "':xN' repeats a looping clip")
-    val: str = _opt(DEFAULT_VAL, "validation motion (hyperparameters are chosen on it; make it turn)")
+    val: str = _opt(DEFAULT_VAL, "validation motion (hyperparameters are chosen on it and on held-out "
+                           "training blocks, see holdout_fraction; make it turn)")
     test: str = _opt(DEFAULT_TEST, "test motion (reported only)")
     fps: float = _opt(30.0, "every motion is resampled to this rate")
     views: int = _opt(8, "camera azimuths rendered per training frame, evenly spaced")

@@ -84,7 +84,7 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         observation = fit_observation_model(cfg, features, beta_z0, progress=progress)
     with timer.stage("fit peers"):
         peers = fit_peer_models(cfg, features)
-    split = selection_split(cfg, features, [m.name for m in data.train])
+    split = selection_split(cfg, features)
     problem = joint_problem(cfg, features, dynamics, observation, data.codec, beta_x0, beta_z0, split)
     with timer.stage("fit joint regressor (cross-validation)"):
         search = search_joint(problem, progress=progress)

@@ -198,8 +198,9 @@ def summary_table(report: dict) -> str:
     for k in peers:
         lines.append(f"| {'peer ' + k:<18} | {peers[k]:.2f} | {cell(ev, k, True)} | {cell(hd, k, True)} |")
     better = min(e["dynamics_only"], e["observation_only"])
-    lines += ["", f"joint / better baseline: {e['joint'] / better:.2f}x   relevance vectors: {report['n_relevance']} of "
-              f"{report['n_candidates']} offered ({report['n_relevance'] / max(1, report['n_candidates']):.1%})"]
+    lines += ["", f"joint / better baseline: {e['joint'] / better:.2f}x   relevance vectors: "
+              f"{report['n_relevance']} of {report['n_candidates']} offered "
+              f"({report['n_relevance'] / max(1, report['n_candidates']):.1%})"]
     if peers:
         best = min(peers, key=peers.get)
         lines.append(f"joint / best peer ({best}): {e['joint'] / max(peers[best], 1e-9):.2f}x")
@@ -211,13 +212,15 @@ def summary_table(report: dict) -> str:
             lines.append(f"shipped model on test: {shipped['model']} {shipped['error_deg']:.2f} deg "
                          f"(heading RMS {shipped['heading_rms_deg']:.2f})")
     a = report["autoinit"]
-    auto = (f"automatic initialisation ({a.get('tracker', 'joint')}): {a['success_rate']:.0%} of start frames within "
-            f"1 deg, {a.get('success_rate_2deg', float('nan')):.0%} within 2 deg ({a['rule']}); full sequence "
+    rates = (f"{a['success_rate']:.0%} of start frames within 1 deg, {a['success_rate_2deg']:.0%} within 2 deg"
+             if "success_rate_2deg" in a else f"{a['success_rate']:.0%} of start frames")  # older reports: one rule
+    auto = (f"automatic initialisation ({a.get('tracker', 'joint')}): {rates} ({a['rule']}); full sequence "
             f"{a['auto_full_error_deg']:.2f} deg")
     if "auto_full_heading_rms_deg" in a:
         auto += f", heading RMS {a['auto_full_heading_rms_deg']:.2f}"
     if "best_peer" in a:
-        auto += f" (best peer {a['best_peer']} {a['best_peer_error_deg']:.2f} deg: {a['auto_full_over_best_peer']:.2f}x)"
+        auto += (f" (best peer {a['best_peer']} {a['best_peer_error_deg']:.2f} deg: "
+                 f"{a['auto_full_over_best_peer']:.2f}x)")
     lines += [auto,
               f"total time: {report['timings_s']['total']:.0f} s  ("
               + ", ".join(f"{k} {v:.0f}s" for k, v in report["timings_s"].items() if k != "total") + ")"]

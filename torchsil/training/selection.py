@@ -15,18 +15,21 @@
 
 Selection data (:func:`selection_split`). Hyperparameters used to be chosen on the closed-loop error over the
 validation sequence alone, and a validation walk that does not turn did not warn of a joint model that fails on
-turns (issue 10). The selection data is now the validation windows AND held-out blocks of the training motions:
+turns (issue 10). The selection data is now the validation windows AND held-out frames of the training motions:
 the last ``holdout_fraction`` (default 20 %) of every training motion, in all its rendered views (the views of a
-motion are one group: a block held out of one view is held out of all), is left out of the regressor fits of the
+motion are one group: what is held out of one view is held out of all), is left out of the regressor fits of the
 search and tracked closed-loop, from its true first two poses, at ``holdout_views`` camera azimuths (windows of at
-most ``val_window`` frames). A trial's *selection error* is the mean of the validation windows' mean eq.-5 error
-and the held-out windows' mean (the user's validation sequence weighs as much as all the training hold-outs).
-The chosen setting is then refitted on everything. Why blocks and not leave-one-motion-out: one fit per trial
-instead of one per motion (5x the search's cost on the default data, past the 10-minute budget), and a block at
-the end of a motion is a stretch of motion the fit has not seen, tracked exactly as at run time. Its limits: a
-block of a looping clip repeated with ``:xN`` repeats poses of the clip's earlier cycles (on the default
-DeepMimic data the straight walks' blocks are near-duplicates; turning clips differ in heading), and the dynamics
-(a linear model with a λ by validation) are fitted on all training frames. On real mocap the blocks are unseen.
+most ``val_window`` frames). A looping clip repeated with ``:xN`` holds out the last ``holdout_fraction`` of every
+cycle instead (:func:`held_out_frames`): its last 20 % of frames would repeat poses of its earlier cycles, and a
+kNN peer would then match them exactly. A trial's *selection error* is the mean of the validation windows' mean
+eq.-5 error and the held-out windows' mean (the user's validation sequence weighs as much as all the hold-outs).
+The chosen setting is then refitted on everything. Why held-out stretches and not leave-one-motion-out: one fit
+per trial instead of one per motion (5x the search's cost on the default data, past the 10-minute budget), and a
+held-out stretch is motion the fit has not seen, tracked exactly as at run time. Its limits: the dynamics (a
+linear model, λ by validation) are fitted on all training frames; the held-out stretches of a short loop are
+short (on the default DeepMimic clips, 5-8 frames per cycle: a one-step test more than a drift test, which the
+validation windows still are); a motion unlike every other training motion (the only run) is not tested as a
+whole motion.
 
 Shipping rule (:func:`decide_shipped`): the observation-only model, the chosen joint setting and the peers are
 all fitted on the same selection split (training less the held-out blocks) and scored on the same windows (the
@@ -50,15 +53,18 @@ from tqdm.auto import tqdm
 from torchsil.learning.dynamics import DEFAULT_LAMBDAS, Dynamics, fit_dynamics
 from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.learning.regressor_fit import fit_regressor, make_training_pairs
+from torchsil._checks import check_param
 from torchsil.mocap.pose import PoseCodec, angle_error
+from torchsil.mocap.sources import parse_spec
 from torchsil.tracking.tracker import Tracker, TrackerConfig, on_heading_circle
 from torchsil.training.config import TrainConfig, check_config
 from torchsil.training.data import Features
 
 __all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refits", "SelectionWindow",
            "SelectionData", "Selection", "fit_dynamics_stage", "reference_widths", "fit_observation_model",
-           "selection_split", "joint_problem", "search_joint", "refit_closed_loop", "select_model", "decide_shipped",
-           "shipped_tracker", "sparsest_within", "closed_loop_x_hat", "window_error", "selection_score"]
+           "selection_split", "held_out_frames", "val_window_starts", "joint_problem", "search_joint", "refit_closed_loop",
+           "select_model", "decide_shipped", "fit_observation_split", "shipped_tracker",
+           "sparsest_within", "closed_loop_x_hat", "window_error", "selection_score"]
 
 
 @dataclass(frozen=True)
@@ -253,50 +259,94 @@ def _chunks(start: int, stop: int, width: int) -> list[tuple[int, int]]:
     return cuts
 
 
-def selection_split(config: TrainConfig, features: Features, motion_names: Sequence[str] | None = None
-                    ) -> SelectionData:
-    """The selection data (module docstring): ``config.val_starts`` validation windows of ``config.val_window``
-    frames, plus the last ``config.holdout_fraction`` of every training motion held out of the fits and tracked
-    at ``config.holdout_views`` of the ``config.views`` azimuths.
+def val_window_starts(n_val: int, config: TrainConfig) -> list[int]:
+    """Start frames of the ``config.val_starts`` validation windows of ``config.val_window`` frames, evenly spread."""
+    w = config.val_window
+    return [int(s) for s in torch.linspace(0, n_val - w, config.val_starts).round().tolist()] if n_val > w else [0]
 
-    The training sequences are motion-major (every view of motion 0, then of motion 1, ...), as
-    :func:`~torchsil.training.data.render_sets` makes them. A motion whose block would be under 3 frames (or
-    leave under 3) holds nothing out.
+
+def _runs(mask: list[bool]) -> list[tuple[int, int]]:
+    """The maximal runs [a, e) of True in ``mask``."""
+    runs, a = [], None
+    for t, m in enumerate(mask + [False]):
+        if m and a is None:
+            a = t
+        elif not m and a is not None:
+            runs.append((a, t))
+            a = None
+    return runs
+
+
+def held_out_frames(n_frames: int, repeats: int, fraction: float) -> list[bool]:
+    """Which frames of a training motion are held out: those whose phase in the motion's loop is in the last
+    ``fraction`` of it (phase = (t mod P) / P, P = n_frames / repeats).
+
+    ``repeats = 1`` (a motion file): the last ``fraction`` of the motion, one contiguous block. A looping clip
+    repeated ``:xN`` holds out the same stretch of the loop in every repeat (the last ``fraction`` of each
+    cycle), so that no repeat of a held-out pose stays in the fit.
+
+    Example:
+        >>> held_out_frames(10, 1, 0.2)
+        [False, False, False, False, False, False, False, False, True, True]
+        >>> held_out_frames(10, 2, 0.2)
+        [False, False, False, False, True, False, False, False, False, True]
+    """
+    check_param("n_frames", n_frames, kind=int, low=0)
+    check_param("repeats", repeats, kind=int, low=1)
+    check_param("fraction", fraction, low=0.0, high=1.0)
+    period = n_frames / repeats
+    return [fraction > 0 and (t % period) / period >= 1.0 - fraction - 1e-9 for t in range(n_frames)]
+
+
+def selection_split(config: TrainConfig, features: Features) -> SelectionData:
+    """The selection data (module docstring): ``config.val_starts`` validation windows of ``config.val_window``
+    frames, plus the held-out frames of every training motion (:func:`held_out_frames`: the last
+    ``config.holdout_fraction`` of it, or of every cycle of a ``:xN`` loop) left out of the fits in all views and
+    tracked at ``config.holdout_views`` of the ``config.views`` azimuths (each contiguous held-out stretch its
+    own window, cut at ``val_window`` frames).
+
+    The training sequences are motion-major (every view of motion 0, then of motion 1, ...), in the order of
+    ``config.train``, as :func:`~torchsil.training.data.render_sets` makes them. The joint fits take the
+    training sequences cut into the contiguous pieces outside the held-out frames (pieces under 3 frames give
+    no dynamics pairs and are left out of ``fit_xs``, still counted in ``fit_rows``); a held-out stretch under 3
+    frames is held out but not tracked (no frame after the two given ones).
 
     Raises:
-        ValueError: the training sequences are not ``views`` per motion.
+        ValueError: the training sequences are not ``views`` per motion of ``config.train``.
     """
     check_config(config)
     f, V = features, config.views
-    n_seq = len(f.xs_train)
-    if n_seq % V:
-        raise ValueError(f"'features' has {n_seq} training sequences, not {V} views per motion")
-    n_motions = n_seq // V
-    names = list(motion_names) if motion_names is not None else [f"motion{i}" for i in range(n_motions)]
+    specs = [parse_spec(s) for s in config.train]
+    if len(f.xs_train) != len(specs) * V:
+        raise ValueError(f"'features' has {len(f.xs_train)} training sequences, not {V} views for each of the "
+                         f"{len(specs)} motions of config.train")
     n_val, w = len(f.x_val), config.val_window
-    starts = [int(s) for s in torch.linspace(0, n_val - w, config.val_starts).round().tolist()] if n_val > w else [0]
     windows = [SelectionWindow(f"val[{s}:{min(s + w, n_val)}]", "val", f.z_val[s:s + w], f.x_val[s:s + w])
-               for s in starts]
+               for s in val_window_starts(n_val, config)]
     views = sorted({int(round(v)) for v in torch.linspace(0, V, config.holdout_views + 1)[:-1].tolist()})
     fit_xs, fit_zs, rows = [], [], []
-    for i in range(n_motions):
+    for i, (src, repeats) in enumerate(specs):
         T = len(f.xs_train[i * V])
-        b = int(round(config.holdout_fraction * T))
-        cut = T - b if b >= 3 and T - b >= 3 else T
+        held = held_out_frames(T, repeats, config.holdout_fraction)
+        kept = [(a, e) for a, e in _runs([not h for h in held]) if e - a >= 3]
         for v in range(V):
             x, z = f.xs_train[i * V + v], f.zs_train[i * V + v]
-            fit_xs.append(x[:cut])
-            fit_zs.append(z[:cut])
-            rows.append(torch.arange(len(x), device=x.device) < cut)
-            if cut < T and v in views:
+            fit_xs += [x[a:e] for a, e in kept]
+            fit_zs += [z[a:e] for a, e in kept]
+            rows.append(~torch.tensor(held, dtype=torch.bool, device=x.device))
+            if v in views:
                 az = round(360.0 * v / V + config.val_azimuth_deg, 1)
-                windows += [SelectionWindow(f"{names[i]}@{az:g}deg[{a}:{e}]", "holdout", z[a:e], x[a:e])
-                            for a, e in _chunks(cut, T, w)]
+                windows += [SelectionWindow(f"{src}@{az:g}deg[{c}:{d}]", "holdout", z[c:d], x[c:d])
+                            for a, e in _runs(held) if e - a >= 3 for c, d in _chunks(a, e, w)]
+    fit_rows = torch.cat(rows)
+    if bool(fit_rows.any()) and not fit_xs:
+        raise ValueError("holding out config.holdout_fraction of every motion leaves no training piece of 3 frames")
     has_holdout = any(wd.group == "holdout" for wd in windows)
-    method = ("validation windows + held-out blocks: the last {:.0%} of every training motion (all views) out of "
-              "the fits, tracked at {} azimuth(s); selection error = mean(val-window mean, held-out-window mean)"
+    method = ("validation windows + held-out training frames: the last {:.0%} of every training motion (of every "
+              "cycle of a ':xN' loop), in all its views, out of the fits, tracked closed-loop at {} azimuth(s); "
+              "selection error = mean(val-window mean, held-out-window mean)"
               .format(config.holdout_fraction, len(views)) if has_holdout else "validation windows only")
-    return SelectionData(method=method, windows=windows, fit_xs=fit_xs, fit_zs=fit_zs, fit_rows=torch.cat(rows))
+    return SelectionData(method=method, windows=windows, fit_xs=fit_xs, fit_zs=fit_zs, fit_rows=fit_rows)
 
 
 @dataclass(frozen=True)
@@ -402,9 +452,7 @@ def joint_problem(config: TrainConfig, features: Features, dynamics: DynamicsFit
     held_out = bool(selection.fit_rows.numel()) and not bool(selection.fit_rows.all())
     cv_pairs = _training_pairs(config, selection.fit_xs, selection.fit_zs, dynamics.dynamics, radius, None) \
         if held_out else base_pairs
-    n_val = len(features.x_val)
-    val_starts = [int(s) for s in torch.linspace(0, n_val - config.val_window, config.val_starts).round().tolist()] \
-        if n_val > config.val_window else [0]
+    val_starts = val_window_starts(len(features.x_val), config)
     return JointProblem(config=config, features=features, dynamics=dynamics.dynamics,
                         observation_regressor=observation.regressor, codec=codec, tracker_config=tracker_config,
                         beta_x0=beta_x0, beta_z0=beta_z0, val_starts=val_starts, base_pairs=base_pairs,
@@ -504,9 +552,10 @@ def fit_observation_split(problem: JointProblem, observation: ObservationFit) ->
     if bool(rows.all()):
         return observation.regressor
     x, z = f.x_train[rows.to(f.x_train.device)], f.z_train[rows.to(f.z_train.device)]
-    reg, _ = fit_regressor(x.new_zeros(x.shape), z, x, beta_x=0.0, beta_z=problem.beta_z0 * observation.info["beta_z_scale"],
-                           nu=observation.info["nu"], C=0.0, observation_only=True, centres=cfg.max_centres,
-                           seed=cfg.seed, normalise=cfg.normalised_kernels)
+    beta_z = problem.beta_z0 * observation.info["beta_z_scale"]
+    reg, _ = fit_regressor(x.new_zeros(x.shape), z, x, beta_x=0.0, beta_z=beta_z, nu=observation.info["nu"],
+                           C=0.0, observation_only=True, centres=cfg.max_centres, seed=cfg.seed,
+                           normalise=cfg.normalised_kernels)
     return reg.to(torch.device(cfg.device))
 
 
