@@ -102,11 +102,12 @@ class TrainConfig:
     closed_loop_rounds: int = _opt(2, "refits on the tracker's own states on the training sequences")
     val_starts: int = _opt(4, "validation windows, each tracked from its own true first two poses")
     val_window: int = _opt(130, "frames per validation window")
-    holdout_fraction: float = _opt(0.2, "model selection: the last fraction of every training motion (all its views) "
-                                   "is held out of the regressor fits during the search and tracked closed-loop "
+    holdout_fraction: float = _opt(0.2, "model selection: the last fraction of every training motion (of every "
+                                   "cycle of a ':xN' loop; all its views) is held out of the regressor fits "
+                                   "during the search and tracked closed-loop "
                                    "beside the validation windows (0: the validation sequence only)")
     holdout_views: int = _opt(2, "model selection: camera azimuths (evenly spread over the training views) at which "
-                              "each held-out block is tracked")
+                              "each held-out stretch is tracked")
     peer_mlp_max_epochs: int = _opt(120, "the MLP peer's epoch cap (early stopping on validation usually ends it "
                                     "sooner; the epochs used are in report.json)")
     max_centres: int = _opt(1000, "candidate basis functions offered to the bridge (subsampled)")

@@ -15,11 +15,11 @@ progress bar; each runs alone (see tests/training):
    same training pairs;
 7. :func:`~torchsil.training.selection.search_joint`: the joint regressor: training pairs from the dynamics and
    tangent-weighted jitter, hyperparameters by closed-loop tracking error on the selection data (validation
-   windows + held-out blocks of the training motions, :func:`~torchsil.training.selection.selection_split`);
+   windows + held-out stretches of the training motions, :func:`~torchsil.training.selection.selection_split`);
 8. :func:`~torchsil.training.selection.refit_closed_loop`: rounds on the states the tracker itself visits
    (METHOD.md §8, closed-loop drift);
 9. :func:`~torchsil.training.selection.select_model`: joint vs observation-only vs the peers on the selection
-   data (all fitted without the held-out blocks); the joint model is shipped only when it wins against both;
+   data (all fitted without the held-out frames); the joint model is shipped only when it beats both;
 10. :mod:`~torchsil.training.evaluation`: the test sequence against the dynamics-only, observation-only and
    mean-pose baselines and the peers; automatic initialisation of the shipped tracker over start frames;
    optionally the damping sweep (fig. 3);

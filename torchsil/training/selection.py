@@ -32,7 +32,7 @@ validation windows still are); a motion unlike every other training motion (the 
 whole motion.
 
 Shipping rule (:func:`decide_shipped`): the observation-only model, the chosen joint setting and the peers are
-all fitted on the same selection split (training less the held-out blocks) and scored on the same windows (the
+all fitted on the same selection split (training less the held-out frames) and scored on the same windows (the
 peers per frame, the first two frames of each window given, as the trackers get them). The joint model is shipped
 only when its selection error is below the observation-only model's and no worse than the best peer's; otherwise
 the observation-only regressor is shipped as the tracker's regressor (a ``SparseKernelRegressor`` with β_x = 0,
@@ -104,7 +104,7 @@ class JointSearch:
 class SelectionWindow:
     """One stretch of the selection data, tracked from its true first two poses.
 
-    ``group``: ``"val"`` (the validation sequence) or ``"holdout"`` (a held-out block of a training motion).
+    ``group``: ``"val"`` (the validation sequence) or ``"holdout"`` (a held-out stretch of a training motion).
 
     Shape:
         z [T, d], x [T, m], T >= 3.
@@ -118,10 +118,10 @@ class SelectionWindow:
 
 @dataclass(frozen=True)
 class SelectionData:
-    """The selection data (module docstring): the windows, and the training data less the held-out blocks.
+    """The selection data (module docstring): the windows, and the training data less the held-out frames.
 
-    ``fit_xs`` / ``fit_zs``: the training sequences cut before their held-out block; ``fit_rows``: Tensor[N] bool
-    over the training rows (``Features.x_train``), True where a row is in the selection split.
+    ``fit_xs`` / ``fit_zs``: the training sequences in pieces outside their held-out frames; ``fit_rows``:
+    Tensor[N] bool over the training rows (``Features.x_train``), True where a row is in the selection split.
     """
 
     method: str
@@ -470,7 +470,7 @@ def _trial_row(trial: dict, reg, err: float, windows: Sequence[SelectionWindow],
 
 def search_joint(problem: JointProblem, *, progress: bool = True) -> JointSearch:
     """Coordinate sweeps over the joint hyperparameters, each fitted on the selection split and scored by its
-    selection error (:meth:`JointProblem.selection_error`: the validation windows and the held-out blocks); the
+    selection error (:meth:`JointProblem.selection_error`: the validation windows and the held-out stretches); the
     chosen setting is then refitted on all training frames.
 
     Start: β_x scale 1, the first heading weight, the middle β_z scale and ν, the first C. Sweeps, each around
