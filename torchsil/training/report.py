@@ -138,7 +138,7 @@ def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, fea
             "per_angle_rms_deg": ev.per_angle_rms_deg,
             "heading_rms_deg": ev.heading_rms_deg,
             "reinitialised_frames": int(ev.joint.reinitialised.sum()),
-            "shipped": {"model": shipped, "error_deg": shipped_err,
+            "shipped": {"model": shipped, "error_deg": shipped_err, "n_relevance": tracker.regressor.num_relevance,
                         "heading_rms_deg": round(float(per_angle_error(shipped_x, features.x_test)[0]), 3)},
         },
         "val": {"error_deg_joint": round(angle_error(ev.val_joint.x, features.x_val), 3)},

@@ -31,8 +31,9 @@ short (on the default DeepMimic clips, 5-8 frames per cycle: a one-step test mor
 validation windows still are); a motion unlike every other training motion (the only run) is not tested as a
 whole motion.
 
-Shipping rule (:func:`decide_shipped`): the observation-only model, the chosen joint setting and the peers are
-all fitted on the same selection split (training less the held-out frames) and scored on the same windows (the
+Shipping rule (:func:`decide_shipped`): the observation-only model (its β_z, ν as chosen on the validation
+sequence), the chosen joint setting (the search's own fit, before the closed-loop rounds) and the peers are all
+fitted on the same selection split (training less the held-out frames) and scored on the same windows (the
 peers per frame, the first two frames of each window given, as the trackers get them). The joint model is shipped
 only when its selection error is below the observation-only model's and no worse than the best peer's; otherwise
 the observation-only regressor is shipped as the tracker's regressor (a ``SparseKernelRegressor`` with β_x = 0,
@@ -62,8 +63,8 @@ from torchsil.training.data import Features
 
 __all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refits", "SelectionWindow",
            "SelectionData", "Selection", "fit_dynamics_stage", "reference_widths", "fit_observation_model",
-           "selection_split", "held_out_frames", "val_window_starts", "joint_problem", "search_joint", "refit_closed_loop",
-           "select_model", "decide_shipped", "fit_observation_split", "shipped_tracker",
+           "selection_split", "held_out_frames", "val_window_starts", "joint_problem", "search_joint",
+           "refit_closed_loop", "select_model", "decide_shipped", "fit_observation_split", "shipped_tracker",
            "sparsest_within", "closed_loop_x_hat", "window_error", "selection_score"]
 
 
