@@ -47,6 +47,11 @@ def test_split_without_holdout_is_the_validation_windows(chain):
     assert split.method == "validation windows only"
 
 
+def test_as_joint_form_checks_its_argument(chain):
+    with pytest.raises(ValueError, match="'regressor'"):
+        S.as_joint_form(chain["search"].regressor)  # a joint regressor already
+
+
 def test_decide_shipped():
     assert S.decide_shipped({"joint": 5.0, "observation_only": 6.0, "knn": 7.0})[0] == "joint"
     shipped, verdict = S.decide_shipped({"joint": 6.5, "observation_only": 6.0, "knn": 7.0})
@@ -70,7 +75,12 @@ def test_a_losing_joint_model_is_not_shipped(chain):
     assert sel.shipped == "observation_only" and "FALLBACK" in sel.verdict
     joint_tracker = problem.make_tracker(cv_bad)
     tracker = S.shipped_tracker(problem, sel, joint_tracker)
-    assert tracker is not joint_tracker and tracker.regressor is problem.observation_regressor
+    assert tracker is not joint_tracker and tracker.observation_regressor is problem.observation_regressor
+    reg, obs_reg = tracker.regressor, problem.observation_regressor
+    assert not reg.observation_only and float(reg.beta_x.abs().max()) == 0 and not bool(reg.C.any())
+    x_hat = torch.randn(5, f.x_test.shape[1], generator=torch.Generator().manual_seed(0)).to(f.x_test)
+    for a, b in zip(reg(x_hat, f.z_test[:5]), obs_reg(x_hat, f.z_test[:5])):
+        assert torch.equal(a, b)  # K_x = exp(-0) = 1 and C x_hat = 0 exactly: the same regressor in joint form
     # the shipped fallback tracks exactly as observation-only (heading pair rescaled to its circle: same angle)
     res = tracker.track_observations(f.z_test, init=f.x_test[:2], reinit=True)
     obs = problem.observation_regressor(f.x_test.new_zeros(f.x_test.shape), f.z_test)[0]

@@ -64,7 +64,8 @@ from torchsil.training.data import Features
 __all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refits", "SelectionWindow",
            "SelectionData", "Selection", "fit_dynamics_stage", "reference_widths", "fit_observation_model",
            "selection_split", "held_out_frames", "val_window_starts", "joint_problem", "search_joint",
-           "refit_closed_loop", "select_model", "decide_shipped", "fit_observation_split", "shipped_tracker",
+           "refit_closed_loop", "select_model", "decide_shipped", "fit_observation_split", "as_joint_form",
+           "shipped_tracker",
            "sparsest_within", "closed_loop_x_hat", "window_error", "selection_score"]
 
 
@@ -623,15 +624,33 @@ def select_model(problem: JointProblem, search: JointSearch, observation_split: 
                      shipped=shipped, verdict=verdict)
 
 
+def as_joint_form(regressor: SparseKernelRegressor) -> SparseKernelRegressor:
+    """The observation-only regressor written as a joint one: β_x = 0 (K_x ≡ 1), C = 0, the same z-centres,
+    weights and bias, ``observation_only=False``. Its forward equals ``regressor``'s for every x̂ (exp(-0) = 1,
+    0·x̂ = 0), and it is what the joint-regressor paths (``Tracker.step``, the ONNX step graph, which folds the
+    kernel over [x̂, z]) take.
+
+    Raises:
+        ValueError: ``regressor`` is not observation-only.
+    """
+    if not isinstance(regressor, SparseKernelRegressor) or not regressor.observation_only:
+        raise ValueError("'regressor' must be an observation-only SparseKernelRegressor")
+    r = regressor
+    return SparseKernelRegressor(torch.zeros_like(r.x_k), r.z_k, r.D, torch.zeros_like(r.C), r.bias,
+                                 torch.zeros((), dtype=r.x_k.dtype, device=r.x_k.device), r.beta_z,
+                                 observation_only=False, normalise=r.normalise)
+
+
 def shipped_tracker(problem: JointProblem, selection: Selection, joint_tracker: Tracker) -> Tracker:
-    """The tracker to ship: ``joint_tracker`` itself, or (``selection.shipped == "observation_only"``) one with
-    the observation-only regressor (fitted on everything) as its regressor (β_x = 0, C = 0: it tracks exactly as
-    observation-only), its track-loss floor measured on its own validation track as the joint one's is."""
+    """The tracker to ship: ``joint_tracker`` itself, or (``selection.shipped == "observation_only"``) one whose
+    regressor is the observation-only regressor (fitted on everything) in joint form (:func:`as_joint_form`:
+    β_x = 0, C = 0, so it tracks exactly as observation-only and exports like any joint regressor), its track-loss
+    floor measured on its own validation track as the joint one's is."""
     if selection.shipped == "joint":
         return joint_tracker
     if selection.shipped != "observation_only":
         raise ValueError(f"'selection.shipped' must be 'joint' or 'observation_only', got {selection.shipped!r}")
-    obs, f = problem.observation_regressor, problem.features
+    obs, f = as_joint_form(problem.observation_regressor), problem.features
     act = problem.make_tracker(obs).track_observations(f.z_val, init=f.x_val[:2], reinit=False).total_activity
     floor = float(torch.quantile(act.double(), 0.01)) * 1e-3
     return problem.with_activity_floor(floor).make_tracker(obs)
