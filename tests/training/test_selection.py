@@ -1,0 +1,88 @@
+"""The model-selection stage: the selection split, the shipping rule, and the fallback when the joint model loses.
+
+Uses the stage chain of test_stages.py (the shared tiny config); the losing joint model is forced by a setting
+that prunes every relevance vector (ν huge, C = 0: x = 0 whatever the silhouette).
+"""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchsil.mocap.pose import angle_error
+from torchsil.training import selection as S
+
+
+def test_split_holds_out_the_end_of_every_cycle_in_every_view(chain):
+    cfg, f, split = chain["config"], chain["features"], chain["split"]
+    V = cfg.views
+    assert split.fit_rows.shape == (f.x_train.shape[0],) and split.fit_rows.dtype == torch.bool
+    # a slow reference of the mask: frame by frame, every view of a motion alike (a motion is one group)
+    ref, n_windows = [], 0
+    for i, spec in enumerate(cfg.train):
+        repeats = int(spec.split(":x")[1]) if ":x" in spec else 1
+        T = len(f.xs_train[i * V])
+        period = T / repeats
+        held = [(t - period * int(t // period)) / period >= 1 - cfg.holdout_fraction - 1e-9 for t in range(T)]
+        runs = sum(1 for t in range(T) if held[t] and (t == 0 or not held[t - 1])
+                   and sum(held[t:t + 3]) == 3)  # held-out stretches of >= 3 frames (tiny: one per cycle)
+        n_windows += runs * min(V, cfg.holdout_views)
+        ref += [torch.tensor([not h for h in held])] * V
+    assert torch.equal(split.fit_rows, torch.cat(ref))
+    assert 0 < int((~split.fit_rows).sum()) < len(split.fit_rows)
+    hold = [w for w in split.windows if w.group == "holdout"]
+    assert len(hold) == n_windows > 0
+    assert sum(len(x) for x in split.fit_xs) <= int(split.fit_rows.sum())
+    fit = f.x_train[split.fit_rows]
+    for w in hold:  # no held-out pose is among the fit rows (not even a repeat of it in another cycle or view)
+        assert torch.cdist(w.x.double(), fit.double()).min() > 0
+
+
+def test_split_without_holdout_is_the_validation_windows(chain):
+    import dataclasses
+    cfg = dataclasses.replace(chain["config"], holdout_fraction=0.0)
+    split = S.selection_split(cfg, chain["features"])
+    assert {w.group for w in split.windows} == {"val"} and bool(split.fit_rows.all())
+    assert split.method == "validation windows only"
+
+
+def test_as_joint_form_checks_its_argument(chain):
+    with pytest.raises(ValueError, match="'regressor'"):
+        S.as_joint_form(chain["search"].regressor)  # a joint regressor already
+
+
+def test_decide_shipped():
+    assert S.decide_shipped({"joint": 5.0, "observation_only": 6.0, "knn": 7.0})[0] == "joint"
+    shipped, verdict = S.decide_shipped({"joint": 6.5, "observation_only": 6.0, "knn": 7.0})
+    assert shipped == "observation_only" and "FALLBACK" in verdict and "WARNING" not in verdict
+    shipped, verdict = S.decide_shipped({"joint": 5.5, "observation_only": 6.0, "mlp": 5.0})
+    assert shipped == "observation_only" and "peer mlp" in verdict and "WARNING" in verdict
+    assert S.decide_shipped({"joint": math.inf, "observation_only": 9.0})[0] == "observation_only"
+    with pytest.raises(ValueError, match="'errors'"):
+        S.decide_shipped({"joint": 1.0})
+
+
+def test_a_losing_joint_model_is_not_shipped(chain):
+    problem, search, f = chain["problem"], chain["search"], chain["features"]
+    bad = dict(search.params, nu=1e15, C=0.0)  # every relevance vector pruned: x = 0
+    cv_bad, _ = problem.fit(bad, None, cv=True)
+    err, errs = problem.selection_error(cv_bad)
+    forced = S.JointSearch(params=bad, regressor=cv_bad, info={}, val_error=problem.validate(cv_bad),
+                           cv_rows=[], cv_regressor=cv_bad, selection_error=err, window_errors=errs)
+    sel = S.select_model(problem, forced, chain["obs_split"], chain["peers_split"].peers)
+    assert sel.errors["joint"] > sel.errors["observation_only"], sel.errors
+    assert sel.shipped == "observation_only" and "FALLBACK" in sel.verdict
+    joint_tracker = problem.make_tracker(cv_bad)
+    tracker = S.shipped_tracker(problem, sel, joint_tracker)
+    assert tracker is not joint_tracker and tracker.observation_regressor is problem.observation_regressor
+    reg, obs_reg = tracker.regressor, problem.observation_regressor
+    assert not reg.observation_only and float(reg.beta_x.abs().max()) == 0 and not bool(reg.C.any())
+    x_hat = torch.randn(5, f.x_test.shape[1], generator=torch.Generator().manual_seed(0)).to(f.x_test)
+    for a, b in zip(reg(x_hat, f.z_test[:5]), obs_reg(x_hat, f.z_test[:5])):
+        assert torch.equal(a, b)  # K_x = exp(-0) = 1 and C x_hat = 0 exactly: the same regressor in joint form
+    # the shipped fallback tracks exactly as observation-only (heading pair rescaled to its circle: same angle)
+    res = tracker.track_observations(f.z_test, init=f.x_test[:2], reinit=True)
+    obs = problem.observation_regressor(f.x_test.new_zeros(f.x_test.shape), f.z_test)[0]
+    assert angle_error(res.x[2:], obs[2:]) < 1e-3
+    assert angle_error(res.x[2:], f.x_test[2:]) == pytest.approx(angle_error(obs[2:], f.x_test[2:]), abs=1e-3)
