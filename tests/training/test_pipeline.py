@@ -16,7 +16,7 @@ REPORT_KEYS = ["torchsil_version", "config", "data", "test", "val", "selection",
 STAGES = ["load motions", "render silhouettes", "fit descriptor", "describe silhouettes", "fit dynamics",
           "fit observation-only RVM", "fit peers", "fit joint regressor (cross-validation)", "closed-loop refits",
           "model selection", "evaluate",
-          "automatic initialisation", "save", "total"]
+          "automatic initialisation", "reprojection IoU (reference)", "save", "total"]
 
 
 def test_report_keys_and_files(tiny_training):
@@ -37,6 +37,8 @@ def test_report_keys_and_files(tiny_training):
     assert report["config"]["train"] == list(tiny_training.config.train)
     assert 0.0 <= report["autoinit"]["success_rate"] <= 1.0 and report["autoinit"]["starts"]
     assert "relevance vectors" in summary_table(report)
+    ref = report["test"]["reprojection_iou"]  # the shipped track rendered back against the test renders
+    assert set(ref) >= {"median", "p10", "frac_below", "frames"} and 0.0 < ref["median"] <= 1.0
 
 
 def test_joint_tracker_beats_dynamics_only(tiny_training):

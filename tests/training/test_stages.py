@@ -123,7 +123,8 @@ def test_stages_reproduce_the_pipeline(chain, tiny_training):
                           dynamics=c["dynamics"], widths=c["widths"], observation=c["observation"],
                           search=c["search"], refits=c["refits"], tracker=c["tracker"], evaluation=c["evaluation"],
                           autoinit=c["autoinit"], damping_sweep=[], peers=c["peers"], selection=c["selection"])
-    ref = tiny_training.report
+    ref = dict(tiny_training.report)
+    ref["test"] = {k: v for k, v in ref["test"].items() if k != "reprojection_iou"}  # added by train() afterwards
     assert list(report) == [k for k in ref if k != "timings_s"]
     for key in ("test", "val", "n_relevance", "n_candidates", "hyperparameters", "cross_validation",
                 "closed_loop_rounds", "autoinit", "observation_only", "data", "selection", "peers"):

@@ -22,7 +22,8 @@ progress bar; each runs alone (see tests/training):
    data (all fitted without the held-out frames); the joint model is shipped only when it beats both;
 10. :mod:`~torchsil.training.evaluation`: the test sequence against the dynamics-only, observation-only and
    mean-pose baselines and the peers; automatic initialisation of the shipped tracker over start frames;
-   optionally the damping sweep (fig. 3);
+   optionally the damping sweep (fig. 3); the shipped track rendered back and compared with the test renders
+   (:func:`~torchsil.tracking.quality.reference_reprojection_iou`: the reference for a video's reprojection IoU);
 11. :mod:`~torchsil.training.report`: ``report.json``, ``model.pt`` and the plots.
 """
 from __future__ import annotations
@@ -33,6 +34,7 @@ import torch
 from tqdm.auto import tqdm
 
 from torchsil.mocap.pose import angle_error
+from torchsil.tracking.quality import reference_reprojection_iou
 from torchsil.tracking.tracker import Tracker
 from torchsil.training.baselines import fit_peer_models
 from torchsil.training.config import (DEFAULT_TEST, DEFAULT_TRAIN, DEFAULT_VAL, TrainConfig, add_config_arguments,
@@ -110,6 +112,10 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
             damping_rows = sweep_damping(problem.with_activity_floor(refits.activity_floor), search.params,
                                          progress=progress)
 
+    with timer.stage("reprojection IoU (reference)"):
+        shipped_x = evaluation.joint.x if evaluation.shipped is None else evaluation.shipped.x
+        reprojection = reference_reprojection_iou(tracker, shipped_x, renders.test.masks, camera=renders.camera)
+
     report = build_report(cfg, data=data, renders=renders, features=features, dynamics=dynamics,
                           widths=(beta_x0, beta_z0), observation=observation, search=search, refits=refits,
                           tracker=tracker, evaluation=evaluation, autoinit=autoinit, damping_sweep=damping_rows,
@@ -117,6 +123,7 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     with timer.stage("save"):
         save_outputs(cfg, tracker, renders=renders, features=features, evaluation=evaluation,
                      damping_sweep=damping_rows)
+    report["test"]["reprojection_iou"] = reprojection  # the reference for a video's per-frame reprojection_iou
     report["timings_s"] = {**timer.times, "total": timer.total()}
     write_json(Path(cfg.out) / "report.json", report)
     return tracker, report

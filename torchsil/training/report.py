@@ -80,11 +80,11 @@ def jsonable(obj):
 
 
 def write_json(path: Path, data: dict) -> None:
-    """Write ``data`` as indented JSON, atomically (a temporary file, then a rename)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    tmp.replace(path)
+    """Write ``data`` as indented JSON, atomically (:func:`torchsil.runtime.atomic.write_text`: a temporary file in
+    the same folder, fsync, rename; the temporary file removed on failure and on interrupt)."""
+    from torchsil.runtime.atomic import write_text
+
+    write_text(Path(path), json.dumps(data, indent=2))
 
 
 def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, features: Features,
