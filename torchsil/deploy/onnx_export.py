@@ -8,6 +8,9 @@
 * ``observation.onnx``: ``z [B, d] → x [B, m], activity [B, p_obs]``, the observation-only regressor
   (:meth:`~torchsil.tracking.tracker.Tracker.observe`), needed by automatic initialisation and re-initialisation;
 * ``descriptor.onnx``: ``points [B, N, 2], valid [B, N] bool → z [B, K]`` (paper §2, any N);
+* ``examples.npz`` (only when the model carries a hypothesis model): the training examples, mirror map, noise
+  scales and dynamics of the offline / online tracking modes
+  (:class:`torchsil.runtime.hypotheses.HypothesisTables`, plus ``export_id``), listed in meta.json's ``files``;
 * ``meta.json``: angle names, pose dimension, fps, the pose codec as plain JSON (skeleton, channels, defaults:
   enough to decode poses to Euler angles without torch), the tracker's run-time settings and the versions.
 
@@ -50,6 +53,7 @@ STEP_FILE = "tracker_step.onnx"
 OBSERVATION_FILE = "observation.onnx"
 DESCRIPTOR_FILE = "descriptor.onnx"
 META_FILE = "meta.json"
+EXAMPLES_FILE = "examples.npz"
 MAX_BATCH = 1 << 16  # upper bound of the dynamic batch dimension (a bound, not an allocation)
 MAX_POINTS = 1 << 14  # upper bound of the descriptor's dynamic number of points
 
@@ -211,7 +215,8 @@ def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_confi
             the graph accepts any number).
 
     Returns:
-        ``{"tracker_step": path, "observation": path, "descriptor": path, "meta": path}``.
+        ``{"tracker_step": path, "observation": path, "descriptor": path, "meta": path}`` (+ ``"examples"``
+        with a hypothesis model).
 
     Raises:
         FileNotFoundError: ``model`` is a path with no file.
@@ -276,11 +281,25 @@ def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_confi
                       {"points": ["batch", "n_points"], "valid": ["batch", "n_points"], "z": ["batch"]},
                       {**base_props, "graph": "descriptor"}, out / DESCRIPTOR_FILE)
 
+    import numpy as np
     import onnx
+
+    files = {"tracker_step": STEP_FILE, "observation": OBSERVATION_FILE, "descriptor": DESCRIPTOR_FILE}
+    hypotheses = None
+    stale = out / EXAMPLES_FILE
+    if tracker.hypothesis_model is not None:
+        tables = tracker.hypothesis_tables()
+        tmp = out / (EXAMPLES_FILE + ".tmp.npz")
+        np.savez(tmp, export_id=np.array(export_id), **tables.arrays())
+        os.replace(tmp, out / EXAMPLES_FILE)
+        files["examples"] = EXAMPLES_FILE
+        hypotheses = {"examples": int(tables.z.shape[0])}
+    elif stale.is_file():  # an older export's examples must not outlive it
+        stale.unlink()
 
     meta: dict[str, Any] = {
         "format": ONNX_FORMAT, "format_version": ONNX_FORMAT_VERSION, "export_id": export_id,
-        "files": {"tracker_step": STEP_FILE, "observation": OBSERVATION_FILE, "descriptor": DESCRIPTOR_FILE},
+        "files": files, "hypotheses": hypotheses,
         "angle_names": angle_names, "pose_dim": m, "obs_dim": d, "num_relevance": p,
         "num_relevance_observation": p_obs, "fps": fps, "dtype": str(dtype).replace("torch.", ""), "descriptor_dtype": "float32",
         "codec": codec_to_json(tracker.codec),
@@ -292,5 +311,4 @@ def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_confi
     tmp = out / (META_FILE + ".tmp")
     tmp.write_text(json.dumps(meta, indent=1))
     os.replace(tmp, out / META_FILE)
-    return {"tracker_step": out / STEP_FILE, "observation": out / OBSERVATION_FILE,
-            "descriptor": out / DESCRIPTOR_FILE, "meta": out / META_FILE}
+    return {**{k: out / v for k, v in files.items()}, "meta": out / META_FILE}

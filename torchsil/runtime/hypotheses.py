@@ -49,7 +49,8 @@ import numpy as np
 from torchsil.runtime.checks import as_array, check_int, check_param
 
 __all__ = ["nearest_examples", "apply_mirror", "frame_candidates", "kde_unary", "transition_costs",
-           "transition_cost", "viterbi_second_order", "beam_search", "BeamResult", "Predict", "Step"]
+           "transition_cost", "viterbi_second_order", "beam_search", "BeamResult", "Predict", "Step",
+           "HypothesisTables", "squared_distances", "angle_rms", "calibrate_scores"]
 
 #: the dynamics' prediction f(x_{t-1}, x_{t-2}): ndarray[B, m], ndarray[B, m] -> ndarray[B, m]
 Predict = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -411,3 +412,121 @@ def _emit(poses, parents, sources, out_x, out_src, t_now: int, t_last: int, t_fi
         if t <= t_last:
             out_x[t], out_src[t] = poses[t][h], sources[t][h]
         h = int(parents[t][h])
+
+
+# ---------------------------------------------------------------------- what a model carries for these modes
+@dataclass(frozen=True)
+class HypothesisTables:
+    """The data the multiple-hypothesis modes need, as plain numpy (one definition for both trackers).
+
+    Attributes:
+        z: ndarray[N, d] float32, the training descriptors the candidates come from.
+        x: ndarray[N, m] float32, their poses.
+        perm, sign: the mirror map (:func:`torchsil.mocap.mirror.mirror_map`): ndarray[m] int64, ndarray[m].
+        var_z: σ_z² of :func:`kde_unary`. prec_x: ndarray[m], π_x. prec_d: ndarray[m], π_d of V.
+        A, B: ndarray[m, m], the dynamics f(x1, x2) = (I + A)(2 x1 − x2) + B x1 (paper eq. 2).
+    """
+
+    z: np.ndarray
+    x: np.ndarray
+    perm: np.ndarray
+    sign: np.ndarray
+    var_z: float
+    prec_x: np.ndarray
+    prec_d: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+
+    def __post_init__(self):
+        _, b = as_array(self.z, "z", ["N", "d"])
+        _, b = as_array(self.x, "x", [b["N"], "m"], b)
+        as_array(self.sign, "sign", [b["m"]], b)
+        as_array(self.perm, "perm", [b["m"]], b)
+        as_array(self.prec_x, "prec_x", [b["m"]], b)
+        as_array(self.prec_d, "prec_d", [b["m"]], b)
+        as_array(self.A, "A", [b["m"], b["m"]], b)
+        as_array(self.B, "B", [b["m"], b["m"]], b)
+        check_param("var_z", float(self.var_z), low=0.0, low_open=True)
+
+    @property
+    def mirror(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.asarray(self.perm, np.int64), np.asarray(self.sign, np.float64)
+
+    def predict(self, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+        """f(x_{t-1}, x_{t-2}) on rows [B, m] in float64 (the :data:`Predict` contract)."""
+        A, B = np.asarray(self.A, np.float64), np.asarray(self.B, np.float64)
+        u = 2.0 * np.asarray(x1, np.float64) - np.asarray(x2, np.float64)
+        return u + u @ A.T + np.asarray(x1, np.float64) @ B.T
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The fields as arrays (for ``np.savez``; :meth:`from_arrays` reads them back)."""
+        return {"z": np.asarray(self.z, np.float32), "x": np.asarray(self.x, np.float32),
+                "perm": np.asarray(self.perm, np.int64), "sign": np.asarray(self.sign, np.float32),
+                "var_z": np.asarray(self.var_z, np.float64), "prec_x": np.asarray(self.prec_x, np.float64),
+                "prec_d": np.asarray(self.prec_d, np.float64), "A": np.asarray(self.A, np.float64),
+                "B": np.asarray(self.B, np.float64)}
+
+    @classmethod
+    def from_arrays(cls, arrays) -> "HypothesisTables":
+        missing = [k for k in ("z", "x", "perm", "sign", "var_z", "prec_x", "prec_d", "A", "B") if k not in arrays]
+        if missing:
+            raise ValueError(f"'arrays' lacks the hypothesis tables {missing}")
+        return cls(z=np.asarray(arrays["z"]), x=np.asarray(arrays["x"]), perm=np.asarray(arrays["perm"], np.int64),
+                   sign=np.asarray(arrays["sign"]), var_z=float(arrays["var_z"]), prec_x=np.asarray(arrays["prec_x"]),
+                   prec_d=np.asarray(arrays["prec_d"]), A=np.asarray(arrays["A"]), B=np.asarray(arrays["B"]))
+
+
+def squared_distances(z, z_train) -> np.ndarray:
+    """||z_t − z_n||² for every frame and training example: [T, d], [N, d] → [T, N] (float64, clipped at 0)."""
+    z, b = as_array(z, "z", ["T", "d"], dtype=np.float64)
+    z_train, _ = as_array(z_train, "z_train", ["N", b["d"]], b, dtype=np.float64)
+    d = (z ** 2).sum(1)[:, None] - 2.0 * z @ z_train.T + (z_train ** 2).sum(1)[None, :]
+    return np.maximum(d, 0.0)
+
+
+def angle_rms(X, x_true) -> np.ndarray:
+    """RMS over angles of the wrapped difference in degrees (heading via atan2 of x[:2]): [K, m] vs [m] → [K]."""
+    def ang(x):
+        return np.concatenate([np.degrees(np.arctan2(x[..., 1], x[..., 0]))[..., None], x[..., 2:]], -1)
+    d = ang(np.asarray(X, np.float64)) - ang(np.asarray(x_true, np.float64))[None]
+    d = (d + 180.0) % 360.0 - 180.0
+    return np.sqrt((d ** 2).mean(-1))
+
+
+def calibrate_scores(z_val, x_val, z_train, x_train, mirror, predict: Predict, nearest: int = 20,
+                     floor: float = 1e-2) -> dict:
+    """σ_z², π_x and π_d measured on a validation sequence along its oracle candidates (module docstring).
+
+    The oracle candidate of a frame is the one (of its ``nearest`` training examples and their mirrors) nearest
+    the true pose (:func:`angle_rms`); σ_z² is the mean per-dimension squared descriptor distance to it, π_x the
+    inverse per-coordinate variance of the truth around it, π_d the inverse variance of the dynamics residual
+    along the oracle path (variances floored at ``floor``).
+
+    Args:
+        z_val: ndarray[T, d], x_val: ndarray[T, m] (T ≥ 3); z_train: ndarray[N, d], x_train: ndarray[N, m].
+        mirror: (perm, sign) or None. predict: the dynamics. nearest: P ≥ 1.
+
+    Returns:
+        {"var_z": float, "prec_x": ndarray[m], "prec_d": ndarray[m], "oracle_error": mean angle RMS (deg)}.
+    """
+    z_val, b = as_array(z_val, "z_val", ["T", "d"], dtype=np.float64)
+    x_val, b = as_array(x_val, "x_val", [b["T"], "m"], b, dtype=np.float64)
+    if b["T"] < 3:
+        raise ValueError(f"'z_val' must hold at least 3 frames (the dynamics residual needs them), got {b['T']}")
+    z_train, b = as_array(z_train, "z_train", ["N", b["d"]], b, dtype=np.float64)
+    x_train, _ = as_array(x_train, "x_train", [b["N"], b["m"]], b, dtype=np.float64)
+    idx = nearest_examples(squared_distances(z_val, z_train), check_int("nearest", nearest, 1, b["N"]))
+    xo, zo, err = [], [], []
+    for t in range(b["T"]):
+        X, Z = frame_candidates(idx[t], x_train, z_train, mirror)
+        e = angle_rms(X, x_val[t])
+        k = int(np.argmin(e))
+        xo.append(X[k])
+        zo.append(Z[k])
+        err.append(e[k])
+    xo, zo = np.stack(xo), np.stack(zo)
+    var_z = float(((z_val - zo) ** 2).sum(1).mean() / b["d"])
+    prec_x = 1.0 / np.maximum(((x_val - xo) ** 2).mean(0), floor)
+    r = xo[2:] - np.asarray(predict(xo[1:-1], xo[:-2]), np.float64)
+    prec_d = 1.0 / np.maximum((r ** 2).mean(0), floor)
+    return {"var_z": max(var_z, 1e-12), "prec_x": prec_x, "prec_d": prec_d, "oracle_error": float(np.mean(err))}

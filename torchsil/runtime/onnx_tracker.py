@@ -34,7 +34,8 @@ from torchsil.runtime.checks import check_int as _check_int
 from torchsil.runtime.conventions import ONNX_FORMAT, ONNX_FORMAT_VERSION, RuntimeFormatError
 from torchsil.runtime.outline import outline_points_array
 from torchsil.runtime.pose import PoseDecoder
-from torchsil.runtime.sequence import SequenceResult, track_sequence
+from torchsil.runtime.hypotheses import HypothesisTables
+from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, SequenceResult, track_modes
 
 __all__ = ["OnnxTracker", "OnnxTrackResult", "PoseDecoder", "RuntimeFormatError", "RUNTIME_FORMAT"]
 
@@ -151,6 +152,24 @@ class OnnxTracker:
         if len(set(ids.values())) > 1:  # graphs of another export copied in: refuse the mixture
             raise RuntimeFormatError(f"{root} mixes files of different exports (export ids {ids}); export the "
                                      f"folder again as a whole")
+        self.hypothesis_tables: HypothesisTables | None = None  # the offline / online modes' data (examples.npz)
+        if "examples" in meta["files"]:
+            path = root / meta["files"]["examples"]
+            if not path.is_file():
+                raise FileNotFoundError(f"the ONNX export at {root} lacks {path.name} (listed in meta.json)")
+            try:
+                with np.load(path, allow_pickle=False) as data:
+                    arrays = {k: data[k] for k in data.files}
+            except (OSError, ValueError) as e:
+                raise RuntimeFormatError(f"{path} is not a readable .npz ({e})") from None
+            eid = str(arrays.pop("export_id", None))
+            if eid != meta.get("export_id"):
+                raise RuntimeFormatError(f"{root} mixes files of different exports ({path.name} has export id "
+                                         f"{eid}, meta.json {meta.get('export_id')}); export the folder again")
+            try:
+                self.hypothesis_tables = HypothesisTables.from_arrays(arrays)
+            except ValueError as e:
+                raise RuntimeFormatError(f"{path}: {e}") from None
         self._bound: _BoundStep | None = None
 
     # ------------------------------------------------------------------ one frame
@@ -199,21 +218,27 @@ class OnnxTracker:
         return z, empty
 
     # ------------------------------------------------------------------ a sequence
-    def track(self, masks, init: str | np.ndarray = "auto", *, start_frame: int | None = None,
+    def track(self, masks, init: str | np.ndarray = "auto", *, mode: str = "auto",
+              hypotheses: int = DEFAULT_HYPOTHESES, start_frame: int | None = None,
               reinit: bool = True) -> OnnxTrackResult:
         """Track a silhouette sequence, as :meth:`torchsil.tracking.tracker.Tracker.track`.
 
         Args:
             masks: ndarray[T, H, W] binary silhouettes.
             init: ``"auto"``, or ndarray[2, m]: the poses of frames 0 and 1 (paper: "set by hand").
-            start_frame: with ``init="auto"``, the frame to start from (default: chosen automatically).
-            reinit: re-initialise from the observation-only estimate on track loss.
+            mode: ``"offline"``, ``"online"``, ``"single"`` or ``"auto"`` (offline when the export has
+                ``examples.npz``, else single), as the torch Tracker (:func:`torchsil.runtime.sequence.track_modes`).
+            hypotheses: K ≥ 1 (offline: nearest examples per frame; online: beam width).
+            start_frame: mode single with ``init="auto"``: the frame to start from (default: chosen automatically).
+            reinit: mode single: re-initialise from the observation-only estimate on track loss.
         """
         z, empty = self.describe(masks)
-        return self.track_observations(z, empty, init, start_frame=start_frame, reinit=reinit)
+        return self.track_observations(z, empty, init, mode=mode, hypotheses=hypotheses, start_frame=start_frame,
+                                       reinit=reinit)
 
-    def track_observations(self, z, empty=None, init: str | np.ndarray = "auto", *,
-                           start_frame: int | None = None, reinit: bool = True) -> OnnxTrackResult:
+    def track_observations(self, z, empty=None, init: str | np.ndarray = "auto", *, mode: str = "auto",
+                           hypotheses: int = DEFAULT_HYPOTHESES, start_frame: int | None = None,
+                           reinit: bool = True) -> OnnxTrackResult:
         """:meth:`track` from descriptors z [T, d] (and empty [T] bool) instead of masks."""
         z, b = _check_array(z, "z", ["T", self.obs_dim], dtype=self.dtype)
         T = b["T"]
@@ -229,9 +254,17 @@ class OnnxTracker:
                                      self.dtype)
         obs_x, _ = self.observe(z)
         cfg = self.config
-        return track_sequence(self._bound, z, empty, obs_x, init, activity_dim=self.num_relevance,
-                              activity_floor=cfg.activity_floor, patience=cfg.patience,
-                              auto_candidates=cfg.auto_candidates, start_frame=start_frame, reinit=bool(reinit))
+        return track_modes(self._bound, z, empty, obs_x, init, mode=mode, hypotheses=hypotheses,
+                           tables=self.hypothesis_tables, activity_dim=self.num_relevance,
+                           activity_floor=cfg.activity_floor, patience=cfg.patience,
+                           auto_candidates=cfg.auto_candidates, start_frame=start_frame, reinit=bool(reinit),
+                           batch_step=self._batch_step)
+
+    def _batch_step(self, x_prev, x_prev2, z, empty):
+        """The step for any batch (the multiple-hypothesis modes): :meth:`step` without the per-call checks."""
+        return self.sessions["tracker_step"].run(["x", "activity"], {
+            "x_prev": np.ascontiguousarray(x_prev, self.dtype), "x_prev2": np.ascontiguousarray(x_prev2, self.dtype),
+            "z": np.ascontiguousarray(z, self.dtype), "empty": np.ascontiguousarray(empty, np.bool_)})
 
     # ------------------------------------------------------------------ decoding
     def angles(self, x) -> np.ndarray:

@@ -40,9 +40,12 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from torchsil.runtime.checks import as_array, check_int, check_param
+from torchsil.runtime.hypotheses import (beam_search, frame_candidates, kde_unary, nearest_examples, squared_distances,
+                                         transition_costs, viterbi_second_order)
 
 __all__ = ["SequenceResult", "Step", "run_sequence", "track_sequence", "candidate_starts", "track_score",
-           "ACTIVITY_EPS"]
+           "ACTIVITY_EPS", "MODES", "DEFAULT_HYPOTHESES", "resolve_mode", "track_offline", "track_online",
+           "track_modes", "path_activity"]
 
 #: Step(x_prev [B, m], x_prev2 [B, m], z [B, d], empty [B] bool) -> (x [B, m], activity [B, p])
 Step = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], "tuple[np.ndarray, np.ndarray]"]
@@ -203,3 +206,201 @@ def track_sequence(step: Step, z, empty, obs_x, init: str | np.ndarray = "auto",
         raise FloatingPointError(f"every start frame tried ({list(candidates)}) gave a non-finite track score: "
                                  "the model produces NaN/inf poses on this input")
     return best
+
+
+# ---------------------------------------------------------------------- tracking modes (issue 10)
+#: the tracking modes: "offline" (exact second-order Viterbi over per-frame candidates), "online" (fixed-lag beam
+#: search expanded by the candidates and the tracker's step), "single" (the closed-loop tracker above)
+MODES = ("offline", "online", "single")
+DEFAULT_HYPOTHESES = 20  # offline: training examples nearest in z per frame (+ their mirrors); online: beam width
+ONLINE_NEAREST = 20      # online: training examples nearest in z offered per frame (+ their mirrors)
+ONLINE_LAG = 10          # online: frames of output delay
+
+
+def resolve_mode(mode: str, has_tables: bool) -> str:
+    """``"auto"`` → ``"offline"`` when the model carries its training examples, else ``"single"``; any other
+    mode is checked against :data:`MODES` (and against what the model carries)."""
+    check_param("mode", mode, kind=str, choices=["auto", *MODES])
+    if mode == "auto":
+        return "offline" if has_tables else "single"
+    if mode != "single" and not has_tables:
+        raise ValueError(f"The 'mode' parameter '{mode}' needs the model's training examples (a hypothesis model: "
+                         "torchsil.learning.hypothesis_model.fit_hypothesis_model); this model has none: use "
+                         "mode='single'")
+    return mode
+
+
+def _segments(empty: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) runs of consecutive non-empty frames."""
+    out, s = [], None
+    for t, e in enumerate(empty.tolist() + [True]):
+        if not e and s is None:
+            s = t
+        elif e and s is not None:
+            out.append((s, t))
+            s = None
+    return out
+
+
+def _frame_sets(tables, z, idx, t, obs_x, observation_candidate):
+    X, Z = frame_candidates(idx[t], tables.x, tables.z, tables.mirror)
+    if observation_candidate:
+        X = np.concatenate([X, np.asarray(obs_x[t: t + 1], np.float64)])
+    return X, Z
+
+
+def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAULT_HYPOTHESES,
+                  observation_candidate: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The offline mode: per run of non-empty frames, the exact second-order Viterbi path
+    (:func:`torchsil.runtime.hypotheses.viterbi_second_order`) over the K training examples nearest in z and
+    their mirrors; empty frames coast on the dynamics from the path (or hold the next pose before any).
+
+    Args:
+        tables: :class:`torchsil.runtime.hypotheses.HypothesisTables`.
+        z: ndarray[T, d]; empty: ndarray[T] bool; obs_x: ndarray[T, m], the observation-only estimates.
+        init: optional ndarray[2, m]: frames 0 and 1 are pinned to it.
+        hypotheses: K ≥ 1 nearest examples per frame (2K candidates with the mirrors).
+        observation_candidate: also offer obs_x[t] as a candidate (scored by the KDE like any other pose).
+
+    Returns:
+        x ndarray[T, m] float64 and source ndarray[T] int (≥ 0 candidate index, −1 the observation-only
+        candidate, −2 coasted, −3 the given initial pose).
+    """
+    z, empty, obs_x, T = _checked(z, empty, obs_x)
+    m = obs_x.shape[1]
+    N = tables.z.shape[0]
+    K = check_int("hypotheses", hypotheses, 1, N)
+    pin = None
+    if init is not None:
+        pin, _ = as_array(init, "init", [2, m], dtype=np.float64)
+    seen = ~empty
+    if pin is not None:
+        seen[: min(2, T)] = True
+    if not seen.any():
+        raise ValueError("'empty' marks every frame: no silhouette to track (give 'init' to coast from it)")
+    idx = np.zeros((T, K), np.int64)
+    live = np.flatnonzero(~empty)
+    if live.size:
+        idx[live] = nearest_examples(squared_distances(z[live], tables.z), K)
+    x = np.zeros((T, m))
+    src = np.full(T, -2, np.int64)
+    prec = np.asarray(tables.prec_d, np.float64)
+    for s, e in _segments(~seen):
+        Xs, U = [], []
+        for t in range(s, e):
+            if pin is not None and t < 2:
+                Xs.append(pin[t: t + 1])
+                U.append(np.zeros(1))
+                continue
+            X, Z = _frame_sets(tables, z, idx, t, obs_x, observation_candidate)
+            Xk = X[: Z.shape[0]]
+            Xs.append(X)
+            U.append(kde_unary(z[t], X, Z, Xk, float(tables.var_z), tables.prec_x))
+        path, _ = viterbi_second_order(U, lambda t: transition_costs(tables.predict, Xs[t - 2], Xs[t - 1], Xs[t],
+                                                                     prec))
+        for i, k in enumerate(path.tolist()):
+            t = s + i
+            x[t] = Xs[i][k]
+            src[t] = -3 if (pin is not None and t < 2) else (k if k < 2 * K else -1)
+    have = seen.copy()
+    for t in range(T):  # empty frames: coast forwards on the dynamics from the path
+        if not have[t] and t >= 1 and have[t - 1]:
+            x[t] = tables.predict(x[t - 1: t], x[t - 2: t - 1])[0] if t >= 2 and have[t - 2] else x[t - 1]
+            have[t] = True
+    for t in range(T - 1, -1, -1):  # before the first pose: hold the next one
+        if not have[t]:
+            x[t] = x[t + 1]
+    return x, src
+
+
+def track_online(tables, step: Step, z, empty, obs_x, init=None, *, hypotheses: int = DEFAULT_HYPOTHESES,
+                 nearest: int = ONLINE_NEAREST, lag: int = ONLINE_LAG) -> tuple[np.ndarray, np.ndarray]:
+    """The online mode: :func:`torchsil.runtime.hypotheses.beam_search` with K = ``hypotheses`` pose histories,
+    each expanded by the ``nearest`` training examples nearest in z (+ their mirrors) and by the tracker's batched
+    ``step``; frame t is emitted at frame t + ``lag``. Empty frames coast on the dynamics.
+
+    Returns:
+        x ndarray[T, m] float64 and the source of each frame (:class:`~torchsil.runtime.hypotheses.BeamResult`).
+    """
+    z, empty, obs_x, T = _checked(z, empty, obs_x)
+    m = obs_x.shape[1]
+    K = check_int("hypotheses", hypotheses, 1)
+    P = check_int("nearest", nearest, 1, tables.z.shape[0])
+    dtype = obs_x.dtype
+    idx = np.zeros((T, P), np.int64)
+    live = np.flatnonzero(~empty)
+    if live.size:
+        idx[live] = nearest_examples(squared_distances(z[live], tables.z), P)
+    sets = {}
+
+    def frame(t):
+        if t not in sets:
+            sets[t] = frame_candidates(idx[t], tables.x, tables.z, tables.mirror)
+        return sets[t]
+
+    def typed_step(x1, x2, zz, e):  # the step in the model's dtype, results in float64
+        xs, a = step(x1.astype(dtype), x2.astype(dtype), zz.astype(dtype), e)
+        return np.asarray(xs, np.float64), np.asarray(a, np.float64)
+
+    if init is not None:
+        init, _ = as_array(init, "init", [2, m], dtype=np.float64)
+    res = beam_search(T, lambda t: frame(t)[0],
+                      lambda t, x: kde_unary(z[t], x, frame(t)[1], frame(t)[0], float(tables.var_z), tables.prec_x),
+                      tables.predict, np.asarray(tables.prec_d, np.float64), beam=K, lag=lag, step=typed_step,
+                      z=np.asarray(z, np.float64), empty=empty, init=init)
+    return res.x, res.source
+
+
+def path_activity(step: Step, x: np.ndarray, z, empty, activity_dim: int) -> np.ndarray:
+    """The joint kernels' activity along a given path: step(x_{t-1}, x_{t-2}, z_t) for every t in one batch
+    (zero velocity at frames 0 and 1): [T, p] in x's dtype."""
+    T = x.shape[0]
+    prev = np.concatenate([x[:1], x[:-1]])
+    prev2 = np.concatenate([prev[:1], prev[:-1]])
+    prev2[1] = prev[1]
+    if activity_dim == 0:
+        return np.zeros((T, 0), x.dtype)
+    _, a = step(prev, prev2, np.asarray(z, x.dtype), np.asarray(empty, bool))
+    return np.array(a, dtype=x.dtype)
+
+
+def track_modes(step: Step, z, empty, obs_x, init: str | np.ndarray = "auto", *, mode: str = "auto",
+                hypotheses: int = DEFAULT_HYPOTHESES, tables=None, activity_dim: int, activity_floor: float,
+                patience: int, auto_candidates: int, start_frame: int | None = None, reinit: bool = True,
+                batch_step: Step | None = None) -> SequenceResult:
+    """A whole sequence in one of the :data:`MODES` (the one entry point of both trackers).
+
+    Args:
+        step: the step :func:`track_sequence` drives (B = 1; may reuse its buffers).
+        z, empty, obs_x, init, activity_dim, activity_floor, patience, auto_candidates, start_frame, reinit:
+            as :func:`track_sequence` (``start_frame`` and ``reinit`` concern ``"single"`` only).
+        mode: ``"auto"`` (:func:`resolve_mode`), ``"offline"``, ``"online"`` or ``"single"``.
+        hypotheses: K ≥ 1 (offline: nearest examples per frame; online: beam width).
+        tables: the model's :class:`torchsil.runtime.hypotheses.HypothesisTables` (None: ``"single"`` only).
+        batch_step: the step for any batch B (default ``step``), used by ``"online"`` and for the activity.
+
+    Returns:
+        :class:`SequenceResult` (x in obs_x's dtype); in the multiple-hypothesis modes ``reinitialised`` is all
+        False, ``coasted`` = empty, ``start_frame`` 0 and ``activity`` the joint kernels' along the path.
+    """
+    mode = resolve_mode(mode, tables is not None)
+    K = check_int("hypotheses", hypotheses, 1)
+    if mode == "single":
+        return track_sequence(step, z, empty, obs_x, init, activity_dim=activity_dim, activity_floor=activity_floor,
+                              patience=patience, auto_candidates=auto_candidates, start_frame=start_frame,
+                              reinit=reinit)
+    z, empty, obs_x, T = _checked(z, empty, obs_x)
+    if T < 2:
+        raise ValueError(f"'z' must hold at least 2 frames to track, got {T}")
+    if isinstance(init, str):
+        check_param("init", init, choices=["auto"])
+        init = None
+    if mode == "offline":
+        K = check_int("hypotheses", K, 1, tables.z.shape[0])
+        x, _ = track_offline(tables, z, empty, obs_x, init, hypotheses=K)
+    else:
+        x, _ = track_online(tables, batch_step or step, z, empty, obs_x, init, hypotheses=K)
+    x = x.astype(obs_x.dtype)
+    act = path_activity(batch_step or step, x, z, empty, activity_dim)
+    return SequenceResult(x=x, activity=act, reinitialised=np.zeros(T, np.bool_), coasted=empty.copy(),
+                          start_frame=0)

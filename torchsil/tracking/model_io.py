@@ -5,7 +5,11 @@ The file is a plain ``torch.save`` of tensors and JSON-able data (loadable with 
     {"format": "torchsil-model", "format_version": 1, "torchsil_version": ...,
      "codec": PoseCodec.to_dict(), "tracker_config": {...}, "train_config": {...},
      "descriptor": {"config": {...}, "state": state_dict}, "dynamics": state_dict,
-     "regressor": state_dict, "observation_regressor": state_dict}
+     "regressor": state_dict, "observation_regressor": state_dict,
+     "hypothesis_model": state_dict}            # optional (issue 10): absent in older files → mode "single" only
+
+``hypothesis_model`` holds :class:`torchsil.learning.hypothesis_model.HypothesisModel`'s buffers (the training
+examples, float32, the mirror map and the noise scales) for the offline / online tracking modes.
 """
 from __future__ import annotations
 
@@ -17,6 +21,7 @@ import torch
 from torchsil import __version__
 from torchsil.descriptors.descriptor import SilhouetteDescriptor
 from torchsil.learning.dynamics import Dynamics
+from torchsil.learning.hypothesis_model import HypothesisModel
 from torchsil.mocap.pose import PoseCodec
 from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.runtime.conventions import MODEL_FORMAT, MODEL_FORMAT_VERSION
@@ -54,6 +59,8 @@ def save_model(tracker: Tracker, path: str | Path, *, train_config: dict | None 
         "regressor": _cpu_state(tracker.regressor),
         "observation_regressor": _cpu_state(tracker.observation_regressor),
     }
+    if tracker.hypothesis_model is not None:
+        payload["hypothesis_model"] = _cpu_state(tracker.hypothesis_model)
     with atomic_path(path) as tmp:  # a failed or interrupted write never leaves a half-written model
         torch.save(payload, tmp)
     return path
@@ -93,5 +100,8 @@ def load_model(path: str | Path, *, device: str | torch.device = "cpu") -> Track
     dynamics = Dynamics(payload["dynamics"]["A"], payload["dynamics"]["B"])
     regressor = SparseKernelRegressor.from_state_dict(payload["regressor"])
     obs = SparseKernelRegressor.from_state_dict(payload["observation_regressor"])
-    tracker = Tracker(descriptor, dynamics, regressor, obs, codec=codec, config=TrackerConfig(**payload["tracker_config"]))
+    hyp = payload.get("hypothesis_model")
+    hyp = HypothesisModel.from_state_dict(hyp) if hyp is not None else None
+    tracker = Tracker(descriptor, dynamics, regressor, obs, codec=codec, config=TrackerConfig(**payload["tracker_config"]),
+                      hypothesis_model=hyp)
     return tracker.to(device).eval()

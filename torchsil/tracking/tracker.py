@@ -28,9 +28,10 @@ from torchsil._checks import check_param, check_shape
 from torchsil.descriptors.contour import outline_points_batch
 from torchsil.descriptors.descriptor import SilhouetteDescriptor
 from torchsil.learning.dynamics import Dynamics
+from torchsil.learning.hypothesis_model import HypothesisModel
 from torchsil.mocap.pose import PoseCodec
 from torchsil.learning.regressor import SparseKernelRegressor
-from torchsil.runtime.sequence import SequenceResult, track_sequence
+from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, SequenceResult, track_modes
 
 __all__ = ["Tracker", "TrackerConfig", "TrackResult", "on_heading_circle"]
 
@@ -77,12 +78,18 @@ class Tracker(nn.Module):
         observation_regressor: x = r(z), used by automatic initialisation and re-initialisation.
         codec: the pose codec (angle names, decoding to joint rotations); optional for pure-tensor use.
         config: run-time settings.
+        hypothesis_model: the training examples and noise scales of the multiple-hypothesis modes
+            (:func:`torchsil.learning.hypothesis_model.fit_hypothesis_model`); None: mode ``"single"`` only.
     """
 
     def __init__(self, descriptor: SilhouetteDescriptor, dynamics: Dynamics, regressor: SparseKernelRegressor,
                  observation_regressor: SparseKernelRegressor, codec: PoseCodec | None = None,
-                 config: TrackerConfig | None = None):
+                 config: TrackerConfig | None = None, hypothesis_model: HypothesisModel | None = None):
         super().__init__()
+        if hypothesis_model is not None and not isinstance(hypothesis_model, HypothesisModel):
+            raise TypeError(f"'hypothesis_model' must be a HypothesisModel or None, got "
+                            f"{type(hypothesis_model).__name__} instead")
+        self.hypothesis_model = hypothesis_model
         self.descriptor = descriptor
         self.dynamics = dynamics
         self.regressor = regressor
@@ -137,22 +144,30 @@ class Tracker(nn.Module):
 
     # ------------------------------------------------------------------ a sequence
     @torch.no_grad()
-    def track(self, masks, init: str | Tensor = "auto", *, start_frame: int | None = None,
-              reinit: bool = True) -> TrackResult:
+    def track(self, masks, init: str | Tensor = "auto", *, mode: str = "auto", hypotheses: int = DEFAULT_HYPOTHESES,
+              start_frame: int | None = None, reinit: bool = True) -> TrackResult:
         """Track a silhouette sequence.
 
         Args:
             masks: Tensor/ndarray[T, H, W] binary silhouettes.
             init: ``"auto"``, or Tensor[2, m]: the poses of frames 0 and 1 (paper: "set by hand").
-            start_frame: with ``init="auto"``, the frame to start from (default: chosen automatically).
-            reinit: re-initialise from the observation-only estimate on track loss.
+            mode: ``"offline"`` (exact second-order Viterbi over the K training examples nearest in z and their
+                mirrors, the whole sequence at once), ``"online"`` (fixed-lag beam of K hypotheses expanded by the
+                candidates and by :meth:`step`), ``"single"`` (the closed-loop tracker of paper §3), or ``"auto"``:
+                offline when the model carries a hypothesis model, else single
+                (:mod:`torchsil.runtime.sequence`; measurements: ``docs/tracking_study.md``).
+            hypotheses: K ≥ 1 (offline: nearest examples per frame; online: beam width).
+            start_frame: mode single with ``init="auto"``: the frame to start from (default: chosen automatically).
+            reinit: mode single: re-initialise from the observation-only estimate on track loss.
         """
         z, empty = self.describe(masks)
-        return self.track_observations(z, empty, init, start_frame=start_frame, reinit=reinit)
+        return self.track_observations(z, empty, init, mode=mode, hypotheses=hypotheses, start_frame=start_frame,
+                                       reinit=reinit)
 
     @torch.no_grad()
     def track_observations(self, z: Tensor, empty: Tensor | None = None, init: str | Tensor = "auto", *,
-                           start_frame: int | None = None, reinit: bool = True) -> TrackResult:
+                           mode: str = "auto", hypotheses: int = DEFAULT_HYPOTHESES, start_frame: int | None = None,
+                           reinit: bool = True) -> TrackResult:
         """:meth:`track` from descriptors z [T, d] (and empty [T] bool) instead of masks."""
         T = check_shape(z, "z", ["T", "d"])["T"]
         if T < 2:
@@ -164,7 +179,8 @@ class Tracker(nn.Module):
         else:
             check_shape(init, "init", [2, self.pose_dim])
             init = init.to(z)
-        return self._track_sequence(z, empty, init, start_frame=start_frame, reinit=reinit)
+        return self._track_sequence(z, empty, init, mode=mode, hypotheses=hypotheses, start_frame=start_frame,
+                                    reinit=reinit)
 
     def _numpy_step(self, device: torch.device):
         """:meth:`step` as the batched numpy step of :func:`torchsil.runtime.sequence.run_sequence` (on ``device``)."""
@@ -173,17 +189,25 @@ class Tracker(nn.Module):
             return x.cpu().numpy(), a.cpu().numpy()
         return step
 
-    def _track_sequence(self, z: Tensor, empty: Tensor, init: str | Tensor, *, start_frame: int | None,
+    def hypothesis_tables(self):
+        """The torch-free :class:`torchsil.runtime.hypotheses.HypothesisTables` (None without a hypothesis model)."""
+        if self.hypothesis_model is None:
+            return None
+        return self.hypothesis_model.tables(self.dynamics)
+
+    def _track_sequence(self, z: Tensor, empty: Tensor, init: str | Tensor, *, mode: str = "auto",
+                        hypotheses: int = DEFAULT_HYPOTHESES, start_frame: int | None,
                         reinit: bool) -> TrackResult:
         """The shared loop (:func:`torchsil.runtime.sequence.track_sequence`) over :meth:`step`, results as tensors."""
         obs_x, _ = self.observe(z)  # observation-only estimates: automatic initialisation and track loss
         z_np = z.detach().cpu().numpy()
         init_np = init if isinstance(init, str) else init.detach().cpu().numpy()
         cfg = self.config
-        res = track_sequence(self._numpy_step(z.device), z_np, empty.detach().cpu().numpy(),
-                             obs_x.detach().cpu().numpy(), init_np, activity_dim=self.regressor.num_relevance,
-                             activity_floor=cfg.activity_floor, patience=cfg.patience,
-                             auto_candidates=cfg.auto_candidates, start_frame=start_frame, reinit=reinit)
+        res = track_modes(self._numpy_step(z.device), z_np, empty.detach().cpu().numpy(),
+                          obs_x.detach().cpu().numpy(), init_np, mode=mode, hypotheses=hypotheses,
+                          tables=self.hypothesis_tables(), activity_dim=self.regressor.num_relevance,
+                          activity_floor=cfg.activity_floor, patience=cfg.patience,
+                          auto_candidates=cfg.auto_candidates, start_frame=start_frame, reinit=reinit)
         return res.map(lambda name, a: torch.from_numpy(a).to(z.device if name in ("x", "activity") else "cpu"))
 
     # ------------------------------------------------------------------ helpers
