@@ -249,23 +249,24 @@ def print_table(title, rows):
         print(f"| {name:<40} | {e:.2f} | {h:.1f} | {note} |")
 
 
-def default_study(args):
+def load_study_data(model, cache):
+    """The default train / val / test sets, the model's Tracker (None without a model file) and z of every set
+    (cached): ``(codec, train, val, test, tracker, zs)`` with zs = {"train", "val", "test", "centres", "config"}."""
     t0 = time.perf_counter()
     codec, train, val, test = load_sets(DEFAULT_TRAIN, DEFAULT_VAL, DEFAULT_TEST, progress=True)
     tracker = None
-    cache = Path(args.cache)
+    cache = Path(cache)
     cache.mkdir(parents=True, exist_ok=True)
-    if args.model and Path(args.model).is_file():
+    if model and Path(model).is_file():
         from torchsil.tracking.model_io import load_model
-        tracker = load_model(args.model)
-        descriptor, dynamics = tracker.descriptor, tracker.dynamics
+        tracker = load_model(model)
+        descriptor = tracker.descriptor
         c = descriptor.soft_histogram.centres.detach().cpu().double().numpy()
         tag = _key("desc", hashlib.sha1(c.tobytes()).hexdigest(), sorted(descriptor.config.items()), len(train))
     else:
-        print(f"no model at {args.model!r}: fitting the descriptor (pipeline recipe) and the dynamics here")
+        print(f"no model at {model!r}: fitting the descriptor (pipeline recipe) and the dynamics here")
         tag = _key("own", len(train), DEFAULT_TRAIN)
         descriptor = None
-        dynamics = None
     zfile = cache / f"study-z-{tag}.pt"
     own = cache / f"study-z-{_key('own', len(train), DEFAULT_TRAIN)}.pt"
     if descriptor is not None and not zfile.is_file() and own.is_file():  # the same recipe may give the same codebook
@@ -288,6 +289,13 @@ def default_study(args):
         torch.save(zs, zfile)
     print(f"data + descriptors: {time.perf_counter() - t0:.0f} s (train {len(train)} frames, val {len(val)}, "
           f"test {len(test)})")
+    return codec, train, val, test, tracker, zs
+
+
+def default_study(args):
+    t0 = time.perf_counter()
+    codec, train, val, test, tracker, zs = load_study_data(args.model, args.cache)
+    dynamics = tracker.dynamics if tracker is not None else None
     x_train, x_val, x_test = train.x.to(F32), val.x.to(F32), test.x.to(F32)
     if dynamics is None:
         dynamics, _ = fit_dynamics(train.split(x_train), lam=DEFAULT_LAMBDAS, validation=[x_val])

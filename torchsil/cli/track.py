@@ -61,6 +61,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--init", default="auto",
                    help="'auto' (paper §6: observation-only start, then forwards and backwards), or a .npy file "
                         "with the pose vectors [2, m] of frames 0 and 1")
+    p.add_argument("--mode", choices=("auto", "offline", "online", "single"), default="auto",
+                   help="offline: exact Viterbi over the K training examples nearest in z and their mirrors (the "
+                        "whole video at once); online: fixed-lag beam of K hypotheses; single: the closed-loop "
+                        "tracker; auto (default): offline when the model carries its training examples, else single")
+    p.add_argument("--hypotheses", type=int, default=20,
+                   help="K: offline, nearest training examples per frame; online, the beam width (default 20)")
     p.add_argument("--fps", type=float, help=f"frame rate, {FPS_BOUNDS[0]:g} to {FPS_BOUNDS[1]:g} "
                                              f"(default: the video's; 30 for masks)")
     p.add_argument("--max-frames", type=int, help="use only the first N frames")
@@ -403,6 +409,8 @@ def _run(args: argparse.Namespace) -> int:
     # ---- arguments, no I/O
     if args.model is None and args.onnx is None:
         raise CLIError("one of --model and --onnx is required")
+    if args.hypotheses < 1:
+        raise CLIError(f"--hypotheses must be at least 1, got {args.hypotheses}")
     if out.suffix.lower() != ".bvh":
         raise CLIError(f"--out must name a .bvh file, got '{out}'")
     if args.max_frames is not None and args.max_frames < 1:
@@ -484,7 +492,7 @@ def _run(args: argparse.Namespace) -> int:
     say(quiet, "tracking" + (f" with ONNX graphs in {args.onnx}" if args.onnx else ""))
     try:
         if onnx_tracker is not None:
-            res = onnx_tracker.track(norm, init)
+            res = onnx_tracker.track(norm, init, mode=args.mode, hypotheses=args.hypotheses)
             x, activity = np.asarray(res.x, np.float64), np.asarray(res.activity, np.float64)
             reinit, coasted = np.asarray(res.reinitialised, bool), np.asarray(res.coasted, bool)
         else:
@@ -492,7 +500,7 @@ def _run(args: argparse.Namespace) -> int:
 
             init_t = init if isinstance(init, str) else torch.as_tensor(init, dtype=torch.float32,
                                                                         device=args.device)
-            res = tracker.track(norm, init_t)
+            res = tracker.track(norm, init_t, mode=args.mode, hypotheses=args.hypotheses)
             x, activity = res.x.double().cpu().numpy(), res.activity.double().cpu().numpy()
             reinit, coasted = res.reinitialised.cpu().numpy(), res.coasted.cpu().numpy()
         start = int(res.start_frame)

@@ -6,7 +6,8 @@ Everything that a deployed tracker needs lives here, and the torch side builds o
 ``conventions``   axes (up → heading and tilt axes), Euler orders, file format names and versions
 ``rotations``     the rotation maths of decoding (numpy core of :mod:`torchsil.mocap.rotations`)
 ``pose``          :class:`PoseDecoder`: pose vectors → angles, Euler angles (``PoseCodec.decode`` wraps it)
-``sequence``      the tracking loop over any batched step (both trackers run it): :func:`track_sequence`
+``sequence``      the tracking loop over any batched step (both trackers run it): :func:`track_sequence`, and the
+                  tracking modes offline / online / single behind one entry point, :func:`track_modes`
 ``outline``       outline points of masks (numpy + OpenCV); :mod:`torchsil.descriptors.contour` is its torch shell
 ``video``         video / mask folders → silhouettes framed like the training renders
 ``onnx_tracker``  :class:`OnnxTracker`: the tracker on ONNX Runtime
@@ -23,7 +24,8 @@ from typing import Any
 
 _EXPORTS = {"OnnxTracker": "onnx_tracker", "OnnxTrackResult": "onnx_tracker", "PoseDecoder": "pose",
             "RuntimeFormatError": "conventions", "RUNTIME_FORMAT": "onnx_tracker", "SequenceResult": "sequence",
-            "track_sequence": "sequence", "run_sequence": "sequence"}
+            "track_sequence": "sequence", "run_sequence": "sequence", "track_modes": "sequence",
+            "HypothesisTables": "hypotheses"}
 
 __all__ = list(_EXPORTS)
 

@@ -16,10 +16,22 @@ A *step* is one frame of tracking on a batch of states, state in and state out::
   :func:`track_score` (mean log total kernel activity: self-consistency, no ground truth) wins; non-finite
   scores are skipped, and a FloatingPointError says so when every candidate is non-finite.
 
-Both trackers call :func:`track_sequence` (so they cannot drift apart) and both return a :class:`SequenceResult`
+Tracking modes (issue 10), :func:`track_modes`, the one entry point of both trackers:
+
+* ``"single"``: :func:`track_sequence` above (one closed-loop hypothesis: it commits to one branch at each
+  ambiguous side view, the front/back mirror of :mod:`torchsil.mocap.mirror`, and never comes back);
+* ``"offline"`` (:func:`track_offline`): the exact second-order Viterbi path over per-frame candidates, the K
+  training examples nearest in z and their mirrors, with the KDE unary and the dynamics-residual transition of
+  :mod:`torchsil.runtime.hypotheses`; needs the whole sequence and no initial poses;
+* ``"online"`` (:func:`track_online`): the fixed-lag beam search of K hypotheses, each expanded by the
+  candidates and by the batched step (lag :data:`ONLINE_LAG` frames);
+* ``"auto"`` (the default): offline when the model carries its training examples
+  (:class:`torchsil.runtime.hypotheses.HypothesisTables`), else single. Offline is the default because it is the
+  most accurate on the default data without being given initial poses (``docs/tracking_study.md``: 3.8° against
+  4.9° for single), and a video file or mask folder is a whole sequence anyway; online is for a live stream.
+
+Both trackers call :func:`track_modes` (so they cannot drift apart) and both return a :class:`SequenceResult`
 (numpy here; :meth:`SequenceResult.map` converts the arrays, e.g. to torch tensors for ``TrackResult``).
-The loop advances B = 1 state per frame; a multiple-hypothesis tracker can drive the same batched step with K
-states per frame and reuse :class:`SequenceResult`, :func:`candidate_starts` and :func:`track_score`.
 
 Example:
     >>> import numpy as np

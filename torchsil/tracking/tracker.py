@@ -15,6 +15,9 @@ ONNX and runs in a plain loop anywhere. :meth:`Tracker.track` runs a whole seque
 
 That loop is :func:`torchsil.runtime.sequence.track_sequence`, torch-free and shared with
 :class:`torchsil.runtime.OnnxTracker`; :meth:`Tracker.track_observations` drives it with :meth:`Tracker.step`.
+With a :class:`torchsil.learning.hypothesis_model.HypothesisModel` (the training examples and the scores' noise
+scales) the tracker also runs the multiple-hypothesis modes ``mode="offline"`` (the default then) and
+``mode="online"`` (:func:`torchsil.runtime.sequence.track_modes`).
 """
 from __future__ import annotations
 

@@ -1,0 +1,67 @@
+"""`torchsil track --mode / --hypotheses` (issue 10): passed through to both trackers; errors name the option."""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import SyntheticVideo
+from torchsil.cli import main
+
+
+def run_main(capsys, *argv) -> tuple[int, str]:
+    rc = main([str(a) for a in argv])
+    return rc, capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def hyp_model(tiny_model, tmp_path_factory) -> Path:
+    """The tiny model with a hypothesis model (examples: its joint regressor's centres; a test-only stand-in
+    for the training examples and validation sequence the pipeline will pass)."""
+    from torchsil.learning.hypothesis_model import fit_hypothesis_model
+    from torchsil.tracking.model_io import load_model, read_model_file, save_model
+
+    tracker = load_model(tiny_model)
+    reg = tracker.regressor
+    model, _ = fit_hypothesis_model(reg.z_k, reg.x_k, reg.z_k[:12], reg.x_k[:12], tracker.codec, tracker.dynamics)
+    tracker.hypothesis_model = model
+    path = tmp_path_factory.mktemp("hyp_model") / "model.pt"
+    return save_model(tracker, path, train_config=read_model_file(tiny_model)["train_config"])
+
+
+@pytest.mark.parametrize("mode", ["offline", "online", "single"])
+def test_track_modes_through_the_cli(hyp_model, synthetic_video: SyntheticVideo, tmp_path, capsys, mode):
+    masks = tmp_path / "masks.npz"
+    np.savez_compressed(masks, masks=synthetic_video.truth[:16])
+    rc, err = run_main(capsys, "track", "--model", hyp_model, "--masks", masks, "--out", tmp_path / "a.bvh",
+                       "--mode", mode, "--hypotheses", "4", "--quiet")
+    assert rc == 0, err
+    x = np.load(tmp_path / "a.npz")["x"]
+    assert x.shape[0] == 16 and np.isfinite(x).all()
+    # the ONNX runtime runs the same mode on the same masks
+    from torchsil.deploy.onnx_export import export_onnx
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        export_onnx(hyp_model, tmp_path / "onnx")
+    rc, err = run_main(capsys, "track", "--onnx", tmp_path / "onnx", "--masks", masks, "--out", tmp_path / "b.bvh",
+                       "--mode", mode, "--hypotheses", "4", "--quiet")
+    assert rc == 0, err
+    np.testing.assert_allclose(np.load(tmp_path / "b.npz")["x"], x, atol=1e-3)
+
+
+def test_mode_errors_name_the_option(tiny_model, synthetic_video: SyntheticVideo, tmp_path, capsys):
+    masks = tmp_path / "masks.npz"
+    np.savez_compressed(masks, masks=synthetic_video.truth[:8])
+    rc, err = run_main(capsys, "track", "--model", tiny_model, "--masks", masks, "--out", tmp_path / "a.bvh",
+                       "--mode", "offline", "--quiet")  # a model without training examples
+    assert rc == 2 and "'mode'" in err and "single" in err and len(err.strip().splitlines()) == 1, err
+    rc, err = run_main(capsys, "track", "--model", tiny_model, "--masks", masks, "--out", tmp_path / "a.bvh",
+                       "--hypotheses", "0", "--quiet")
+    assert rc == 2 and "--hypotheses" in err, err
+    with pytest.raises(SystemExit) as e:
+        main(["track", "--model", str(tiny_model), "--masks", str(masks), "--out", str(tmp_path / "a.bvh"),
+              "--mode", "beam"])
+    assert e.value.code == 2
