@@ -53,7 +53,7 @@ def test_online_recovers_the_known_path():
     tables, z, x = _problem()
     empty = np.zeros(len(z), bool)
     got, _ = track_online(tables, _const_velocity_step, z, empty, np.zeros_like(x), x[:2], hypotheses=10,
-                          nearest=5, lag=5)
+                          nearest=5, lag=5, min_separation=0.0)
     np.testing.assert_allclose(got, x, atol=1e-6)  # the candidates beat the step's drifting constant velocity
 
 

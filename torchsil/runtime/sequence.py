@@ -227,6 +227,9 @@ MODES = ("offline", "online", "single")
 DEFAULT_HYPOTHESES = 20  # offline: training examples nearest in z per frame (+ their mirrors); online: beam width
 ONLINE_NEAREST = 20      # online: training examples nearest in z offered per frame (+ their mirrors)
 ONLINE_LAG = 10          # online: frames of output delay
+ONLINE_SEPARATION = 1.0  # online: a kept hypothesis is ≥ this RMS (pose units) from every better one; without it
+#                          the step's children (which never recombine) fill the beam with near-copies of one
+#                          branch: 18.0° instead of 4.5° on the default data started on its own (K = 20 and 100)
 
 
 def resolve_mode(mode: str, has_tables: bool) -> str:
@@ -326,10 +329,12 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
 
 
 def track_online(tables, step: Step, z, empty, obs_x, init=None, *, hypotheses: int = DEFAULT_HYPOTHESES,
-                 nearest: int = ONLINE_NEAREST, lag: int = ONLINE_LAG) -> tuple[np.ndarray, np.ndarray]:
+                 nearest: int = ONLINE_NEAREST, lag: int = ONLINE_LAG,
+                 min_separation: float = ONLINE_SEPARATION) -> tuple[np.ndarray, np.ndarray]:
     """The online mode: :func:`torchsil.runtime.hypotheses.beam_search` with K = ``hypotheses`` pose histories,
     each expanded by the ``nearest`` training examples nearest in z (+ their mirrors) and by the tracker's batched
-    ``step``; frame t is emitted at frame t + ``lag``. Empty frames coast on the dynamics.
+    ``step``; frame t is emitted at frame t + ``lag``; hypotheses closer than ``min_separation`` (RMS over the
+    pose coordinates) to a better one are dropped. Empty frames coast on the dynamics.
 
     Returns:
         x ndarray[T, m] float64 and the source of each frame (:class:`~torchsil.runtime.hypotheses.BeamResult`).
@@ -359,7 +364,7 @@ def track_online(tables, step: Step, z, empty, obs_x, init=None, *, hypotheses: 
     res = beam_search(T, lambda t: frame(t)[0],
                       lambda t, x: kde_unary(z[t], x, frame(t)[1], frame(t)[0], float(tables.var_z), tables.prec_x),
                       tables.predict, np.asarray(tables.prec_d, np.float64), beam=K, lag=lag, step=typed_step,
-                      z=np.asarray(z, np.float64), empty=empty, init=init)
+                      z=np.asarray(z, np.float64), empty=empty, init=init, min_separation=min_separation)
     return res.x, res.source
 
 
