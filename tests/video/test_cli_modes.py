@@ -31,8 +31,18 @@ def hyp_model(tiny_model, tmp_path_factory) -> Path:
     return save_model(tracker, path, train_config=read_model_file(tiny_model)["train_config"])
 
 
+@pytest.fixture(scope="module")
+def hyp_export(hyp_model, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("hyp_export") / "onnx"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["export", "--model", str(hyp_model), "--out", str(out), "--quiet"]) == 0
+    assert (out / "examples.npz").is_file()
+    return out
+
+
 @pytest.mark.parametrize("mode", ["offline", "online", "single"])
-def test_track_modes_through_the_cli(hyp_model, synthetic_video: SyntheticVideo, tmp_path, capsys, mode):
+def test_track_modes_through_the_cli(hyp_model, hyp_export, synthetic_video: SyntheticVideo, tmp_path, capsys, mode):
     masks = tmp_path / "masks.npz"
     np.savez_compressed(masks, masks=synthetic_video.truth[:16])
     rc, err = run_main(capsys, "track", "--model", hyp_model, "--masks", masks, "--out", tmp_path / "a.bvh",
@@ -41,12 +51,7 @@ def test_track_modes_through_the_cli(hyp_model, synthetic_video: SyntheticVideo,
     x = np.load(tmp_path / "a.npz")["x"]
     assert x.shape[0] == 16 and np.isfinite(x).all()
     # the ONNX runtime runs the same mode on the same masks
-    from torchsil.deploy.onnx_export import export_onnx
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        export_onnx(hyp_model, tmp_path / "onnx")
-    rc, err = run_main(capsys, "track", "--onnx", tmp_path / "onnx", "--masks", masks, "--out", tmp_path / "b.bvh",
+    rc, err = run_main(capsys, "track", "--onnx", hyp_export, "--masks", masks, "--out", tmp_path / "b.bvh",
                        "--mode", mode, "--hypotheses", "4", "--quiet")
     assert rc == 0, err
     np.testing.assert_allclose(np.load(tmp_path / "b.npz")["x"], x, atol=1e-3)
