@@ -184,7 +184,7 @@ def run_methods(z_train, x_train, z_val, x_val, z_test, x_test, codec, predict, 
     t0 = time.perf_counter()
     if tracker is not None:
         with torch.no_grad():
-            joint = tracker.track_observations(z_test, init=x_test[:2], reinit=True)
+            joint = tracker.track_observations(z_test, init=x_test[:2], mode="single", reinit=True)
             obs = tracker.observe(z_test)[0]
         evaluate(rows, "joint tracker (current)", joint.x, x_test, f"{int(joint.reinitialised.sum())} re-inits")
         evaluate(rows, "observation-only RVM", obs, x_test)

@@ -90,6 +90,8 @@ def test_single_is_track_sequence_and_errors_name_the_argument():
                     **SETTINGS)
     with pytest.raises(TypeError, match="'hypotheses'"):
         track_modes(_const_velocity_step, z, empty, obs_x, mode="online", hypotheses=2.5, tables=tables, **SETTINGS)
+    with pytest.raises(ValueError, match="'start_frame'"):  # a single-mode setting is not silently dropped
+        track_modes(_const_velocity_step, z, empty, obs_x, mode="offline", start_frame=3, tables=tables, **SETTINGS)
 
 
 def test_tables_round_trip_through_arrays():

@@ -406,6 +406,9 @@ def track_modes(step: Step, z, empty, obs_x, init: str | np.ndarray = "auto", *,
         return track_sequence(step, z, empty, obs_x, init, activity_dim=activity_dim, activity_floor=activity_floor,
                               patience=patience, auto_candidates=auto_candidates, start_frame=start_frame,
                               reinit=reinit)
+    if start_frame is not None:
+        raise ValueError(f"The 'start_frame' parameter applies to mode 'single' only, got {start_frame!r} with "
+                         f"mode '{mode}' (the {mode} mode has no start frame: leave it None)")
     z, empty, obs_x, T = _checked(z, empty, obs_x)
     if T < 2:
         raise ValueError(f"'z' must hold at least 2 frames to track, got {T}")
