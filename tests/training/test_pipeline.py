@@ -12,11 +12,12 @@ from torchsil.training.pipeline import TrainConfig, summary_table, train
 REPORT_KEYS = ["torchsil_version", "config", "data", "test", "val", "selection", "n_relevance", "n_candidates",
                "observation_only", "peers", "autoinit", "hyperparameters", "dynamics", "cross_validation",
                "closed_loop_rounds", "descriptor",
-               "damping_sweep", "machine", "timings_s"]
+               "damping_sweep", "machine", "hypotheses", "timings_s"]
 STAGES = ["load motions", "render silhouettes", "fit descriptor", "describe silhouettes", "fit dynamics",
           "fit observation-only RVM", "fit peers", "fit joint regressor (cross-validation)", "closed-loop refits",
           "model selection", "evaluate",
-          "automatic initialisation", "reprojection IoU (reference)", "save", "total"]
+          "automatic initialisation", "fit hypothesis model", "evaluate tracking modes", "reprojection IoU (reference)",
+          "save", "total"]
 
 
 def test_report_keys_and_files(tiny_training):
@@ -37,6 +38,9 @@ def test_report_keys_and_files(tiny_training):
     assert report["config"]["train"] == list(tiny_training.config.train)
     assert 0.0 <= report["autoinit"]["success_rate"] <= 1.0 and report["autoinit"]["starts"]
     assert "relevance vectors" in summary_table(report)
+    modes = report["test"]["tracking_modes"]  # measured from an automatic start, no initial poses
+    assert list(modes) == ["offline", "online"] and all(v["error_deg"] > 0 for v in modes.values())
+    assert report["hypotheses"]["examples"] > 0 and "offline" in summary_table(report)
     ref = report["test"]["reprojection_iou"]  # the shipped track rendered back against the test renders
     assert set(ref) >= {"median", "p10", "frac_below", "frames"} and 0.0 < ref["median"] <= 1.0
 

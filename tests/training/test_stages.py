@@ -124,8 +124,9 @@ def test_stages_reproduce_the_pipeline(chain, tiny_training):
                           search=c["search"], refits=c["refits"], tracker=c["tracker"], evaluation=c["evaluation"],
                           autoinit=c["autoinit"], damping_sweep=[], peers=c["peers"], selection=c["selection"])
     ref = dict(tiny_training.report)
-    ref["test"] = {k: v for k, v in ref["test"].items() if k != "reprojection_iou"}  # added by train() afterwards
-    assert list(report) == [k for k in ref if k != "timings_s"]
+    # added by train() after build_report
+    ref["test"] = {k: v for k, v in ref["test"].items() if k not in ("reprojection_iou", "tracking_modes")}
+    assert list(report) == [k for k in ref if k not in ("timings_s", "hypotheses")]
     for key in ("test", "val", "n_relevance", "n_candidates", "hyperparameters", "cross_validation",
                 "closed_loop_rounds", "autoinit", "observation_only", "data", "selection", "peers"):
         assert report[key] == ref[key], key

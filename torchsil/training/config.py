@@ -110,6 +110,11 @@ class TrainConfig:
                               "each held-out stretch is tracked")
     peer_mlp_max_epochs: int = _opt(120, "the MLP peer's epoch cap (early stopping on validation usually ends it "
                                     "sooner; the epochs used are in report.json)")
+    hypotheses: int = _opt(20, "multiple-hypothesis tracking: candidate poses per frame (the training examples nearest "
+                            "in z, each with its front/back mirror); the shipped tracker's default mode is offline "
+                            "Viterbi over them")
+    hypothesis_examples: int = _opt(0, "training examples the hypothesis model keeps (0: all; a uniform subset "
+                                       "otherwise: fewer is smaller and faster, and less accurate)")
     max_centres: int = _opt(1000, "candidate basis functions offered to the bridge (subsampled)")
     autoinit_stride: int = _opt(10, "stride of the start frames tried when measuring automatic initialisation")
     sweep_damping: bool = _opt(False, "also sweep s in [0, 1] on the test set (paper fig. 3)")
@@ -135,6 +140,8 @@ class TrainConfig:
         check_param("holdout_fraction", self.holdout_fraction, low=0.0, high=0.5)
         check_param("holdout_views", self.holdout_views, kind=int, low=1)
         check_param("peer_mlp_max_epochs", self.peer_mlp_max_epochs, kind=int, low=1)
+        check_param("hypotheses", self.hypotheses, kind=int, low=1)
+        check_param("hypothesis_examples", self.hypothesis_examples, kind=int, low=0)
         check_param("sparsity_tolerance", self.sparsity_tolerance, low=0.0)
         for s in self.dampings:
             if s != "learned":

@@ -158,3 +158,28 @@ def sweep_damping(problem: JointProblem, params: dict, *, values=DAMPING_SWEEP, 
         rows.append({"s": s, "test_error_deg": round(angle_error(res.x, f.x_test), 3),
                      "n_relevance": reg.num_relevance})
     return rows
+
+
+TRACKING_MODES = ("offline", "online")
+
+
+def evaluate_modes(tracker: Tracker, features: Features, *, hypotheses: int = 20, progress: bool = True) -> dict:
+    """The multiple-hypothesis modes on the test sequence, started automatically (no initial poses).
+
+    ``offline``: second-order Viterbi over the ``hypotheses`` training examples nearest in z and their mirrors;
+    ``online``: the fixed-lag beam over the same candidates and the tracker's own step
+    (:func:`torchsil.runtime.sequence.track_modes`). The tracker must carry a hypothesis model.
+
+    Returns:
+        {mode: {"error_deg", "heading_rms_deg", "seconds"}} (JSON-ready).
+    """
+    import time
+
+    out = {}
+    for mode in tqdm(TRACKING_MODES, desc="tracking modes", disable=not progress):
+        t0 = time.perf_counter()
+        res = tracker.track_observations(features.z_test, init="auto", mode=mode, hypotheses=hypotheses)
+        out[mode] = {"error_deg": round(angle_error(res.x, features.x_test), 3),
+                     "heading_rms_deg": round(heading_rms(res.x, features.x_test), 3),
+                     "seconds": round(time.perf_counter() - t0, 2)}
+    return out

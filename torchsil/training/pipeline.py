@@ -24,6 +24,10 @@ progress bar; each runs alone (see tests/training):
    mean-pose baselines and the peers; automatic initialisation of the shipped tracker over start frames;
    optionally the damping sweep (fig. 3); the shipped track rendered back and compared with the test renders
    (:func:`~torchsil.tracking.quality.reference_reprojection_iou`: the reference for a video's reprojection IoU);
+   then the hypothesis model (:func:`~torchsil.learning.hypothesis_model.fit_hypothesis_model`: the training
+   examples and the scores' noise scales) is attached and the multiple-hypothesis modes are measured from an
+   automatic start (:func:`~torchsil.training.evaluation.evaluate_modes`); the shipped tracker's default
+   ``mode="auto"`` is offline from then on;
 11. :mod:`~torchsil.training.report`: ``report.json``, ``model.pt`` and the plots.
 """
 from __future__ import annotations
@@ -33,6 +37,7 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
+from torchsil.learning.hypothesis_model import fit_hypothesis_model
 from torchsil.mocap.pose import angle_error
 from torchsil.tracking.quality import reference_reprojection_iou
 from torchsil.tracking.tracker import Tracker
@@ -40,7 +45,7 @@ from torchsil.training.baselines import fit_peer_models
 from torchsil.training.config import (DEFAULT_TEST, DEFAULT_TRAIN, DEFAULT_VAL, TrainConfig, add_config_arguments,
                                       config_from_args)
 from torchsil.training.data import describe_silhouettes, fit_training_descriptor, load_data, render_sets
-from torchsil.training.evaluation import evaluate, measure_autoinit, sweep_damping
+from torchsil.training.evaluation import evaluate, evaluate_modes, measure_autoinit, sweep_damping
 from torchsil.training.report import StageTimer, build_report, save_outputs, summary_table, write_json
 from torchsil.training.selection import (fit_dynamics_stage, fit_observation_model, fit_observation_split,
                                          joint_problem, reference_widths, refit_closed_loop, search_joint,
@@ -106,6 +111,14 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         angle_error(evaluation.shipped.x, features.x_test)
     with timer.stage("automatic initialisation"):
         autoinit = measure_autoinit(tracker, features, shipped_error, stride=cfg.autoinit_stride, progress=progress)
+    with timer.stage("fit hypothesis model"):  # after every single-mode stage: the shipped default becomes offline
+        keep = ~renders.train.empty.to(features.z_train.device)
+        hypothesis_model, hypothesis_info = fit_hypothesis_model(
+            features.z_train[keep], features.x_train[keep], features.z_val, features.x_val, data.codec,
+            dynamics.dynamics, max_examples=cfg.hypothesis_examples or None, seed=cfg.seed)
+        tracker.hypothesis_model = hypothesis_model
+    with timer.stage("evaluate tracking modes"):
+        modes = evaluate_modes(tracker, features, hypotheses=cfg.hypotheses, progress=progress)
     damping_rows: list[dict] = []
     if cfg.sweep_damping:
         with timer.stage("damping sweep (fig. 3)"):
@@ -123,6 +136,8 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     with timer.stage("save"):
         save_outputs(cfg, tracker, renders=renders, features=features, evaluation=evaluation,
                      damping_sweep=damping_rows)
+    report["test"]["tracking_modes"] = modes
+    report["hypotheses"] = {"candidates": cfg.hypotheses, **hypothesis_info}
     report["test"]["reprojection_iou"] = reprojection  # the reference for a video's per-frame reprojection_iou
     report["timings_s"] = {**timer.times, "total": timer.total()}
     write_json(Path(cfg.out) / "report.json", report)

@@ -204,6 +204,15 @@ def summary_table(report: dict) -> str:
     if peers:
         best = min(peers, key=peers.get)
         lines.append(f"joint / best peer ({best}): {e['joint'] / max(peers[best], 1e-9):.2f}x")
+    modes = report["test"].get("tracking_modes", {})
+    if modes:
+        lines.append("multiple hypotheses from an automatic start (K = "
+                     f"{report.get('hypotheses', {}).get('candidates', '?')}): " + ", ".join(
+                         f"{k} {v['error_deg']:.2f} deg (heading RMS {v['heading_rms_deg']:.2f})"
+                         for k, v in modes.items()))
+        if peers:
+            best = min(peers, key=peers.get)
+            lines.append(f"offline / best peer ({best}): {modes['offline']['error_deg'] / max(peers[best], 1e-9):.2f}x")
     sel = report.get("selection")
     if sel:
         shipped = report["test"].get("shipped", {})
