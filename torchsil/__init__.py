@@ -18,24 +18,12 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-_EXPORTS = {
-    "Skeleton": "mocap.skeleton", "Motion": "mocap.motion", "load_bvh": "mocap.bvh", "save_bvh": "mocap.bvh", "BVHError": "mocap.bvh",
-    "load_deepmimic": "mocap.deepmimic", "default_clips": "mocap.deepmimic", "humanoid_skeleton": "mocap.deepmimic",
-    "load_motion": "mocap.sources",
-    "PoseCodec": "mocap.pose", "angle_error": "mocap.pose", "per_angle_error": "mocap.pose",
-    "BodyModel": "render.body", "body_model": "render.body", "body_points": "render.body", "Camera": "render.camera", "project": "render.camera",
-    "render_silhouettes": "render.silhouettes", "corrupt_silhouettes": "render.corrupt",
-    "SequenceSpec": "render.dataset", "SilhouetteSet": "render.dataset", "build_silhouette_set": "render.dataset",
-    "outline_points": "descriptors.contour", "outline_points_batch": "descriptors.contour", "EmptySilhouetteError": "descriptors.contour",
-    "ShapeContext": "descriptors.shape_context", "shape_context": "descriptors.shape_context", "fit_codebook": "descriptors.codebook",
-    "SoftHistogram": "descriptors.soft_histogram", "soft_histogram": "descriptors.soft_histogram",
-    "SilhouetteDescriptor": "descriptors.descriptor", "fit_descriptor": "descriptors.descriptor",
-    "Dynamics": "learning.dynamics", "fit_dynamics": "learning.dynamics", "fit_bridge": "learning.bridge", "BridgeResult": "learning.bridge",
-    "KernelRVR": "learning.rvr", "SparseKernelRegressor": "learning.regressor",
-    "fit_regressor": "learning.regressor_fit", "make_training_pairs": "learning.regressor_fit",
-    "Tracker": "tracking.tracker", "TrackerConfig": "tracking.tracker", "TrackResult": "tracking.tracker",
-    "save_model": "tracking.model_io", "load_model": "tracking.model_io", "ModelFormatError": "tracking.model_io",
-    "TrainConfig": "training.pipeline", "train": "training.pipeline",
+_EXPORTS = {  # exactly the names the README's API tour uses; everything else lives in its subpackage
+    "load_bvh": "mocap.bvh", "save_bvh": "mocap.bvh", "load_deepmimic": "mocap.deepmimic", "PoseCodec": "mocap.pose",
+    "body_model": "render.body", "body_points": "render.body", "render_silhouettes": "render.silhouettes",
+    "corrupt_silhouettes": "render.corrupt", "outline_points_batch": "descriptors.contour",
+    "fit_descriptor": "descriptors.descriptor", "fit_dynamics": "learning.dynamics", "fit_bridge": "learning.bridge",
+    "KernelRVR": "learning.rvr", "fit_peers": "learning.peers", "load_model": "tracking.model_io",
 }
 
 __all__ = ["__version__", *_EXPORTS]

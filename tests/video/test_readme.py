@@ -15,7 +15,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 # the tour's sizes are the real ones (12 gait cycles, k = 100 centres); the test runs it at a tenth of the cost
-SMALLER = {"repeat=12": "repeat=1", "k=100": "k=16", "x[:300]": "x[:25]", "x[300:]": "x[25:]"}
+SMALLER = {"repeat=12": "repeat=1", "k=100": "k=16", "x[:300]": "x[:25]", "x[300:]": "x[25:]", "z[:300]": "z[:25]",
+           "z[300:]": "z[25:]"}
 
 
 def readme_blocks() -> list[str]:
