@@ -123,9 +123,30 @@ def evaluate(tracker: Tracker, features: Features, peers: dict | None = None, sh
 AUTOINIT_TOLERANCE_DEG = 1.0
 
 
+#: at most this many start frames in the automatic-initialisation study: each start tracks the whole test sequence,
+#: so the study is quadratic in its length (a long test, or a high --fps, would otherwise run for hours)
+MAX_AUTOINIT_STARTS = 40
+
+
+def autoinit_starts(n_frames: int, stride: int, max_starts: int = MAX_AUTOINIT_STARTS) -> list[int]:
+    """Start frames 0, stride, 2·stride, ... < n_frames − 1; where that gives more than ``max_starts``, that many
+    evenly spaced frames instead.
+
+    Example:
+        >>> autoinit_starts(260, 10)[:3], len(autoinit_starts(260, 10)), len(autoinit_starts(9000, 10))
+        ([0, 10, 20], 26, 40)
+    """
+    starts = list(range(0, max(n_frames - 1, 1), stride))
+    if len(starts) > max_starts:
+        step = (n_frames - 2) / (max_starts - 1)
+        starts = sorted({int(round(i * step)) for i in range(max_starts)})
+    return starts
+
+
 def measure_autoinit(tracker: Tracker, features: Features, reference_error_deg: float, *, stride: int = 10,
                      progress: bool = True) -> AutoInit:
-    """Start ``init="auto"`` tracks of the test sequence at frames 0, stride, 2·stride, ...; a start succeeds
+    """Start ``init="auto"`` tracks of the test sequence at frames 0, stride, 2·stride, ... (at most
+    :data:`MAX_AUTOINIT_STARTS`, evenly spread: :func:`autoinit_starts`); a start succeeds
     when its mean error is within 1 degree (:data:`AUTOINIT_TOLERANCE_DEG`; the issue's target: >= 95 % of start
     frames) of ``reference_error_deg`` (the same tracker's track from the true poses); the old 2-degree count is
     kept beside it. Then the full-length auto-initialised track, its error and heading RMS."""
@@ -134,7 +155,7 @@ def measure_autoinit(tracker: Tracker, features: Features, reference_error_deg: 
     rule = (f"success: mean error of the auto-initialised track <= {reference_error_deg:.2f} + {tol:g} deg "
             f"(the track from the true poses + {tol:g} deg)")
     rows = []
-    for s in tqdm(list(range(0, len(x_test) - 1, stride)), desc="auto-init", disable=not progress):
+    for s in tqdm(autoinit_starts(len(x_test), stride), desc="auto-init", disable=not progress):
         res = tracker.track_observations(z_test, init="auto", start_frame=s)
         e = angle_error(res.x, x_test)
         rows.append({"start_frame": s, "error_deg": round(e, 3), "success": e <= reference_error_deg + tol,
