@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 import torch
 
-from torchsil.cli import training_framing
+from torchsil.cli.track import training_framing
 from torchsil.descriptors.contour import outline_points_batch
 from torchsil.descriptors.descriptor import fit_descriptor
 from torchsil.mocap.pose import PoseCodec

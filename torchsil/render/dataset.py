@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
@@ -170,7 +171,9 @@ def build_silhouette_set(specs: Sequence[SequenceSpec], codec: PoseCodec, *, cam
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     path = cache / f"silhouettes-{key}.npz"
     if use_cache and path.is_file():
-        return _load(path)
+        cached = _load_or_none(path)
+        if cached is not None:
+            return cached
 
     xs, azs, masks, pts, valid, empty, seq, names = [], [], [], [], [], [], [], []
     bar = tqdm(total=sum(s.motion.num_frames for s in specs), desc=desc, unit="mask", disable=not progress)
@@ -261,6 +264,24 @@ def _save(s: SilhouetteSet, path: Path) -> None:
                         points=s.points.numpy(), valid=s.valid.numpy(), empty=s.empty.numpy(),
                         sequence=s.sequence.numpy(), names=np.array(s.names))
     os.replace(tmp, path)
+
+
+def _load_or_none(path: Path) -> SilhouetteSet | None:
+    """The cached set at ``path``, or ``None`` (with a warning naming the file) when it cannot be read.
+
+    A truncated or otherwise corrupt cache file (an interrupted copy, a full disk) is removed so the caller
+    rebuilds and rewrites it; it never ends a run with a traceback from ``np.load``.
+    """
+    try:
+        return _load(path)
+    except Exception as err:  # zipfile / npy format / missing-key / shape errors: all mean "rebuild"
+        warnings.warn(f"render cache file '{path}' is unreadable ({type(err).__name__}: {err}); rebuilding it",
+                      RuntimeWarning, stacklevel=3)
+        try:
+            path.unlink()
+        except OSError:
+            pass
+        return None
 
 
 def _load(path: Path) -> SilhouetteSet:
