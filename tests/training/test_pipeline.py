@@ -11,10 +11,10 @@ from torchsil.training.pipeline import TrainConfig, summary_table, train
 
 REPORT_KEYS = ["torchsil_version", "config", "data", "test", "val", "n_relevance", "n_candidates", "observation_only",
                "autoinit", "hyperparameters", "dynamics", "cross_validation", "closed_loop_rounds", "descriptor",
-               "damping_sweep", "machine", "timings_s"]
+               "damping_sweep", "machine", "domain_gap", "timings_s"]
 STAGES = ["load motions", "render silhouettes", "fit descriptor", "describe silhouettes", "fit dynamics",
           "fit observation-only RVM", "fit joint regressor (cross-validation)", "closed-loop refits", "evaluate",
-          "automatic initialisation", "save", "total"]
+          "automatic initialisation", "domain gap", "save", "total"]
 
 
 def test_report_keys_and_files(tiny_training):

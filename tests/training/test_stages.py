@@ -14,6 +14,7 @@ import torch
 from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.tracking.tracker import Tracker
 from torchsil.training import data as D, evaluation as E, selection as S
+from torchsil.training.domain_gap import domain_gap_report
 from torchsil.training.report import StageTimer, build_report
 
 
@@ -135,10 +136,12 @@ def test_stages_reproduce_the_pipeline(chain, tiny_training):
                           dynamics=c["dynamics"], widths=c["widths"], observation=c["observation"],
                           search=c["search"], refits=c["refits"], tracker=c["tracker"], evaluation=c["evaluation"],
                           autoinit=c["autoinit"], damping_sweep=[])
+    report["domain_gap"] = domain_gap_report(c["config"], c["tracker"], c["features"], c["data"].codec,
+                                             c["renders"].camera)
     ref = tiny_training.report
     assert list(report) == [k for k in ref if k != "timings_s"]
     for key in ("test", "val", "n_relevance", "n_candidates", "hyperparameters", "cross_validation",
-                "closed_loop_rounds", "autoinit", "observation_only", "data"):
+                "closed_loop_rounds", "autoinit", "observation_only", "data", "domain_gap"):
         assert report[key] == ref[key], key
     assert isinstance(c["tracker"], Tracker)
 

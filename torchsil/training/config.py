@@ -108,6 +108,18 @@ class TrainConfig:
     device: str = _opt("cpu", "torch device, e.g. cpu or cuda")
     out: str = _opt("runs/default", "output folder (model.pt, report.json, plots)")
 
+    # ---- appearance variation and the real-silhouette domain gap (issue 15). Checked by
+    # torchsil.training.domain_gap.check_appearance_config (train() and render_sets call it), not by validate().
+    appearance_copies: int = _opt(0, "extra renders of every training motion x view, each copy with its own sampled "
+                                  "body shape and outfit (torchsil.render.variation); 0: capsule bodies only")
+    keep_plain: bool = _opt(True, "with appearance_copies, keep the plain capsule-body renders too")
+    augment: str = _opt("none", "mask augmentation of the appearance copies: 'none' or 'real_masks' "
+                        "(torchsil.render.augment.REAL_MASKS)")
+    appearance_seed: int = _opt(0, "seed of the sampled bodies, outfits and augmentations")
+    real_masks: Sequence[str] = _opt((), "real silhouettes (a folder of mask PNGs or an .npz with 'masks'), any "
+                                     "number: report.json 'domain_gap' measures how far they lie from the training z",
+                                     nargs="+", type=str)
+
     def validate(self) -> None:
         """Check every field's type and range; raise a ValueError / TypeError that names the field."""
         if not self.train:

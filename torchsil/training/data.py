@@ -101,13 +101,18 @@ def load_data(config: TrainConfig, *, progress: bool = True) -> MotionData:
 
 def render_sets(config: TrainConfig, data: MotionData, *, progress: bool = True) -> Renders:
     """Render every training frame from ``config.views`` evenly spaced azimuths (starting at
-    ``config.val_azimuth_deg``), the validation and test motions from ``config.val_azimuth_deg``."""
+    ``config.val_azimuth_deg``), the validation and test motions from ``config.val_azimuth_deg``.
+
+    With ``config.appearance_copies`` the training set also holds that many copies of every motion × view with
+    sampled bodies and outfits (and ``config.augment``), see :func:`torchsil.training.domain_gap.training_specs`;
+    validation and test stay plain capsule-body renders."""
+    from torchsil.training.domain_gap import training_specs  # lazy: domain_gap imports this package's config
+
     check_config(config)
     camera = Camera(image_size=(config.image_size, config.image_size))
     views = [config.val_azimuth_deg + 360.0 * i / config.views for i in range(config.views)]
     kw = dict(camera=camera, n_points=config.n_points, progress=progress)
-    train_set = build_silhouette_set([SequenceSpec(m, az) for m in data.train for az in views], data.codec,
-                                     desc="render train", **kw)
+    train_set = build_silhouette_set(training_specs(config, data.train, views), data.codec, desc="render train", **kw)
     val_set = build_silhouette_set([SequenceSpec(data.val, config.val_azimuth_deg)], data.codec,
                                    desc="render val", **kw)
     test_set = build_silhouette_set([SequenceSpec(data.test, config.val_azimuth_deg)], data.codec,

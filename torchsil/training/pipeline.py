@@ -28,6 +28,7 @@ import torch
 from torchsil.tracking.tracker import Tracker
 from torchsil.training.config import (DEFAULT_TEST, DEFAULT_TRAIN, DEFAULT_VAL, TrainConfig, add_config_arguments,
                                       config_from_args)
+from torchsil.training.domain_gap import check_appearance_config, domain_gap_report
 from torchsil.training.data import describe_silhouettes, fit_training_descriptor, load_data, render_sets
 from torchsil.training.evaluation import evaluate, measure_autoinit, sweep_damping
 from torchsil.training.report import StageTimer, build_report, save_outputs, summary_table, write_json
@@ -52,6 +53,7 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     if not isinstance(cfg, TrainConfig):
         raise TypeError(f"'config' must be a TrainConfig, got {type(cfg).__name__} instead")
     cfg.validate()
+    check_appearance_config(cfg)
     torch.manual_seed(cfg.seed)
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
     timer = StageTimer()
@@ -89,9 +91,12 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         with timer.stage("damping sweep (fig. 3)"):
             damping_rows = sweep_damping(problem, search.params, progress=progress)
 
+    with timer.stage("domain gap"):
+        gap = domain_gap_report(cfg, tracker, features, data.codec, renders.camera)
     report = build_report(cfg, data=data, renders=renders, features=features, dynamics=dynamics,
                           widths=(beta_x0, beta_z0), observation=observation, search=search, refits=refits,
                           tracker=tracker, evaluation=evaluation, autoinit=autoinit, damping_sweep=damping_rows)
+    report["domain_gap"] = gap
     with timer.stage("save"):
         save_outputs(cfg, tracker, renders=renders, features=features, evaluation=evaluation,
                      damping_sweep=damping_rows)

@@ -1,0 +1,109 @@
+"""Appearance copies in the training set and report.json's ``domain_gap`` (issue 15)."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from torchsil.mocap.sources import load_motion
+from torchsil.render.augment import REAL_MASKS
+from torchsil.render.camera import Camera
+from torchsil.render.dataset import build_silhouette_set, SequenceSpec
+from torchsil.training import domain_gap as G
+from torchsil.training.config import TrainConfig
+
+from conftest import tiny_train_config
+
+
+def test_nearest_distances_against_a_loop():
+    g = torch.Generator().manual_seed(0)
+    z, zt = torch.rand(7, 5, generator=g), torch.rand(11, 5, generator=g)
+    ref = torch.tensor([min(float(((a.double() - b.double()) ** 2).sum().sqrt()) for b in zt) for a in z],
+                       dtype=torch.float64)
+    torch.testing.assert_close(G.nearest_distances(z, zt, batch=3), ref)
+    assert torch.equal(G.nearest_distances(zt[:4], zt), torch.zeros(4, dtype=torch.float64))
+    with pytest.raises(ValueError, match="'z'"):
+        G.nearest_distances(z, zt[:, :4])
+
+
+def test_training_specs():
+    m = load_motion("humanoid3d_walk", fps=30.0)
+    views = [0.0, 90.0]
+    plain = G.training_specs(TrainConfig(), [m], views)
+    assert [(s.azimuth_deg, s.body_shape, s.augment) for s in plain] == [(0.0, None, None), (90.0, None, None)]
+    two = G.training_specs(TrainConfig(appearance_copies=2, augment="real_masks"), [m], views)
+    assert two[:2] == plain and len(two) == 6
+    assert all(s.body_shape is not None and s.outfit is not None and s.augment == REAL_MASKS for s in two[2:])
+    assert len({s.body_shape for s in two[2:]}) == 4  # one person per sequence and copy
+    only = G.training_specs(TrainConfig(appearance_copies=1, keep_plain=False), [m], views)
+    assert [(s.body_shape, s.outfit) for s in only] == [(s.body_shape, s.outfit) for s in two[2:4]]
+    assert all(s.augment is None for s in only)
+    assert G.training_specs(TrainConfig(appearance_copies=1, appearance_seed=1), [m], views) != \
+        G.training_specs(TrainConfig(appearance_copies=1), [m], views)
+
+
+@pytest.mark.parametrize("changes, name", [
+    (dict(appearance_copies=-1), "appearance_copies"), (dict(appearance_copies=1.5), "appearance_copies"),
+    (dict(augment="blur", appearance_copies=1), "augment"), (dict(augment="real_masks"), "augment"),
+    (dict(keep_plain=False), "keep_plain"), (dict(appearance_seed=-1), "appearance_seed"),
+    (dict(real_masks="x.npz"), "real_masks"), (dict(real_masks=("/nonexistent/masks.npz",)), "real_masks\\[0\\]"),
+])
+def test_exception(changes, name, tmp_path):
+    with pytest.raises((ValueError, TypeError), match=f"'{name}'"):
+        G.check_appearance_config(TrainConfig(**changes))
+    with pytest.raises((ValueError, TypeError), match=f"'{name}'"):
+        from torchsil.training.pipeline import train
+        train(TrainConfig(**changes, out=str(tmp_path / "never")), progress=False)
+    assert not (tmp_path / "never").exists()
+
+
+def test_report_without_real_masks(tiny_training):
+    gap = tiny_training.report["domain_gap"]
+    assert gap["real"] == {} and gap["appearance"]["appearance_copies"] == 0
+    syn = gap["synthetic_test"]
+    assert syn["nn_distance"] > 0 and syn["joint_activity"] > 0 and syn["observation_activity"] > 0
+
+
+def _full_frame(masks: torch.Tensor, scale: int = 3) -> np.ndarray:
+    """Renders as a camera would deliver them: larger, off-centre, in a wide frame."""
+    m = masks.numpy().repeat(scale, 1).repeat(scale, 2)
+    T, H, W = m.shape
+    out = np.zeros((T, H + 40, W * 2), dtype=np.uint8)
+    out[:, 30: 30 + H, 10: 10 + W] = m
+    return out
+
+
+def test_appearance_run_and_real_masks(tmp_path, training_cache):
+    """A tiny run with an augmented appearance copy; 'real' sets: the test renders themselves, full frame
+    (ratio ~1: the framing must reproduce the training renders'), and the same renders dilated by 4 px."""
+    import cv2
+
+    from torchsil.training.pipeline import train
+
+    cfg0 = tiny_train_config(tmp_path / "model")
+    data_test = load_motion(cfg0.test, fps=cfg0.fps)
+    from torchsil.training.data import load_data
+    codec = load_data(cfg0, progress=False).codec
+    test = build_silhouette_set([SequenceSpec(data_test, 0.0)], codec, camera=Camera(image_size=(128, 128)),
+                                n_points=cfg0.n_points, progress=False)
+    same = _full_frame(test.masks)
+    np.savez_compressed(tmp_path / "same.npz", masks=same)
+    fat = np.stack([cv2.dilate(f, np.ones((13, 13), np.uint8)) for f in same])
+    np.savez_compressed(tmp_path / "fat.npz", masks=fat)
+    cfg = dataclasses.replace(cfg0, appearance_copies=1, augment="real_masks", closed_loop_rounds=0,
+                              real_masks=(str(tmp_path / "same.npz"), str(tmp_path / "fat.npz")))
+    _, report = train(cfg, progress=False)
+    assert report["data"]["sizes"]["train_sequences"] == 2 * len(cfg.train) * cfg.views
+    gap = report["domain_gap"]
+    assert gap["training_frames"] == report["data"]["sizes"]["train_frames"]
+    assert gap["appearance"] == {"appearance_copies": 1, "keep_plain": True, "augment": "real_masks",
+                                 "appearance_seed": 0}
+    same_row, fat_row = gap["real"]["same"], gap["real"]["fat"]
+    assert same_row["frames"] == len(test) and same_row["nonempty_frames"] == len(test)
+    assert 0.7 < same_row["ratio"] < 1.5, gap
+    assert fat_row["ratio"] > same_row["ratio"], gap
+    for row in (same_row, fat_row):
+        assert row["ratio"] == pytest.approx(row["nn_distance"] / gap["synthetic_test"]["nn_distance"])
+        assert row["joint_activity"] >= 0 and row["observation_activity"] >= 0
