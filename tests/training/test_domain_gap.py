@@ -82,7 +82,7 @@ def test_appearance_run_and_real_masks(tmp_path, training_cache):
 
     from torchsil.training.pipeline import train
 
-    cfg0 = tiny_train_config(tmp_path / "model")
+    cfg0 = tiny_train_config(tmp_path / "model", train=("humanoid3d_walk:x2",), autoinit_stride=80)
     data_test = load_motion(cfg0.test, fps=cfg0.fps)
     from torchsil.training.data import load_data
     codec = load_data(cfg0, progress=False).codec
