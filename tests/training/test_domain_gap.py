@@ -9,12 +9,8 @@ import torch
 
 from torchsil.mocap.sources import load_motion
 from torchsil.render.augment import REAL_MASKS
-from torchsil.render.camera import Camera
-from torchsil.render.dataset import build_silhouette_set, SequenceSpec
-from torchsil.training import domain_gap as G
+from torchsil.training import data as D, domain_gap as G
 from torchsil.training.config import TrainConfig
-
-from conftest import tiny_train_config
 
 
 def test_nearest_distances_against_a_loop():
@@ -75,35 +71,39 @@ def _full_frame(masks: torch.Tensor, scale: int = 3) -> np.ndarray:
     return out
 
 
-def test_appearance_run_and_real_masks(tmp_path, training_cache):
-    """A tiny run with an augmented appearance copy; 'real' sets: the test renders themselves, full frame
-    (ratio ~1: the framing must reproduce the training renders'), and the same renders dilated by 4 px."""
-    import cv2
+def test_render_stage_with_appearance_copies(tiny_training):
+    cfg = tiny_training.config
+    data = D.load_data(cfg, progress=False)
+    plain = D.render_sets(cfg, data, progress=False)
+    varied = D.render_sets(dataclasses.replace(cfg, appearance_copies=1, augment="real_masks"), data, progress=False)
+    n = len(plain.train)
+    assert varied.train.num_sequences == 2 * plain.train.num_sequences and len(varied.train) == 2 * n
+    assert torch.equal(varied.train.masks[:n], plain.train.masks)  # the plain renders are kept, first
+    assert torch.equal(varied.train.x[n:], plain.train.x) and not torch.equal(varied.train.masks[n:], plain.train.masks)
+    assert torch.equal(varied.test.masks, plain.test.masks) and torch.equal(varied.val.masks, plain.val.masks)
+    only = D.render_sets(dataclasses.replace(cfg, appearance_copies=1, keep_plain=False), data, progress=False)
+    assert len(only.train) == n and not torch.equal(only.train.masks, plain.train.masks)
 
-    from torchsil.training.pipeline import train
 
-    cfg0 = tiny_train_config(tmp_path / "model", train=("humanoid3d_walk:x2",), autoinit_stride=80)
-    data_test = load_motion(cfg0.test, fps=cfg0.fps)
-    from torchsil.training.data import load_data
-    codec = load_data(cfg0, progress=False).codec
-    test = build_silhouette_set([SequenceSpec(data_test, 0.0)], codec, camera=Camera(image_size=(128, 128)),
-                                n_points=cfg0.n_points, progress=False)
-    same = _full_frame(test.masks)
+def test_report_with_real_masks(tiny_training, tmp_path):
+    """'Real' sets: the test renders themselves in a camera-sized frame (ratio ~1: the framing must reproduce the
+    training renders'), and training renders framed the same way (ratio well below 1: they are training z, up
+    to the reframing)."""
+    cfg, tracker = tiny_training.config, tiny_training.tracker
+    data = D.load_data(cfg, progress=False)
+    renders = D.render_sets(cfg, data, progress=False)
+    features = D.describe_silhouettes(cfg, renders, D.DescriptorFit(descriptor=tracker.descriptor, info={}))
+    same = _full_frame(renders.test.masks)
     np.savez_compressed(tmp_path / "same.npz", masks=same)
-    fat = np.stack([cv2.dilate(f, np.ones((13, 13), np.uint8)) for f in same])
-    np.savez_compressed(tmp_path / "fat.npz", masks=fat)
-    cfg = dataclasses.replace(cfg0, appearance_copies=1, augment="real_masks", closed_loop_rounds=0,
-                              real_masks=(str(tmp_path / "same.npz"), str(tmp_path / "fat.npz")))
-    _, report = train(cfg, progress=False)
-    assert report["data"]["sizes"]["train_sequences"] == 2 * len(cfg.train) * cfg.views
-    gap = report["domain_gap"]
-    assert gap["training_frames"] == report["data"]["sizes"]["train_frames"]
-    assert gap["appearance"] == {"appearance_copies": 1, "keep_plain": True, "augment": "real_masks",
-                                 "appearance_seed": 0}
-    same_row, fat_row = gap["real"]["same"], gap["real"]["fat"]
-    assert same_row["frames"] == len(test) and same_row["nonempty_frames"] == len(test)
+    np.savez_compressed(tmp_path / "seen.npz", masks=_full_frame(renders.train.masks[::3]))
+    cfg = dataclasses.replace(cfg, real_masks=(str(tmp_path / "same.npz"), str(tmp_path / "seen.npz")))
+    gap = G.domain_gap_report(cfg, tracker, features, data.codec, renders.camera)
+    assert gap["synthetic_test"] == tiny_training.report["domain_gap"]["synthetic_test"]
+    assert gap["training_frames"] == len(renders.train)
+    same_row, seen_row = gap["real"]["same"], gap["real"]["seen"]
+    assert same_row["frames"] == len(renders.test) and same_row["nonempty_frames"] == len(renders.test)
     assert 0.7 < same_row["ratio"] < 1.5, gap
-    assert fat_row["ratio"] > same_row["ratio"], gap
-    for row in (same_row, fat_row):
+    assert seen_row["ratio"] < 0.6 * same_row["ratio"], gap  # training frames lie (nearly) on training z
+    for row in (same_row, seen_row):
         assert row["ratio"] == pytest.approx(row["nn_distance"] / gap["synthetic_test"]["nn_distance"])
         assert row["joint_activity"] >= 0 and row["observation_activity"] >= 0
