@@ -107,3 +107,9 @@ def test_report_with_real_masks(tiny_training, tmp_path):
     for row in (same_row, seen_row):
         assert row["ratio"] == pytest.approx(row["nn_distance"] / gap["synthetic_test"]["nn_distance"])
         assert row["joint_activity"] >= 0 and row["observation_activity"] >= 0
+
+
+def test_docstring_examples():
+    import doctest
+
+    assert doctest.testmod(G).failed == 0
