@@ -111,7 +111,8 @@ class TrainConfig:
     # ---- appearance variation and the real-silhouette domain gap (issue 15). Checked by
     # torchsil.training.domain_gap.check_appearance_config (train() and render_sets call it), not by validate().
     appearance_copies: int = _opt(0, "extra renders of every training motion x view, each copy with its own sampled "
-                                  "body shape and outfit (torchsil.render.variation); 0: capsule bodies only")
+                                  "body shape and outfit (torchsil.render.variation); 0: capsule bodies only "
+                                  "(measured: docs/appearance_tradeoff.md)")
     keep_plain: bool = _opt(True, "with appearance_copies, keep the plain capsule-body renders too")
     augment: str = _opt("none", "mask augmentation of the appearance copies: 'none' or 'real_masks' "
                         "(torchsil.render.augment.REAL_MASKS)")
