@@ -12,12 +12,12 @@ from torchsil.training.pipeline import TrainConfig, summary_table, train
 REPORT_KEYS = ["torchsil_version", "config", "data", "test", "val", "selection", "n_relevance", "n_candidates",
                "observation_only", "peers", "autoinit", "hyperparameters", "dynamics", "cross_validation",
                "closed_loop_rounds", "descriptor",
-               "damping_sweep", "machine", "hypotheses", "timings_s"]
+               "damping_sweep", "machine", "domain_gap", "hypotheses", "timings_s"]
 STAGES = ["load motions", "render silhouettes", "fit descriptor", "describe silhouettes", "fit dynamics",
           "fit observation-only RVM", "fit peers", "fit joint regressor (cross-validation)", "closed-loop refits",
           "model selection", "evaluate",
           "automatic initialisation", "fit hypothesis model", "evaluate tracking modes", "reprojection IoU (reference)",
-          "save", "total"]
+          "domain gap", "save", "total"]
 
 
 def test_report_keys_and_files(tiny_training):

@@ -15,6 +15,7 @@ from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.tracking.tracker import Tracker
 from torchsil.mocap.pose import angle_error
 from torchsil.training import data as D, evaluation as E, selection as S
+from torchsil.training.domain_gap import domain_gap_report
 from torchsil.training.report import StageTimer, build_report
 
 
@@ -123,12 +124,14 @@ def test_stages_reproduce_the_pipeline(chain, tiny_training):
                           dynamics=c["dynamics"], widths=c["widths"], observation=c["observation"],
                           search=c["search"], refits=c["refits"], tracker=c["tracker"], evaluation=c["evaluation"],
                           autoinit=c["autoinit"], damping_sweep=[], peers=c["peers"], selection=c["selection"])
+    report["domain_gap"] = domain_gap_report(c["config"], c["tracker"], c["features"], c["data"].codec,
+                                             c["renders"].camera)
     ref = dict(tiny_training.report)
     # added by train() after build_report
     ref["test"] = {k: v for k, v in ref["test"].items() if k not in ("reprojection_iou", "tracking_modes")}
     assert list(report) == [k for k in ref if k not in ("timings_s", "hypotheses")]
     for key in ("test", "val", "n_relevance", "n_candidates", "hyperparameters", "cross_validation",
-                "closed_loop_rounds", "autoinit", "observation_only", "data", "selection", "peers"):
+                "closed_loop_rounds", "autoinit", "observation_only", "data", "selection", "peers", "domain_gap"):
         assert report[key] == ref[key], key
     assert isinstance(c["tracker"], Tracker)
 

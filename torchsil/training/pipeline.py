@@ -44,6 +44,7 @@ from torchsil.tracking.tracker import Tracker
 from torchsil.training.baselines import fit_peer_models
 from torchsil.training.config import (DEFAULT_TEST, DEFAULT_TRAIN, DEFAULT_VAL, TrainConfig, add_config_arguments,
                                       config_from_args)
+from torchsil.training.domain_gap import check_appearance_config, domain_gap_report
 from torchsil.training.data import describe_silhouettes, fit_training_descriptor, load_data, render_sets
 from torchsil.training.evaluation import evaluate, evaluate_modes, measure_autoinit, sweep_damping
 from torchsil.training.report import StageTimer, build_report, save_outputs, summary_table, write_json
@@ -70,6 +71,7 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     if not isinstance(cfg, TrainConfig):
         raise TypeError(f"'config' must be a TrainConfig, got {type(cfg).__name__} instead")
     cfg.validate()
+    check_appearance_config(cfg)
     torch.manual_seed(cfg.seed)
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
     timer = StageTimer()
@@ -129,10 +131,13 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         shipped_x = evaluation.joint.x if evaluation.shipped is None else evaluation.shipped.x
         reprojection = reference_reprojection_iou(tracker, shipped_x, renders.test.masks, camera=renders.camera)
 
+    with timer.stage("domain gap"):
+        gap = domain_gap_report(cfg, tracker, features, data.codec, renders.camera)
     report = build_report(cfg, data=data, renders=renders, features=features, dynamics=dynamics,
                           widths=(beta_x0, beta_z0), observation=observation, search=search, refits=refits,
                           tracker=tracker, evaluation=evaluation, autoinit=autoinit, damping_sweep=damping_rows,
                           peers=peers, selection=selection)
+    report["domain_gap"] = gap
     with timer.stage("save"):
         save_outputs(cfg, tracker, renders=renders, features=features, evaluation=evaluation,
                      damping_sweep=damping_rows)
