@@ -195,9 +195,9 @@ def test_errors_one_line(tiny_model, synthetic_video: SyntheticVideo, tmp_path, 
     _one_line_error(*run_main(capsys, "track", "--model", tiny_model, "--video", bg_video, "--out", out,
                               "--quiet"), "no person", "bg.avi")
     assert not out.exists()
-    with pytest.raises(SystemExit) as e:  # argparse: both sources given
-        main(["track", "--model", str(tiny_model), "--video", "a.mp4", "--masks", "m", "--out", str(out)])
-    assert e.value.code == 2
+    # argparse: both sources given; a usage error is one line and exit 2 like the rest
+    _one_line_error(*run_main(capsys, "track", "--model", tiny_model, "--video", "a.mp4", "--masks", "m", "--out",
+                              out), "not allowed with")
 
 
 def test_module_entry_point_exit_status(tmp_path):

@@ -60,13 +60,18 @@ def test_track_modes_through_the_cli(hyp_model, hyp_export, synthetic_video: Syn
 def test_mode_errors_name_the_option(tiny_model, synthetic_video: SyntheticVideo, tmp_path, capsys):
     masks = tmp_path / "masks.npz"
     np.savez_compressed(masks, masks=synthetic_video.truth[:8])
-    rc, err = run_main(capsys, "track", "--model", tiny_model, "--masks", masks, "--out", tmp_path / "a.bvh",
-                       "--mode", "offline", "--quiet")  # a model without training examples
+    import torch
+
+    payload = torch.load(tiny_model, map_location="cpu", weights_only=True)
+    payload.pop("hypothesis_model", None)  # a model without training examples (as the previous release wrote)
+    bare = tmp_path / "bare.pt"
+    torch.save(payload, bare)
+    rc, err = run_main(capsys, "track", "--model", bare, "--masks", masks, "--out", tmp_path / "a.bvh",
+                       "--mode", "offline", "--quiet")
     assert rc == 2 and "'mode'" in err and "single" in err and len(err.strip().splitlines()) == 1, err
     rc, err = run_main(capsys, "track", "--model", tiny_model, "--masks", masks, "--out", tmp_path / "a.bvh",
                        "--hypotheses", "0", "--quiet")
     assert rc == 2 and "--hypotheses" in err, err
-    with pytest.raises(SystemExit) as e:
-        main(["track", "--model", str(tiny_model), "--masks", str(masks), "--out", str(tmp_path / "a.bvh"),
-              "--mode", "beam"])
-    assert e.value.code == 2
+    rc, err = run_main(capsys, "track", "--model", tiny_model, "--masks", masks, "--out", tmp_path / "a.bvh",
+                       "--mode", "beam")  # a usage error: one line, exit 2
+    assert rc == 2 and "--mode" in err and len(err.strip().splitlines()) == 1, err

@@ -214,7 +214,10 @@ def test_export_errors_and_swap(tiny_model, tiny_export, tmp_path, capsys):
     assert {"framing", "image_size", "export_id"} <= set(meta)
     import onnx
 
-    for name in meta["files"].values():
+    for name in meta["files"].values():  # every file of the export carries the export's id
+        if name.endswith(".npz"):  # the hypothesis model's examples
+            assert str(np.load(tiny_export / name)["export_id"]) == meta["export_id"], name
+            continue
         props = {p.key: p.value for p in onnx.load(str(tiny_export / name), load_external_data=False).metadata_props}
         assert props["export_id"] == meta["export_id"], name
     assert not [p for p in tiny_export.parent.iterdir() if TEMP_MARK in p.name]
