@@ -218,8 +218,11 @@ def summary_table(report: dict) -> str:
         shipped = report["test"].get("shipped", {})
         lines.append(f"model selection: {sel['verdict']}")
         if shipped:
-            lines.append(f"shipped model on test: {shipped['model']} {shipped['error_deg']:.2f} deg "
-                         f"(heading RMS {shipped['heading_rms_deg']:.2f})")
+            lines.append(f"shipped regressor on test (single hypothesis, true initial poses): {shipped['model']} "
+                         f"{shipped['error_deg']:.2f} deg (heading RMS {shipped['heading_rms_deg']:.2f})")
+    if modes:
+        lines.append(f"the shipped tracker's default (mode='auto': offline, automatic start): "
+                     f"{modes['offline']['error_deg']:.2f} deg (heading RMS {modes['offline']['heading_rms_deg']:.2f})")
     a = report["autoinit"]
     rates = (f"{a['success_rate']:.0%} of start frames within 1 deg, {a['success_rate_2deg']:.0%} within 2 deg"
              if "success_rate_2deg" in a else f"{a['success_rate']:.0%} of start frames")  # older reports: one rule
