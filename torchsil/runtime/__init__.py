@@ -15,6 +15,8 @@ Everything that a deployed tracker needs lives here, and the torch side builds o
                   ``models/``) and the background subtraction of ``video``, behind one :class:`Segmenter`
 ``hypotheses``    multiple-hypothesis tracking over candidate poses: proposals, scores, second-order Viterbi, beam
 ``quality``       is a run lost? checks on masks (refuse) and tracks (warn), the reprojection IoU summary
+``bvh``           the BVH writer (numpy core; :func:`torchsil.mocap.bvh.save_bvh` is its torch shell)
+``atomic``        outputs written atomically (temp file, fsync, rename; removed on failure and interrupt)
 
 The names below are imported lazily, so ``import torchsil.runtime.video`` does not load onnxruntime.
 """

@@ -6,6 +6,8 @@
 ``selection``   dynamics, observation-only RVM, the joint hyperparameter search, closed-loop refits
 ``evaluation``  test errors against the baselines, automatic initialisation, the damping sweep
 ``report``      report.json, model.pt, plots, the stage timer and :func:`summary_table`
+``baselines``   the peers fitted on the training pairs (a stage)
+``domain_gap``  appearance copies of the training sequences, real masks, the synthetic-to-real gap report
 ``pipeline``    :func:`train`: the stages in order
 ``plots``       the report's pictures (paper figs. 5, 2, 3 and silhouette strips)
 
