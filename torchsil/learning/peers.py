@@ -30,6 +30,7 @@ which follow the training data. :func:`fit_peers` fits all four and returns them
 """
 from __future__ import annotations
 
+import abc
 import copy
 import math
 
@@ -85,8 +86,9 @@ def temporal_median(x: Tensor, window: int = 5) -> Tensor:
     return padded.unfold(0, window, 1).median(dim=-1).values  # [T, m]
 
 
-class Peer(nn.Module):
-    """A fitted per-frame regressor z → x (see the module docstring for the recipes)."""
+class Peer(nn.Module, abc.ABC):
+    """A fitted per-frame regressor z → x (see the module docstring for the recipes); subclasses give
+    ``obs_dim`` and ``_predict``."""
 
     name: str = "peer"
 
@@ -101,11 +103,13 @@ class Peer(nn.Module):
         return self.predict(z)
 
     @property
-    def obs_dim(self) -> int:  # pragma: no cover - every subclass defines it
-        raise NotImplementedError
+    @abc.abstractmethod
+    def obs_dim(self) -> int:
+        """d: the length of a descriptor."""
 
-    def _predict(self, z: Tensor) -> Tensor:  # pragma: no cover
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _predict(self, z: Tensor) -> Tensor:
+        """The estimates for a checked z [T, d], without gradients."""
 
 
 class KNNPeer(Peer):
