@@ -314,6 +314,47 @@ class Motion:
             eulers.append(ang)
         return self._replace(torch.cat(roots, dim=0), torch.cat(eulers, dim=0))
 
+    def turned(self, deg_per_s: float) -> "Motion":
+        """The same motion walked along a curve: the heading turns by ``deg_per_s`` degrees per second about the
+        skeleton's up axis (positive: counter-clockwise seen from above, a left turn for a body facing along its
+        heading), and the ground path bends with it.
+
+        Frame t is rotated by θ_t = ``deg_per_s`` · t · frame_time about the up axis: the root's rotation becomes
+        R(θ_t) R_root(t), and its ground displacement from frame t − 1 to t is the original one rotated by θ_t
+        (heights unchanged, frame 0 unchanged). The joints' local angles are untouched, so the pose relative to
+        the body is the recorded one; only the turn is added (the legs do not bank into it, as a real turning
+        walk would). Its use: a straight walk made to turn, to validate or test a tracker on every heading.
+
+        Args:
+            deg_per_s: a finite number (0 returns an unchanged copy).
+
+        Raises:
+            ValueError: ``deg_per_s`` not finite, or the root has fewer than 3 rotation channels (it cannot turn).
+        """
+        check_param("deg_per_s", deg_per_s, kind=(int, float))
+        if not math.isfinite(deg_per_s):
+            raise ValueError(f"'deg_per_s' must be a finite number, got {deg_per_s!r} instead")
+        root_order = self.skeleton.rotation_orders[0]
+        if deg_per_s != 0 and len(root_order) < 3:
+            raise ValueError(f"turned() needs a root with 3 rotation channels to turn it; motion {self.name!r}'s "
+                             f"root has {root_order!r}")
+        if deg_per_s == 0:
+            return self._replace(self.root_positions.clone(), self.euler_deg.clone())
+        T, dev, dt = self.num_frames, self.root_positions.device, self.root_positions.dtype
+        up = self.skeleton.up
+        ui = AXIS_INDEX[up]
+        theta = torch.arange(T, device=dev, dtype=dt) * (float(deg_per_s) * self.frame_time)
+        R = rotation_about(up, theta)  # [T, 3, 3]
+        step = self.root_positions.diff(dim=0)  # [T-1, 3]
+        step[:, ui] = 0.0
+        ground = torch.cat([self.root_positions[:1], (R[1:] @ step[:, :, None]).squeeze(-1)]).cumsum(0)
+        roots = ground.clone()
+        roots[:, ui] = self.root_positions[:, ui]
+        R_root = R @ self.local_rotations()[:, 0]
+        euler = self.euler_deg.clone()
+        euler[:, 0] = matrix_to_euler_continuous(R_root, root_order, reference_deg=self.euler_deg[0, 0])
+        return self._replace(roots, euler)
+
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "Motion":
         """A copy on ``device`` / in ``dtype`` (skeleton included)."""
         return Motion(self.skeleton.to(device=device, dtype=dtype),

@@ -1,7 +1,10 @@
 """Where motions come from: DeepMimic clip names, DeepMimic .txt files and BVH files, by one spec string.
 
 A spec is a path or a DeepMimic clip name, optionally followed by ``:xN`` to repeat a looping clip N times with
-the root carried on (``walker/turn_left0:x12`` walks twelve cycles of a left turn: a full circle).
+the root carried on (``walker/turn_left0:x12`` walks twelve cycles of a left turn: a full circle), and then by
+``:turnD`` to make the motion turn D degrees per second (:meth:`torchsil.mocap.motion.Motion.turned`;
+``walk.bvh:turn90`` walks a straight-line capture along a curve, so that a validation or test walk covers every
+heading).
 """
 from __future__ import annotations
 
@@ -16,16 +19,41 @@ from torchsil.mocap.rotations import euler_to_matrix, matrix_to_euler_continuous
 from torchsil.mocap.skeleton import Skeleton
 from torchsil.runtime.conventions import MAX_MOTION_FRAMES
 
-__all__ = ["load_motion", "parse_spec", "align_to_skeleton", "MIN_FPS", "MAX_FPS", "MAX_RESAMPLED_FRAMES"]
+__all__ = ["load_motion", "parse_spec", "parse_turn", "align_to_skeleton", "MIN_FPS", "MAX_FPS", "MAX_RESAMPLED_FRAMES"]
 
 MIN_FPS, MAX_FPS = 1.0, 1000.0  # the rates a motion may be resampled to
 MAX_RESAMPLED_FRAMES = MAX_MOTION_FRAMES  # frames one motion may have (torchsil.runtime.conventions; kept by this name)
 
 _REPEAT = re.compile(r"^(?P<src>.+?):x(?P<n>\d+)$")
+_TURN = re.compile(r"^(?P<rest>.+?):turn(?P<deg>[-+]?(\d+(\.\d*)?|\.\d+))$")
+MAX_TURN_DEG_PER_S = 3600.0  # ten turns a second: past any human turn, and far past what 30 fps can sample
+
+
+def parse_turn(spec: str) -> tuple[str, float]:
+    """``"walk.bvh:x2:turn45"`` → ``("walk.bvh:x2", 45.0)``; no ``:turnD`` suffix → 0.
+
+    Raises:
+        ValueError: an empty spec, or a turn rate whose magnitude exceeds ``MAX_TURN_DEG_PER_S``.
+
+    Example:
+        >>> parse_turn("walker/0walk_forward:x4:turn-30"), parse_turn("walk.bvh")
+        (('walker/0walk_forward:x4', -30.0), ('walk.bvh', 0.0))
+    """
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"a motion spec must be a non-empty string (path or clip name), got {spec!r} instead")
+    m = _TURN.match(spec)
+    if not m:
+        return spec, 0.0
+    deg = float(m["deg"])
+    if abs(deg) > MAX_TURN_DEG_PER_S:
+        raise ValueError(f"motion spec {spec!r}: the turn rate after ':turn' must be at most {MAX_TURN_DEG_PER_S:g} "
+                         f"degrees per second in magnitude, got {deg:g}")
+    return m["rest"], deg
 
 
 def parse_spec(spec: str) -> tuple[str, int]:
-    """``"walker/turn_left0:x12"`` → ``("walker/turn_left0", 12)``; no suffix → repeat 1.
+    """``"walker/turn_left0:x12"`` → ``("walker/turn_left0", 12)``; no suffix → repeat 1 (a ``:turnD`` suffix,
+    :func:`parse_turn`, is dropped first).
 
     Raises:
         ValueError: an empty spec, or a repeat count below 1 or above ``MAX_MOTION_FRAMES`` (every cycle adds at
@@ -33,6 +61,7 @@ def parse_spec(spec: str) -> tuple[str, int]:
     """
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"a motion spec must be a non-empty string (path or clip name), got {spec!r} instead")
+    spec, _ = parse_turn(spec)
     m = _REPEAT.match(spec)
     if m:
         n = int(m["n"])
@@ -49,7 +78,8 @@ def load_motion(spec: str, *, fps: float | None = 30.0) -> Motion:
     """Load one motion from a spec, resampled to ``fps`` (None keeps the file's rate).
 
     Args:
-        spec: a path or clip name, ``:xN`` to repeat (:func:`parse_spec`).
+        spec: a path or clip name, ``:xN`` to repeat (:func:`parse_spec`), ``:turnD`` to turn D degrees per
+            second (:func:`parse_turn`, applied after the repeat and before the resampling).
         fps: in [MIN_FPS, MAX_FPS] = [1, 1000]; the resampled motion may have at most
             :data:`MAX_RESAMPLED_FRAMES` frames (checked before anything is allocated).
 
@@ -62,6 +92,7 @@ def load_motion(spec: str, *, fps: float | None = 30.0) -> Motion:
         if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not MIN_FPS <= fps <= MAX_FPS:
             raise ValueError(f"'fps' must be a number between {MIN_FPS:g} and {MAX_FPS:g}, got {fps!r} instead")
     src, repeat = parse_spec(spec)
+    _, turn = parse_turn(spec)
     path = Path(src)
     if path.suffix.lower() == ".bvh":
         if path.is_dir():
@@ -78,6 +109,8 @@ def load_motion(spec: str, *, fps: float | None = 30.0) -> Motion:
     else:
         raise FileNotFoundError(
             f"motion spec {spec!r} is neither a .bvh/.txt file nor a DeepMimic clip; clips: {default_clips()}")
+    if turn:
+        motion = motion.turned(turn)
     if fps is not None and abs(motion.fps - fps) > 1e-6:
         n_new = int(math.floor(motion.duration * fps + 1e-6)) + 1  # as Motion.resample
         if n_new > MAX_RESAMPLED_FRAMES:
