@@ -220,3 +220,31 @@ def test_beam_of_one_with_the_step_is_the_tracker(tracker, observations, scene):
                       lag=0, step=step, z=z.double().numpy(), empty=empty.numpy(), init=x_true[:2].double().numpy())
     np.testing.assert_allclose(res.x, ref, atol=1e-4, rtol=1e-5)
     assert (res.source[list(np.nonzero(empty.numpy())[0])] == -2).all()
+
+
+def test_tables_fast_paths_match_the_references():
+    """HypothesisTables.predict / candidates / transition_costs (the per-frame paths of the modes) against the
+    eq.-2 formula, frame_candidates and transition_costs over an explicit predict."""
+    from torchsil.runtime.hypotheses import HypothesisTables, frame_candidates
+    rng = np.random.default_rng(3)
+    N, d, m = 50, 7, 5
+    A, B = 0.1 * rng.standard_normal((m, m)), 0.1 * rng.standard_normal((m, m))
+    perm = rng.permutation(m)
+    sign = rng.choice([-1.0, 1.0], m)
+    tables = HypothesisTables(z=rng.random((N, d)).astype(np.float32), x=(40 * rng.standard_normal((N, m))).astype(
+        np.float32), perm=perm, sign=sign, var_z=0.1, prec_x=rng.random(m), prec_d=rng.random(m) + 0.1, A=A, B=B)
+
+    def f(x1, x2):  # paper eq. 2: x̂ = (I + A)(2 x1 − x2) + B x1
+        return (2 * x1 - x2) @ (np.eye(m) + A).T + x1 @ B.T
+    x1, x2 = rng.standard_normal((9, m)), rng.standard_normal((9, m))
+    np.testing.assert_allclose(tables.predict(x1, x2), f(x1, x2), rtol=1e-12, atol=1e-12)
+    idx = rng.integers(0, N, 6)
+    X, Z = tables.candidates(idx)
+    Xr, Zr = frame_candidates(idx, tables.x, tables.z, (perm, sign))
+    np.testing.assert_array_equal(X, Xr)
+    np.testing.assert_array_equal(Z, Zr)
+    C = [40 * rng.standard_normal((k, m)) for k in (4, 6, 3)]
+    want = transition_costs(f, C[0], C[1], C[2], tables.prec_d)
+    got = tables.transition_costs(C[0], C[1], C[2])
+    assert got.shape == (4, 6, 3)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-7)

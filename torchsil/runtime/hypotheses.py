@@ -447,16 +447,41 @@ class HypothesisTables:
         as_array(self.A, "A", [b["m"], b["m"]], b)
         as_array(self.B, "B", [b["m"], b["m"]], b)
         check_param("var_z", float(self.var_z), low=0.0, low_open=True)
+        # float64 working copies, made once: the modes index them at every frame (checked above, so the per-frame
+        # paths below skip the argument checks of frame_candidates)
+        object.__setattr__(self, "_x64", np.ascontiguousarray(self.x, np.float64))
+        object.__setattr__(self, "_z64", np.ascontiguousarray(self.z, np.float64))
+        m = self._x64.shape[1]
+        object.__setattr__(self, "_IA_T", np.ascontiguousarray((np.eye(m) + np.asarray(self.A, np.float64)).T))
+        object.__setattr__(self, "_B_T", np.ascontiguousarray(np.asarray(self.B, np.float64).T))
 
     @property
     def mirror(self) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(self.perm, np.int64), np.asarray(self.sign, np.float64)
 
     def predict(self, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
-        """f(x_{t-1}, x_{t-2}) on rows [B, m] in float64 (the :data:`Predict` contract)."""
-        A, B = np.asarray(self.A, np.float64), np.asarray(self.B, np.float64)
-        u = 2.0 * np.asarray(x1, np.float64) - np.asarray(x2, np.float64)
-        return u + u @ A.T + np.asarray(x1, np.float64) @ B.T
+        """f(x_{t-1}, x_{t-2}) = (I + A)(2 x1 − x2) + B x1 on rows [B, m] in float64 (the :data:`Predict` contract)."""
+        x1 = np.asarray(x1, np.float64)
+        return (2.0 * x1 - np.asarray(x2, np.float64)) @ self._IA_T + x1 @ self._B_T
+
+    def transition_costs(self, x2: np.ndarray, x1: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """:func:`transition_costs` with these dynamics and π_d, for float64 candidates [K2, m], [K1, m], [K0, m]
+        → [K2, K1, K0], without forming the K2·K1 predictions: f(x1, x2) = x1 M1 − x2 M2 with M1 = 2(I + A)ᵀ + Bᵀ,
+        M2 = (I + A)ᵀ, so with w = √π_d, a = x0 w, b = (x1 M1) w, c = (x2 M2) w the residual of (i, j, k) is
+        a_k − b_j + c_i and its squared norm expands into three norms and three small matrix products."""
+        w = np.sqrt(np.asarray(self.prec_d, np.float64))
+        a = x0 * w
+        b = (x1 @ (2.0 * self._IA_T + self._B_T)) * w
+        c = (x2 @ self._IA_T) * w
+        out = ((a * a).sum(1)[None, None, :] + (b * b).sum(1)[None, :, None] + (c * c).sum(1)[:, None, None]
+               - 2.0 * (b @ a.T)[None, :, :] + 2.0 * (c @ a.T)[:, None, :] - 2.0 * (c @ b.T)[:, :, None])
+        return 0.5 * np.maximum(out, 0.0)
+
+    def candidates(self, idx) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`frame_candidates` of these examples with the mirror (float64): ``idx`` ndarray[P] int in [0, N)."""
+        X = self._x64[idx]
+        perm, sign = self.mirror
+        return np.concatenate([X, X[:, perm] * sign]), np.concatenate([self._z64[idx], self._z64[idx]])
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The fields as arrays (for ``np.savez``; :meth:`from_arrays` reads them back)."""

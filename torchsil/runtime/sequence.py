@@ -52,8 +52,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from torchsil.runtime.checks import as_array, check_int, check_param
-from torchsil.runtime.hypotheses import (beam_search, frame_candidates, kde_unary, nearest_examples, squared_distances,
-                                         transition_costs, viterbi_second_order)
+from torchsil.runtime.hypotheses import beam_search, kde_unary, nearest_examples, squared_distances, viterbi_second_order
 
 __all__ = ["SequenceResult", "Step", "run_sequence", "track_sequence", "candidate_starts", "track_score",
            "ACTIVITY_EPS", "MODES", "DEFAULT_HYPOTHESES", "resolve_mode", "track_offline", "track_online",
@@ -258,7 +257,7 @@ def _segments(empty: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _frame_sets(tables, z, idx, t, obs_x, observation_candidate):
-    X, Z = frame_candidates(idx[t], tables.x, tables.z, tables.mirror)
+    X, Z = tables.candidates(idx[t])
     if observation_candidate:
         X = np.concatenate([X, np.asarray(obs_x[t: t + 1], np.float64)])
     return X, Z
@@ -299,7 +298,6 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
         idx[live] = nearest_examples(squared_distances(z[live], tables.z), K)
     x = np.zeros((T, m))
     src = np.full(T, -2, np.int64)
-    prec = np.asarray(tables.prec_d, np.float64)
     for s, e in _segments(~seen):
         Xs, U = [], []
         for t in range(s, e):
@@ -311,8 +309,7 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
             Xk = X[: Z.shape[0]]
             Xs.append(X)
             U.append(kde_unary(z[t], X, Z, Xk, float(tables.var_z), tables.prec_x))
-        path, _ = viterbi_second_order(U, lambda t: transition_costs(tables.predict, Xs[t - 2], Xs[t - 1], Xs[t],
-                                                                     prec))
+        path, _ = viterbi_second_order(U, lambda t: tables.transition_costs(Xs[t - 2], Xs[t - 1], Xs[t]))
         for i, k in enumerate(path.tolist()):
             t = s + i
             x[t] = Xs[i][k]
@@ -352,7 +349,7 @@ def track_online(tables, step: Step, z, empty, obs_x, init=None, *, hypotheses: 
 
     def frame(t):
         if t not in sets:
-            sets[t] = frame_candidates(idx[t], tables.x, tables.z, tables.mirror)
+            sets[t] = tables.candidates(idx[t])
         return sets[t]
 
     def typed_step(x1, x2, zz, e):  # the step in the model's dtype, results in float64
