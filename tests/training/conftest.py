@@ -31,12 +31,20 @@ def chain(tiny_training, tmp_path_factory) -> dict:
     r["refits"] = S.refit_closed_loop(r["problem"], r["search"])
     r["obs_split"] = S.fit_observation_split(r["problem"], r["observation"])
     r["peers_split"] = B.fit_peer_models(cfg, r["features"], rows=r["split"].fit_rows)
-    r["selection"] = S.select_model(r["problem"], r["search"], r["obs_split"], r["peers_split"].peers)
+    r["hypothesis_split"], _ = S.hypothesis_stage(cfg, r["features"], r["renders"].train.empty, r["data"].codec,
+                                                  r["dynamics"], rows=r["split"].fit_rows)
+    r["selection"] = S.select_model(r["problem"], r["search"], r["obs_split"], r["peers_split"].peers,
+                                    r["hypothesis_split"])
     r["joint_tracker"] = r["problem"].with_activity_floor(r["refits"].activity_floor).make_tracker(
         r["refits"].regressor)
     r["tracker"] = S.shipped_tracker(r["problem"], r["selection"], r["joint_tracker"])
     r["evaluation"] = E.evaluate(r["joint_tracker"], r["features"], r["peers"].peers, shipped=r["tracker"])
     ev = r["evaluation"]
     ref = ev.error_deg["joint"] if ev.shipped is None else angle_error(ev.shipped.x, r["features"].x_test)
-    r["autoinit"] = E.measure_autoinit(r["tracker"], r["features"], ref, stride=cfg.autoinit_stride, progress=False)
+    r["hypothesis_model"], _ = S.hypothesis_stage(cfg, r["features"], r["renders"].train.empty, r["data"].codec,
+                                                  r["dynamics"])
+    r["tracker"].hypothesis_model = r["hypothesis_model"]
+    r["tracker"].config = dataclasses.replace(r["tracker"].config, default_mode=r["selection"].default_mode)
+    r["autoinit"] = E.measure_autoinit(r["tracker"], r["features"], ref, stride=cfg.autoinit_stride, progress=False,
+                                       mode=r["selection"].default_mode, hypotheses=cfg.hypotheses)
     return r

@@ -16,7 +16,7 @@ REPORT_KEYS = ["torchsil_version", "config", "data", "test", "val", "selection",
 STAGES = ["load motions", "render silhouettes", "fit descriptor", "describe silhouettes", "fit dynamics",
           "fit observation-only RVM", "fit peers", "fit joint regressor (cross-validation)", "closed-loop refits",
           "model selection", "evaluate",
-          "automatic initialisation", "fit hypothesis model", "evaluate tracking modes", "reprojection IoU (reference)",
+          "fit hypothesis model", "automatic initialisation", "evaluate tracking modes", "reprojection IoU (reference)",
           "domain gap", "save", "total"]
 
 
@@ -82,7 +82,7 @@ def test_report_peers_selection_autoinit(tiny_training):
     sel = report["selection"]
     assert sel["shipped"] in ("joint", "observation_only") and sel["shipped"] in sel["verdict"]
     assert t["shipped"]["model"] == sel["shipped"]
-    assert set(sel["errors_deg"]) == {"joint", "observation_only", *PEERS}
+    assert set(sel["errors_deg"]) == {"joint", "observation_only", "offline", *PEERS}
     groups = {w["group"] for w in sel["windows"]}
     assert groups == {"val", "holdout"}, sel["windows"]  # the tiny config holds 20 % of each motion out
     assert all(len(v) == len(sel["windows"]) for v in sel["window_errors_deg"].values())
@@ -91,10 +91,19 @@ def test_report_peers_selection_autoinit(tiny_training):
     err = sel["errors_deg"]
     joint_wins = err["joint"] < err["observation_only"] and err["joint"] <= min(err[k] for k in PEERS)
     assert sel["shipped"] == ("joint" if joint_wins else "observation_only")
+    # the default mode: offline unless the shipped regressor's single-hypothesis tracker beats it on that data
+    assert sel["default_mode"] == ("offline" if err["offline"] <= err[sel["shipped"]] else "single")
+    assert sel["default_mode"] in sel["mode_verdict"]
+    assert tiny_training.tracker.config.default_mode == sel["default_mode"]
     a = report["autoinit"]
-    assert a["tracker"] == sel["shipped"] and "+ 1 deg" in a["rule"]
+    assert a["tracker"] == sel["shipped"] and a["mode"] == sel["default_mode"] and "+ 1 deg" in a["rule"]
+    assert all(r["reference_error_deg"] >= 0 for r in a["starts"])
+    trk = t["tracker"]
+    assert trk["mode"] == sel["default_mode"] and trk["error_deg"] == a["auto_full_error_deg"]
+    assert trk["over_best_peer"] == pytest.approx(trk["error_deg"] / a["best_peer_error_deg"], abs=1e-3)
     assert 0.0 <= a["success_rate"] <= a["success_rate_2deg"] <= 1.0  # within 1 deg implies within 2 deg
     assert a["best_peer"] in PEERS and a["best_peer_error_deg"] == min(t["error_deg"]["peers"].values())
     assert a["auto_full_heading_rms_deg"] >= 0
     text = summary_table(report)
     assert "peer mlp" in text and "joint / best peer" in text and "model selection: shipped" in text
+    assert f"THE TRACKER (default mode {sel['default_mode']}" in text and "model selection: default mode" in text

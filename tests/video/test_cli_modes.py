@@ -75,3 +75,36 @@ def test_mode_errors_name_the_option(tiny_model, synthetic_video: SyntheticVideo
     rc, err = run_main(capsys, "track", "--model", tiny_model, "--masks", masks, "--out", tmp_path / "a.bvh",
                        "--mode", "beam")  # a usage error: one line, exit 2
     assert rc == 2 and "--mode" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_the_models_default_mode_is_what_auto_runs(hyp_model, synthetic_video: SyntheticVideo, tmp_path):
+    """TrackerConfig.default_mode (set by training's model selection) survives model.pt and the ONNX export, and
+    mode="auto" runs it in both trackers; a bad default mode is refused by name."""
+    import dataclasses
+
+    import torch
+
+    from torchsil.runtime.onnx_tracker import OnnxTracker
+    from torchsil.tracking.model_io import load_model, read_model_file, save_model
+    from torchsil.tracking.tracker import TrackerConfig
+
+    tracker = load_model(hyp_model)
+    assert tracker.config.default_mode == "offline"
+    tracker.config = dataclasses.replace(tracker.config, default_mode="single")
+    path = save_model(tracker, tmp_path / "single.pt", train_config=read_model_file(hyp_model)["train_config"])
+    back = load_model(path)
+    assert back.config.default_mode == "single"
+    masks = torch.as_tensor(synthetic_video.truth[:16])
+    auto = back.track(masks, init="auto").x
+    torch.testing.assert_close(auto, back.track(masks, init="auto", mode="single").x)
+    assert not torch.allclose(auto, back.track(masks, init="auto", mode="offline", hypotheses=4).x)
+    out = tmp_path / "onnx"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["export", "--model", str(path), "--out", str(out), "--quiet"]) == 0
+    onnx = OnnxTracker(out)
+    assert onnx.config.default_mode == "single"
+    np.testing.assert_allclose(onnx.track(synthetic_video.truth[:16], init="auto").x,
+                               onnx.track(synthetic_video.truth[:16], init="auto", mode="single").x)
+    with pytest.raises(ValueError, match="'default_mode'"):
+        TrackerConfig(default_mode="fast")

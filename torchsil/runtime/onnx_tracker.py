@@ -53,6 +53,7 @@ class RuntimeConfig:
     auto_candidates: int
     n_points: int
     heading_radius: float = 0.0  # informational: the step graph already applies it (torchsil.deploy.onnx_export)
+    default_mode: str = "offline"  # what mode="auto" runs when the export carries examples.npz
 
 
 class _BoundStep:
@@ -123,7 +124,8 @@ class OnnxTracker:
         self.meta = meta
         cfg = meta["tracker_config"]
         self.config = RuntimeConfig(float(cfg["activity_floor"]), int(cfg["patience"]), int(cfg["auto_candidates"]),
-                                    int(cfg["n_points"]), float(cfg.get("heading_radius", 0.0)))
+                                    int(cfg["n_points"]), float(cfg.get("heading_radius", 0.0)),
+                                    str(cfg.get("default_mode", "offline")))
         self.decoder = PoseDecoder(meta["codec"])
         self.pose_dim, self.obs_dim = int(meta["pose_dim"]), int(meta["obs_dim"])
         self.num_relevance = int(meta["num_relevance"])
@@ -226,8 +228,8 @@ class OnnxTracker:
         Args:
             masks: ndarray[T, H, W] binary silhouettes.
             init: ``"auto"``, or ndarray[2, m]: the poses of frames 0 and 1 (paper: "set by hand").
-            mode: ``"offline"``, ``"online"``, ``"single"`` or ``"auto"`` (offline when the export has
-                ``examples.npz``, else single), as the torch Tracker (:func:`torchsil.runtime.sequence.track_modes`).
+            mode: ``"offline"``, ``"online"``, ``"single"`` or ``"auto"`` (the export's ``default_mode`` when it
+                has ``examples.npz``, else single), as the torch Tracker (:func:`torchsil.runtime.sequence.track_modes`).
             hypotheses: K ≥ 1 (offline: nearest examples per frame; online: beam width).
             start_frame: mode single with ``init="auto"``: the frame to start from (default: chosen automatically).
             reinit: mode single: re-initialise from the observation-only estimate on track loss.
@@ -258,7 +260,7 @@ class OnnxTracker:
                            tables=self.hypothesis_tables, activity_dim=self.num_relevance,
                            activity_floor=cfg.activity_floor, patience=cfg.patience,
                            auto_candidates=cfg.auto_candidates, start_frame=start_frame, reinit=bool(reinit),
-                           batch_step=self._batch_step)
+                           batch_step=self._batch_step, default_mode=cfg.default_mode)
 
     def _batch_step(self, x_prev, x_prev2, z, empty):
         """The step for any batch (the multiple-hypothesis modes): :meth:`step` without the per-call checks."""

@@ -231,12 +231,14 @@ ONLINE_SEPARATION = 1.0  # online: a kept hypothesis is ≥ this RMS (pose units
 #                          branch: 18.0° instead of 4.5° on the default data started on its own (K = 20 and 100)
 
 
-def resolve_mode(mode: str, has_tables: bool) -> str:
-    """``"auto"`` → ``"offline"`` when the model carries its training examples, else ``"single"``; any other
-    mode is checked against :data:`MODES` (and against what the model carries)."""
+def resolve_mode(mode: str, has_tables: bool, default_mode: str = "offline") -> str:
+    """``"auto"`` → the model's ``default_mode`` (chosen by training's model selection; ``"offline"`` unless it
+    chose otherwise) when the model carries its training examples, else ``"single"``; any other mode is checked
+    against :data:`MODES` (and against what the model carries)."""
     check_param("mode", mode, kind=str, choices=["auto", *MODES])
+    check_param("default_mode", default_mode, kind=str, choices=list(MODES))
     if mode == "auto":
-        return "offline" if has_tables else "single"
+        return default_mode if has_tables else "single"
     if mode != "single" and not has_tables:
         raise ValueError(f"The 'mode' parameter '{mode}' needs the model's training examples (a hypothesis model: "
                          "torchsil.learning.hypothesis_model.fit_hypothesis_model); this model has none: use "
@@ -381,7 +383,7 @@ def path_activity(step: Step, x: np.ndarray, z, empty, activity_dim: int) -> np.
 def track_modes(step: Step, z, empty, obs_x, init: str | np.ndarray = "auto", *, mode: str = "auto",
                 hypotheses: int = DEFAULT_HYPOTHESES, tables=None, activity_dim: int, activity_floor: float,
                 patience: int, auto_candidates: int, start_frame: int | None = None, reinit: bool = True,
-                batch_step: Step | None = None) -> SequenceResult:
+                batch_step: Step | None = None, default_mode: str = "offline") -> SequenceResult:
     """A whole sequence in one of the :data:`MODES` (the one entry point of both trackers).
 
     Args:
@@ -392,12 +394,14 @@ def track_modes(step: Step, z, empty, obs_x, init: str | np.ndarray = "auto", *,
         hypotheses: K ≥ 1 (offline: nearest examples per frame; online: beam width).
         tables: the model's :class:`torchsil.runtime.hypotheses.HypothesisTables` (None: ``"single"`` only).
         batch_step: the step for any batch B (default ``step``), used by ``"online"`` and for the activity.
+        default_mode: what ``mode="auto"`` means when ``tables`` is given (the model's
+            ``TrackerConfig.default_mode``).
 
     Returns:
         :class:`SequenceResult` (x in obs_x's dtype); in the multiple-hypothesis modes ``reinitialised`` is all
         False, ``coasted`` = empty, ``start_frame`` 0 and ``activity`` the joint kernels' along the path.
     """
-    mode = resolve_mode(mode, tables is not None)
+    mode = resolve_mode(mode, tables is not None, default_mode)
     K = check_int("hypotheses", hypotheses, 1)
     if mode == "single":
         return track_sequence(step, z, empty, obs_x, init, activity_dim=activity_dim, activity_floor=activity_floor,

@@ -34,7 +34,7 @@ from torchsil.learning.dynamics import Dynamics
 from torchsil.learning.hypothesis_model import HypothesisModel
 from torchsil.mocap.pose import PoseCodec
 from torchsil.learning.regressor import SparseKernelRegressor
-from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, SequenceResult, track_modes
+from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, MODES, SequenceResult, track_modes
 
 __all__ = ["Tracker", "TrackerConfig", "TrackResult", "on_heading_circle"]
 
@@ -64,6 +64,11 @@ class TrackerConfig:
     auto_candidates: int = 8       # start frames tried by init="auto" (the best self-consistent track wins)
     n_points: int = 400            # outline points per silhouette
     heading_radius: float = 0.0    # > 0: project the (cos θ, sin θ) pair (x[:, :2]) back onto this radius each step
+    default_mode: str = "offline"  # what mode="auto" runs when the model carries its training examples (set by
+    #                                the model selection of training: "offline", "online" or "single")
+
+    def __post_init__(self):
+        check_param("default_mode", self.default_mode, kind=str, choices=list(MODES))
 
 
 #: A tracked sequence: :class:`torchsil.runtime.sequence.SequenceResult` (one definition for both trackers), here
@@ -157,7 +162,8 @@ class Tracker(nn.Module):
             mode: ``"offline"`` (exact second-order Viterbi over the K training examples nearest in z and their
                 mirrors, the whole sequence at once), ``"online"`` (fixed-lag beam of K hypotheses expanded by the
                 candidates and by :meth:`step`), ``"single"`` (the closed-loop tracker of paper §3), or ``"auto"``:
-                offline when the model carries a hypothesis model, else single
+                the model's ``config.default_mode`` (offline unless the model selection chose otherwise) when it
+                carries a hypothesis model, else single
                 (:mod:`torchsil.runtime.sequence`; measurements: ``docs/tracking_study.md``).
             hypotheses: K ≥ 1 (offline: nearest examples per frame; online: beam width).
             start_frame: mode single with ``init="auto"``: the frame to start from (default: chosen automatically).
@@ -210,7 +216,8 @@ class Tracker(nn.Module):
                           obs_x.detach().cpu().numpy(), init_np, mode=mode, hypotheses=hypotheses,
                           tables=self.hypothesis_tables(), activity_dim=self.regressor.num_relevance,
                           activity_floor=cfg.activity_floor, patience=cfg.patience,
-                          auto_candidates=cfg.auto_candidates, start_frame=start_frame, reinit=reinit)
+                          auto_candidates=cfg.auto_candidates, start_frame=start_frame, reinit=reinit,
+                          default_mode=cfg.default_mode)
         return res.map(lambda name, a: torch.from_numpy(a).to(z.device if name in ("x", "activity") else "cpu"))
 
     # ------------------------------------------------------------------ helpers

@@ -4,8 +4,9 @@ initialisation, and the optional damping sweep (paper fig. 3).
 ``evaluate``          the joint tracker on the test sequence (from its true first two poses) against
                       dynamics-only, observation-only and mean-pose estimates and the peers (per frame); the
                       shipped tracker too when it is not the joint one → :class:`Evaluation`
-``measure_autoinit``  tracks started with ``init="auto"`` from every ``autoinit_stride``-th frame, judged
-                      absolutely (within 1 degree of the track from the true poses) → :class:`AutoInit`
+``measure_autoinit``  tracks started with ``init="auto"`` from every ``autoinit_stride``-th frame, in the shipped
+                      tracker's default mode, judged absolutely (within 1 degree of the track from the true
+                      poses) → :class:`AutoInit`
 ``sweep_damping``     test error against the damping s of C = s·I, other hyperparameters as chosen
 """
 from __future__ import annotations
@@ -55,8 +56,8 @@ class Evaluation:
 @dataclass(frozen=True)
 class AutoInit:
     """Automatic initialisation: the success rule, one row per start frame, the success rate (within 1 degree of
-    the track from the true poses) and the old 2-degree rate, the full-length auto-initialised track, its error and
-    heading RMS."""
+    the track from the true poses) and the 2-degree rate, the full-length auto-initialised track, its error and
+    heading RMS, and the tracking mode measured."""
 
     rule: str
     starts: list[dict]
@@ -65,6 +66,7 @@ class AutoInit:
     success_rate_2deg: float = 0.0
     full_error_deg: float = 0.0
     full_heading_rms_deg: float = 0.0
+    mode: str = "single"
 
 
 def dynamics_rollout(dynamics: Dynamics, x: Tensor) -> Tensor:
@@ -91,7 +93,7 @@ def evaluate(tracker: Tracker, features: Features, peers: dict | None = None, sh
     codec = tracker.codec
     f = features
     x_train, x_test = f.x_train, f.x_test
-    joint = tracker.track_observations(f.z_test, init=x_test[:2], reinit=True)
+    joint = tracker.track_observations(f.z_test, init=x_test[:2], reinit=True, mode="single")
     dyn_only = dynamics_rollout(tracker.dynamics, x_test)
     obs_only = tracker.observation_regressor(x_test.new_zeros(x_test.shape), f.z_test)[0]
     mean_pose = x_train.mean(0, keepdim=True).expand_as(x_test)
@@ -110,10 +112,10 @@ def evaluate(tracker: Tracker, features: Features, peers: dict | None = None, sh
     heading = table(lambda v: round(heading_rms(v, x_test), 3))
     per_angle = {k: dict(zip(codec.angle_names, [round(float(e), 3) for e in per_angle_error(v, x_test)]))
                  for k, v in everything.items()}
-    val_joint = tracker.track_observations(f.z_val, init=f.x_val[:2], reinit=True)
+    val_joint = tracker.track_observations(f.z_val, init=f.x_val[:2], reinit=True, mode="single")
     shipped_track = None
     if shipped is not None and shipped is not tracker:
-        shipped_track = shipped.track_observations(f.z_test, init=x_test[:2], reinit=True)
+        shipped_track = shipped.track_observations(f.z_test, init=x_test[:2], reinit=True, mode="single")
     return Evaluation(joint=joint, estimates=estimates, varying=varying, error_deg=error_deg,
                       error_deg_varying_angles=error_varying, per_angle_rms_deg=per_angle, val_joint=val_joint,
                       peer_estimates=peer_estimates, heading_rms_deg=heading, shipped=shipped_track)
@@ -144,27 +146,46 @@ def autoinit_starts(n_frames: int, stride: int, max_starts: int = MAX_AUTOINIT_S
 
 
 def measure_autoinit(tracker: Tracker, features: Features, reference_error_deg: float, *, stride: int = 10,
-                     progress: bool = True) -> AutoInit:
-    """Start ``init="auto"`` tracks of the test sequence at frames 0, stride, 2·stride, ... (at most
-    :data:`MAX_AUTOINIT_STARTS`, evenly spread: :func:`autoinit_starts`); a start succeeds
-    when its mean error is within 1 degree (:data:`AUTOINIT_TOLERANCE_DEG`; the issue's target: >= 95 % of start
-    frames) of ``reference_error_deg`` (the same tracker's track from the true poses); the old 2-degree count is
-    kept beside it. Then the full-length auto-initialised track, its error and heading RMS."""
+                     progress: bool = True, mode: str = "single", hypotheses: int = 20) -> AutoInit:
+    """Automatic initialisation of the test sequence, started at frames 0, stride, 2·stride, ... (at most
+    :data:`MAX_AUTOINIT_STARTS`, evenly spread: :func:`autoinit_starts`), judged absolutely: a start succeeds
+    when its track's mean error is within 1 degree (:data:`AUTOINIT_TOLERANCE_DEG`; the issue's target: >= 95 %
+    of start frames) of the track from the true poses; the 2-degree count is kept beside it. Then the full-length
+    auto-initialised track, its error and heading RMS.
+
+    ``mode="single"``: the single-hypothesis tracker with ``init="auto", start_frame=s`` (it tracks the whole
+    sequence forwards and backwards from s) against ``reference_error_deg`` (its whole track from the true first
+    two poses). A multiple-hypothesis ``mode`` has no start frame: a start at s tracks the frames s.. with no
+    initial poses, and the reference is the same mode on the same frames with the true poses of frames s and s + 1
+    pinned (``reference_error_deg`` is then unused).
+    """
     x_test, z_test = features.x_test, features.z_test
     tol = AUTOINIT_TOLERANCE_DEG
-    rule = (f"success: mean error of the auto-initialised track <= {reference_error_deg:.2f} + {tol:g} deg "
-            f"(the track from the true poses + {tol:g} deg)")
+    single = mode == "single"
+    if single:
+        rule = (f"success: mean error of the auto-initialised track <= {reference_error_deg:.2f} + {tol:g} deg "
+                f"(the track from the true poses + {tol:g} deg)")
+    else:
+        rule = (f"success ({mode} mode): mean error over frames s.. of the track of frames s.. with no initial poses "
+                f"<= that of the {mode} track of the same frames with the true poses of s, s+1 pinned + {tol:g} deg")
     rows = []
-    for s in tqdm(autoinit_starts(len(x_test), stride), desc="auto-init", disable=not progress):
-        res = tracker.track_observations(z_test, init="auto", start_frame=s)
-        e = angle_error(res.x, x_test)
-        rows.append({"start_frame": s, "error_deg": round(e, 3), "success": e <= reference_error_deg + tol,
-                     "success_2deg": e <= reference_error_deg + 2.0})
-    full = tracker.track_observations(z_test, init="auto")
+    for s in tqdm(autoinit_starts(len(x_test), stride), desc=f"auto-init ({mode})", disable=not progress):
+        if single:
+            res = tracker.track_observations(z_test, init="auto", start_frame=s, mode="single")
+            e, ref = angle_error(res.x, x_test), reference_error_deg
+        else:
+            z, x = z_test[s:], x_test[s:]
+            e = angle_error(tracker.track_observations(z, init="auto", mode=mode, hypotheses=hypotheses).x, x)
+            ref = angle_error(tracker.track_observations(z, init=x[:2], mode=mode, hypotheses=hypotheses).x, x)
+        rows.append({"start_frame": s, "error_deg": round(e, 3), "reference_error_deg": round(ref, 3),
+                     "success": e <= ref + tol, "success_2deg": e <= ref + 2.0})
+    full = tracker.track_observations(z_test, init="auto", mode="single") if single else \
+        tracker.track_observations(z_test, init="auto", mode=mode, hypotheses=hypotheses)
     n = len(rows)
     return AutoInit(rule=rule, starts=rows, success_rate=sum(r["success"] for r in rows) / n, full=full,
                     success_rate_2deg=sum(r["success_2deg"] for r in rows) / n,
-                    full_error_deg=angle_error(full.x, x_test), full_heading_rms_deg=heading_rms(full.x, x_test))
+                    full_error_deg=angle_error(full.x, x_test), full_heading_rms_deg=heading_rms(full.x, x_test),
+                    mode=mode)
 
 
 def sweep_damping(problem: JointProblem, params: dict, *, values=DAMPING_SWEEP, progress: bool = True

@@ -32,12 +32,12 @@ progress bar; each runs alone (see tests/training):
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 from tqdm.auto import tqdm
 
-from torchsil.learning.hypothesis_model import fit_hypothesis_model
 from torchsil.mocap.pose import angle_error
 from torchsil.tracking.quality import reference_reprojection_iou
 from torchsil.tracking.tracker import Tracker
@@ -49,7 +49,7 @@ from torchsil.training.data import describe_silhouettes, fit_training_descriptor
 from torchsil.training.evaluation import evaluate, evaluate_modes, measure_autoinit, sweep_damping
 from torchsil.training.report import StageTimer, build_report, save_outputs, summary_table, write_json
 from torchsil.training.selection import (fit_dynamics_stage, fit_observation_model, fit_observation_split,
-                                         joint_problem, reference_widths, refit_closed_loop, search_joint,
+                                         hypothesis_stage, joint_problem, reference_widths, refit_closed_loop, search_joint,
                                          select_model, selection_split, shipped_tracker)
 
 __all__ = ["TrainConfig", "train", "summary_table", "reference_widths", "add_config_arguments", "config_from_args",
@@ -102,23 +102,26 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     with timer.stage("model selection"):
         held_out = not bool(split.fit_rows.all())
         peers_split = fit_peer_models(cfg, features, rows=split.fit_rows) if held_out else peers
-        selection = select_model(problem, search, fit_observation_split(problem, observation), peers_split.peers)
+        hypothesis_split, _ = hypothesis_stage(cfg, features, renders.train.empty, data.codec, dynamics,
+                                               rows=split.fit_rows)  # no held-out frame among the examples
+        selection = select_model(problem, search, fit_observation_split(problem, observation), peers_split.peers,
+                                 hypothesis_split)
     joint_tracker = problem.with_activity_floor(refits.activity_floor).make_tracker(refits.regressor)
     tracker = shipped_tracker(problem, selection, joint_tracker)
     tqdm.write(f"[torchsil] {selection.verdict}")
+    tqdm.write(f"[torchsil] {selection.mode_verdict}")
 
     with timer.stage("evaluate"):
         evaluation = evaluate(joint_tracker, features, peers.peers, shipped=tracker)
     shipped_error = evaluation.error_deg["joint"] if evaluation.shipped is None else \
         angle_error(evaluation.shipped.x, features.x_test)
-    with timer.stage("automatic initialisation"):
-        autoinit = measure_autoinit(tracker, features, shipped_error, stride=cfg.autoinit_stride, progress=progress)
-    with timer.stage("fit hypothesis model"):  # after every single-mode stage: the shipped default becomes offline
-        keep = ~renders.train.empty.to(features.z_train.device)
-        hypothesis_model, hypothesis_info = fit_hypothesis_model(
-            features.z_train[keep], features.x_train[keep], features.z_val, features.x_val, data.codec,
-            dynamics.dynamics, max_examples=cfg.hypothesis_examples or None, seed=cfg.seed)
+    with timer.stage("fit hypothesis model"):
+        hypothesis_model, hypothesis_info = hypothesis_stage(cfg, features, renders.train.empty, data.codec, dynamics)
         tracker.hypothesis_model = hypothesis_model
+        tracker.config = replace(tracker.config, default_mode=selection.default_mode)
+    with timer.stage("automatic initialisation"):  # of the shipped tracker in its default mode
+        autoinit = measure_autoinit(tracker, features, shipped_error, stride=cfg.autoinit_stride, progress=progress,
+                                    mode=selection.default_mode, hypotheses=cfg.hypotheses)
     with timer.stage("evaluate tracking modes"):
         modes = evaluate_modes(tracker, features, hypotheses=cfg.hypotheses, progress=progress)
     damping_rows: list[dict] = []

@@ -103,7 +103,7 @@ def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, fea
     best_peer = min(peer_errors, key=peer_errors.get) if peer_errors else None
     auto_full = round(autoinit.full_error_deg, 3)
     autoinit_report = {
-        "tracker": shipped, "success_rate": round(autoinit.success_rate, 3),
+        "tracker": shipped, "mode": autoinit.mode, "success_rate": round(autoinit.success_rate, 3),
         "success_rate_2deg": round(autoinit.success_rate_2deg, 3), "rule": autoinit.rule,
         "starts": autoinit.starts, "auto_full_error_deg": auto_full,
         "auto_full_heading_rms_deg": round(autoinit.full_heading_rms_deg, 3),
@@ -117,7 +117,8 @@ def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, fea
                             "per_trial": search.cv_rows, "chosen": {k: (str(v) if k == "C" else v)
                                                                     for k, v in search.params.items()},
                             "errors_deg": selection.errors, "window_errors_deg": selection.window_errors,
-                            "shipped": selection.shipped, "verdict": selection.verdict}
+                            "shipped": selection.shipped, "verdict": selection.verdict,
+                            "default_mode": selection.default_mode, "mode_verdict": selection.mode_verdict}
     beta_x0, beta_z0 = widths
     regressor = refits.regressor
     return {
@@ -140,6 +141,12 @@ def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, fea
             "reinitialised_frames": int(ev.joint.reinitialised.sum()),
             "shipped": {"model": shipped, "error_deg": shipped_err, "n_relevance": tracker.regressor.num_relevance,
                         "heading_rms_deg": round(float(per_angle_error(shipped_x, features.x_test)[0]), 3)},
+            # the shipped tracker as a user runs it: its default mode (what mode="auto" runs), automatic start
+            "tracker": {"mode": autoinit.mode, "regressor": shipped, "error_deg": auto_full,
+                        "heading_rms_deg": round(autoinit.full_heading_rms_deg, 3),
+                        **({"best_peer": best_peer, "best_peer_error_deg": peer_errors[best_peer],
+                            "over_best_peer": round(auto_full / max(peer_errors[best_peer], 1e-9), 3)}
+                           if best_peer is not None else {})},
         },
         "val": {"error_deg_joint": round(angle_error(ev.val_joint.x, features.x_val), 3)},
         "selection": selection_report,
@@ -189,6 +196,13 @@ def summary_table(report: dict) -> str:
         "| heading RMS (deg) |",
         "|---|---|---|---|",
     ]
+    trk = report["test"].get("tracker")
+    if trk:
+        lines.insert(-2, f"THE TRACKER (default mode {trk['mode']}, automatic start): {trk['error_deg']:.2f} deg, "
+                         f"heading RMS {trk['heading_rms_deg']:.2f}" + (
+                             f"; best peer {trk['best_peer']} {trk['best_peer_error_deg']:.2f} deg: "
+                             f"{trk['over_best_peer']:.2f}x" if "best_peer" in trk else ""))
+        lines.insert(-2, "")
 
     def cell(table: dict, k: str, peer: bool) -> str:
         v = (table.get("peers", {}) if peer else table).get(k)
@@ -217,16 +231,16 @@ def summary_table(report: dict) -> str:
     if sel:
         shipped = report["test"].get("shipped", {})
         lines.append(f"model selection: {sel['verdict']}")
+        if sel.get("mode_verdict"):
+            lines.append(f"model selection: {sel['mode_verdict']}")
         if shipped:
             lines.append(f"shipped regressor on test (single hypothesis, true initial poses): {shipped['model']} "
                          f"{shipped['error_deg']:.2f} deg (heading RMS {shipped['heading_rms_deg']:.2f})")
-    if modes:
-        lines.append(f"the shipped tracker's default (mode='auto': offline, automatic start): "
-                     f"{modes['offline']['error_deg']:.2f} deg (heading RMS {modes['offline']['heading_rms_deg']:.2f})")
     a = report["autoinit"]
     rates = (f"{a['success_rate']:.0%} of start frames within 1 deg, {a['success_rate_2deg']:.0%} within 2 deg"
              if "success_rate_2deg" in a else f"{a['success_rate']:.0%} of start frames")  # older reports: one rule
-    auto = (f"automatic initialisation ({a.get('tracker', 'joint')}): {rates} ({a['rule']}); full sequence "
+    auto = (f"automatic initialisation ({a.get('tracker', 'joint')}, {a.get('mode', 'single')} mode): {rates} "
+            f"({a['rule']}); full sequence "
             f"{a['auto_full_error_deg']:.2f} deg")
     if "auto_full_heading_rms_deg" in a:
         auto += f", heading RMS {a['auto_full_heading_rms_deg']:.2f}"

@@ -52,6 +52,7 @@ from torch import Tensor
 from tqdm.auto import tqdm
 
 from torchsil.learning.dynamics import DEFAULT_LAMBDAS, Dynamics, fit_dynamics
+from torchsil.learning.hypothesis_model import fit_hypothesis_model
 from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.learning.regressor_fit import fit_regressor, make_training_pairs
 from torchsil._checks import check_param
@@ -64,7 +65,9 @@ from torchsil.training.data import Features
 __all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refits", "SelectionWindow",
            "SelectionData", "Selection", "fit_dynamics_stage", "reference_widths", "fit_observation_model",
            "selection_split", "held_out_frames", "val_window_starts", "joint_problem", "search_joint",
-           "refit_closed_loop", "select_model", "decide_shipped", "fit_observation_split", "as_joint_form",
+           "refit_closed_loop", "select_model", "decide_shipped", "decide_default_mode", "mode_window_errors",
+           "hypothesis_stage",
+           "fit_observation_split", "as_joint_form",
            "shipped_tracker",
            "sparsest_within", "closed_loop_x_hat", "window_error", "selection_score"]
 
@@ -140,7 +143,8 @@ class SelectionData:
 @dataclass(frozen=True)
 class Selection:
     """Which model is shipped and why: the selection error of every competitor (``errors``: ``joint``,
-    ``observation_only`` and each peer), their per-window errors, the shipped model's name and the verdict."""
+    ``observation_only``, ``offline`` when scored, and each peer), their per-window errors, the shipped regressor's
+    name and the verdict; the tracker's ``default_mode`` (what ``mode="auto"`` runs) and why."""
 
     method: str
     windows: list[dict]
@@ -148,6 +152,8 @@ class Selection:
     window_errors: dict[str, list[float]]
     shipped: str
     verdict: str
+    default_mode: str = "single"
+    mode_verdict: str = ""
 
 
 @dataclass(frozen=True)
@@ -599,8 +605,63 @@ def decide_shipped(errors: dict[str, float]) -> tuple[str, str]:
     return shipped, verdict
 
 
+def hypothesis_stage(config: TrainConfig, features: Features, empty: Tensor, codec: PoseCodec, dynamics: DynamicsFit,
+                     rows: Tensor | None = None):
+    """The hypothesis model (:func:`~torchsil.learning.hypothesis_model.fit_hypothesis_model`) on the training
+    examples that have a silhouette (``~empty``, Tensor[N] bool over the training rows), restricted to ``rows``
+    (the selection split's ``fit_rows``: no held-out frame may be an example) when given; noise scales measured on
+    the validation sequence. Returns (model, diagnostics)."""
+    keep = ~empty.to(features.z_train.device)
+    if rows is not None:
+        keep = keep & rows.to(keep.device)
+    return fit_hypothesis_model(features.z_train[keep], features.x_train[keep], features.z_val, features.x_val, codec,
+                                dynamics.dynamics, max_examples=config.hypothesis_examples or None, seed=config.seed)
+
+
+def mode_window_errors(tracker: Tracker, windows: Sequence[SelectionWindow], mode: str, hypotheses: int
+                       ) -> list[float]:
+    """The error of every selection window tracked in a multiple-hypothesis ``mode`` from an automatic start (no
+    initial poses: how the mode runs by default; :func:`window_error` then scores it like every competitor)."""
+    return [window_error(tracker.track_observations(w.z, init="auto", mode=mode, hypotheses=hypotheses).x, w)
+            for w in windows]
+
+
+def decide_default_mode(errors: dict[str, float], shipped: str) -> tuple[str, str]:
+    """What ``mode="auto"`` runs: ``"offline"`` when its selection error is no worse than the shipped regressor's
+    single-hypothesis error, else ``"single"``; the verdict names both and warns when a peer beats the choice.
+
+    Args:
+        errors: selection errors (degrees) with ``shipped`` (``"joint"`` or ``"observation_only"``), optionally
+            ``"offline"`` (absent: ``"single"``), and any peers (other keys).
+
+    Example:
+        >>> decide_default_mode({"joint": 5.0, "observation_only": 6.0, "offline": 4.0, "knn": 7.0}, "joint")[0]
+        'offline'
+        >>> decide_default_mode({"joint": 5.0, "observation_only": 6.0, "offline": 5.5}, "joint")[0]
+        'single'
+    """
+    if shipped not in errors:
+        raise ValueError(f"'errors' must hold the shipped model's ('{shipped}') selection error, got keys "
+                         f"{sorted(errors)}")
+    single, off = errors[shipped], errors.get("offline")
+    mode = "offline" if off is not None and math.isfinite(off) and off <= single else "single"
+    chosen = off if mode == "offline" else single
+    peers = {k: v for k, v in errors.items() if k not in ("joint", "observation_only", "offline")}
+    why = (f"offline {off:.2f} deg vs single-hypothesis {shipped} {single:.2f} deg" if off is not None
+           else "no multiple-hypothesis mode was scored")
+    verdict = f"default mode {mode} ({why})"
+    if peers:
+        best = min(peers, key=peers.get)
+        if peers[best] < chosen:
+            verdict += (f". WARNING: the peer {best} ({peers[best]:.2f} deg) beats the default mode ({chosen:.2f} deg) "
+                        "on the selection data")
+        else:
+            verdict += f"; best peer {best} {peers[best]:.2f} deg ({chosen / max(peers[best], 1e-9):.2f}x)"
+    return mode, verdict
+
+
 def select_model(problem: JointProblem, search: JointSearch, observation_split: SparseKernelRegressor,
-                 peers_split: dict | None = None) -> Selection:
+                 peers_split: dict | None = None, hypothesis_split=None) -> Selection:
     """Score the competitors on the selection data and apply :func:`decide_shipped`.
 
     Args:
@@ -609,19 +670,28 @@ def select_model(problem: JointProblem, search: JointSearch, observation_split: 
         observation_split: the observation-only regressor fitted on the selection split
             (:func:`fit_observation_split`), tracked as a tracker's regressor.
         peers_split: {name: Peer} fitted on the selection split (``Peer.predict(z) -> x``), scored per frame.
+        hypothesis_split: a :class:`~torchsil.learning.hypothesis_model.HypothesisModel` whose examples are the
+            selection split's (no held-out frame among them): the offline mode is then scored too
+            (:func:`mode_window_errors`, ``config.hypotheses`` candidates) and decides the default mode
+            (:func:`decide_default_mode`).
 
     Returns:
         the :class:`Selection`.
     """
     windows = problem.selection.windows
     window_errors = {"joint": list(search.window_errors), "observation_only": problem.window_errors(observation_split)}
+    if hypothesis_split is not None:
+        tracker = problem.make_tracker(search.cv_regressor)
+        tracker.hypothesis_model = hypothesis_split
+        window_errors["offline"] = mode_window_errors(tracker, windows, "offline", problem.config.hypotheses)
     for name, peer in (peers_split or {}).items():
         window_errors[name] = [window_error(peer.predict(w.z), w) for w in windows]
     errors = {k: round(selection_score(windows, v), 4) for k, v in window_errors.items()}
-    shipped, verdict = decide_shipped(errors)
+    shipped, verdict = decide_shipped({k: v for k, v in errors.items() if k != "offline"})
+    default_mode, mode_verdict = decide_default_mode(errors, shipped)
     return Selection(method=problem.selection.method, windows=problem.selection.describe(), errors=errors,
                      window_errors={k: [round(e, 4) for e in v] for k, v in window_errors.items()},
-                     shipped=shipped, verdict=verdict)
+                     shipped=shipped, verdict=verdict, default_mode=default_mode, mode_verdict=mode_verdict)
 
 
 def as_joint_form(regressor: SparseKernelRegressor) -> SparseKernelRegressor:
