@@ -31,8 +31,10 @@ def chain(tiny_training, tmp_path_factory) -> dict:
     r["refits"] = S.refit_closed_loop(r["problem"], r["search"])
     r["obs_split"] = S.fit_observation_split(r["problem"], r["observation"])
     r["peers_split"] = B.fit_peer_models(cfg, r["features"], rows=r["split"].fit_rows)
+    r["mirrors"] = D.mirror_features(cfg, r["data"], r["renders"], r["features"], progress=False) \
+        if cfg.mirror_examples else None
     r["hypothesis_split"], _ = S.hypothesis_stage(cfg, r["features"], r["renders"].train.empty, r["data"].codec,
-                                                  r["dynamics"], rows=r["split"].fit_rows)
+                                                  r["dynamics"], rows=r["split"].fit_rows, mirrors=r["mirrors"])
     r["selection"] = S.select_model(r["problem"], r["search"], r["obs_split"], r["peers_split"].peers,
                                     r["hypothesis_split"])
     r["joint_tracker"] = r["problem"].with_activity_floor(r["refits"].activity_floor).make_tracker(
@@ -42,7 +44,7 @@ def chain(tiny_training, tmp_path_factory) -> dict:
     ev = r["evaluation"]
     ref = ev.error_deg["joint"] if ev.shipped is None else angle_error(ev.shipped.x, r["features"].x_test)
     r["hypothesis_model"], _ = S.hypothesis_stage(cfg, r["features"], r["renders"].train.empty, r["data"].codec,
-                                                  r["dynamics"])
+                                                  r["dynamics"], mirrors=r["mirrors"])
     r["tracker"].hypothesis_model = r["hypothesis_model"]
     r["tracker"].config = dataclasses.replace(r["tracker"].config, default_mode=r["selection"].default_mode)
     r["autoinit"] = E.measure_autoinit(r["tracker"], r["features"], ref, stride=cfg.autoinit_stride, progress=False,

@@ -144,3 +144,30 @@ def test_stage_timer():
         with timer.stage("b"):
             raise RuntimeError
     assert list(timer.times) == ["a", "b"] and timer.total() >= timer.times["a"]
+
+
+def test_rendered_mirrors_are_the_training_rows_mirrored(chain):
+    """mirror_features: row n is training row n through mirror_map, rendered (its own silhouette, not a copy of
+    the original's), and the hypothesis model then holds both and offers no copied mirror."""
+    import numpy as np
+
+    from torchsil.mocap.mirror import mirror_map
+    from torchsil.runtime.hypotheses import apply_mirror
+    from torchsil.runtime.sequence import nearest_count
+
+    mir, f, cfg = chain["mirrors"], chain["features"], chain["config"]
+    assert cfg.mirror_examples and mir is not None
+    assert mir.z.shape == f.z_train.shape and mir.x.shape == f.x_train.shape
+    perm, sign = mirror_map(chain["data"].codec)
+    np.testing.assert_allclose(mir.x.numpy(), apply_mirror(f.x_train.numpy(), perm, sign), atol=1e-3)
+    both = ~chain["renders"].train.empty & ~mir.empty
+    gap = (mir.z[both] - f.z_train[both]).norm(dim=1)
+    assert float(gap.median()) > 1e-3  # a mirror's render differs from the original's (perspective, occlusion)
+    model = chain["hypothesis_model"]
+    assert not bool(model.mirror_candidates) and model.num_examples == 2 * int(both.sum())
+    tables = model.tables(chain["dynamics"].dynamics)
+    assert nearest_count(tables, 5) == 10
+    X, Z = tables.candidates(np.array([0, 3]))
+    assert X.shape[0] == Z.shape[0] == 2
+    back = type(tables).from_arrays({k: v for k, v in tables.arrays().items() if k != "mirror_candidates"})
+    assert back.mirror_candidates  # files from before the flag: copied mirrors

@@ -40,7 +40,7 @@ class HypothesisModel(nn.Module):
     """
 
     def __init__(self, z: Tensor, x: Tensor, perm: Tensor, sign: Tensor, var_z: float | Tensor, prec_x: Tensor,
-                 prec_d: Tensor):
+                 prec_d: Tensor, mirror_candidates: bool | Tensor = True):
         super().__init__()
         b = check_shape(z, "z", ["N", "d"])
         check_shape(x, "x", [b["N"], "m"])
@@ -56,6 +56,9 @@ class HypothesisModel(nn.Module):
         self.register_buffer("var_z", torch.tensor(var_z, dtype=torch.float64))
         self.register_buffer("prec_x", prec_x.detach().to(torch.float64).clone())
         self.register_buffer("prec_d", prec_d.detach().to(torch.float64).clone())
+        # False: the examples hold the rendered mirrors of the poses (fit_hypothesis_model(mirrored=...)), so no
+        # mirror candidate borrows its example's descriptor
+        self.register_buffer("mirror_candidates", torch.tensor(bool(mirror_candidates)))
 
     @property
     def num_examples(self) -> int:
@@ -64,7 +67,7 @@ class HypothesisModel(nn.Module):
     @classmethod
     def from_state_dict(cls, state: dict) -> "HypothesisModel":
         return cls(state["z"], state["x"], state["perm"], state["sign"], state["var_z"], state["prec_x"],
-                   state["prec_d"])
+                   state["prec_d"], state.get("mirror_candidates", True))  # older files: copied mirrors
 
     def tables(self, dynamics: Dynamics) -> HypothesisTables:
         """The torch-free tables (numpy copies) with ``dynamics``' A and B."""
@@ -72,15 +75,18 @@ class HypothesisModel(nn.Module):
             return t.detach().cpu().numpy()
         return HypothesisTables(z=np_(self.z), x=np_(self.x), perm=np_(self.perm), sign=np_(self.sign),
                                 var_z=float(self.var_z), prec_x=np_(self.prec_x), prec_d=np_(self.prec_d),
-                                A=np_(dynamics.A.double()), B=np_(dynamics.B.double()))
+                                A=np_(dynamics.A.double()), B=np_(dynamics.B.double()),
+                                mirror_candidates=bool(self.mirror_candidates))
 
     def extra_repr(self) -> str:
-        return f"examples={self.num_examples}, obs_dim={self.z.shape[1]}, pose_dim={self.x.shape[1]}"
+        return (f"examples={self.num_examples}, obs_dim={self.z.shape[1]}, pose_dim={self.x.shape[1]}, "
+                f"mirror_candidates={bool(self.mirror_candidates)}")
 
 
 def fit_hypothesis_model(z_train: Tensor, x_train: Tensor, z_val: Tensor, x_val: Tensor, codec: PoseCodec,
                          dynamics: Dynamics, *, max_examples: int | None = None, seed: int = 0,
-                         nearest: int = CALIBRATION_NEAREST) -> tuple[HypothesisModel, dict]:
+                         nearest: int = CALIBRATION_NEAREST, mirrored: tuple[Tensor, Tensor] | None = None
+                         ) -> tuple[HypothesisModel, dict]:
     """Keep the training examples and measure the scores' noise scales on a validation sequence.
 
     Args:
@@ -89,7 +95,13 @@ def fit_hypothesis_model(z_train: Tensor, x_train: Tensor, z_val: Tensor, x_val:
         codec: the pose codec (for the mirror map). dynamics: the fitted second-order dynamics.
         max_examples: keep at most this many examples (a uniform random subset, in their original order);
             None keeps all. The noise scales are measured with the examples kept.
-        seed: of the subset. nearest: candidates per validation frame for the oracle (P).
+        seed: of the subset. nearest: candidates per validation frame for the oracle (P; 2P nearest examples
+            with ``mirrored``, as the modes take them).
+        mirrored: optional (z_m Tensor[N, d], x_m Tensor[N, m]): row n is the rendered mirror of example n (its
+            pose through :func:`torchsil.mocap.mirror.mirror_map`, rendered and described like the training
+            silhouettes: :func:`torchsil.training.data.mirror_features`). They join the examples (the same subset
+            of rows), and the model offers no copied mirror candidates: the nearest-example search then finds
+            either branch by its own silhouette.
 
     Returns:
         (HypothesisModel, diagnostics): {"examples": kept, "examples_total": N, "var_z", "prec_x_mean",
@@ -114,18 +126,27 @@ def fit_hypothesis_model(z_train: Tensor, x_train: Tensor, z_val: Tensor, x_val:
         keep = np.sort(np.random.default_rng(seed).choice(N, size=max_examples, replace=False))
     zt = z_train.detach().cpu().double().numpy()[keep]
     xt = x_train.detach().cpu().double().numpy()[keep]
+    if mirrored is not None:
+        z_m, x_m = mirrored
+        check_shape(z_m, "mirrored[0]", [N, b["d"]])
+        check_shape(x_m, "mirrored[1]", [N, m])
+        zt = np.concatenate([zt, z_m.detach().cpu().double().numpy()[keep]])
+        xt = np.concatenate([xt, x_m.detach().cpu().double().numpy()[keep]])
     perm, sign = mirror_map(codec)
     A, B = dynamics.A.detach().cpu().double().numpy(), dynamics.B.detach().cpu().double().numpy()
 
     def predict(x1, x2):
         u = 2.0 * x1 - x2
         return u + u @ A.T + x1 @ B.T
+    copies = mirrored is None
     cal = calibrate_scores(z_val.detach().cpu().double().numpy(), x_val.detach().cpu().double().numpy(), zt, xt,
-                           (perm, sign), predict, nearest=min(nearest, len(keep)))
+                           (perm, sign) if copies else None, predict,
+                           nearest=min(nearest if copies else 2 * nearest, len(zt)))
     model = HypothesisModel(torch.from_numpy(zt), torch.from_numpy(xt), torch.from_numpy(perm),
                             torch.from_numpy(sign), cal["var_z"], torch.from_numpy(cal["prec_x"]),
-                            torch.from_numpy(cal["prec_d"]))
-    diagnostics = {"examples": int(len(keep)), "examples_total": int(N), "var_z": float(cal["var_z"]),
+                            torch.from_numpy(cal["prec_d"]), mirror_candidates=copies)
+    diagnostics = {"examples": int(len(zt)), "examples_total": int(N if copies else 2 * N),
+                   "mirrors": "copied (the example's descriptor)" if copies else "rendered", "var_z": float(cal["var_z"]),
                    "prec_x_mean": float(np.mean(cal["prec_x"])), "prec_d_mean": float(np.mean(cal["prec_d"])),
                    "oracle_error": float(cal["oracle_error"])}
     return model, diagnostics

@@ -26,9 +26,12 @@ from __future__ import annotations
 
 import numpy as np
 
+import torch
+
+from torchsil.mocap.motion import Motion
 from torchsil.mocap.pose import PoseCodec
 
-__all__ = ["mirror_map", "lateral_axis"]
+__all__ = ["mirror_map", "lateral_axis", "mirror_motion"]
 
 def _other_side(name: str) -> str:
     for a, b in (("left", "right"), ("Left", "Right"), ("LEFT", "RIGHT")):
@@ -94,3 +97,32 @@ def mirror_map(codec: PoseCodec) -> tuple[np.ndarray, np.ndarray]:
         perm[i] = col[(jo, oc)]
         sign[i] = 1.0 if axis == lat else -1.0
     return perm, sign
+
+
+def mirror_motion(motion: Motion, codec: PoseCodec, camera_azimuth_deg: "float | torch.Tensor") -> Motion:
+    """The motion whose every frame is the depth reflection (:func:`mirror_map`) of ``motion``'s as seen from a
+    camera at ``camera_azimuth_deg``: encode, map, decode, on ``motion``'s own skeleton (its bone offsets) and root
+    positions, so that it renders like ``motion`` does (the camera follows the root). Channels the codec does not
+    select take their training means, as in any decoded pose.
+
+    Its use: rendering the mirror of every training pose, so that a mirrored pose is scored by its own silhouette
+    (:func:`torchsil.training.data.mirror_features`) instead of borrowing the original's; the two differ by
+    perspective and self-occlusion (rendered IoU 0.88-0.92, see the module docstring).
+
+    Example:
+        >>> from torchsil.mocap.sources import load_motion
+        >>> walk = load_motion("walker/0walk_forward")
+        >>> codec = PoseCodec.from_motions([walk])
+        >>> back = mirror_motion(mirror_motion(walk, codec, 30.0), codec, 30.0)  # an involution
+        >>> bool((codec.encode(back, 30.0) - codec.encode(walk, 30.0)).abs().max() < 1e-6)
+        True
+    """
+    if not isinstance(motion, Motion):
+        raise TypeError(f"'motion' must be a Motion, got {type(motion).__name__} instead")
+    perm, sign = mirror_map(codec)
+    x = codec.encode(motion, camera_azimuth_deg)
+    xm = x[:, torch.from_numpy(perm).to(x.device)] * torch.from_numpy(sign).to(x)
+    mm = codec.decode(xm, camera_azimuth_deg=camera_azimuth_deg, root_positions=motion.root_positions,
+                      frame_time=motion.frame_time)
+    return Motion(motion.skeleton, mm.root_positions.to(motion.root_positions), mm.euler_deg.to(motion.euler_deg),
+                  motion.frame_time, name=f"{motion.name}~mirror", loop=motion.loop)

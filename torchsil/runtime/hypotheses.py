@@ -425,6 +425,10 @@ class HypothesisTables:
         perm, sign: the mirror map (:func:`torchsil.mocap.mirror.mirror_map`): ndarray[m] int64, ndarray[m].
         var_z: σ_z² of :func:`kde_unary`. prec_x: ndarray[m], π_x. prec_d: ndarray[m], π_d of V.
         A, B: ndarray[m, m], the dynamics f(x1, x2) = (I + A)(2 x1 − x2) + B x1 (paper eq. 2).
+        mirror_candidates: offer each nearest example's mirror as a candidate too, scored with the example's own
+            descriptor (True: the examples are rendered poses only). False: the examples already hold the
+            mirrored poses with the descriptors of their own renders, so the nearest-example search finds either
+            branch by what it looks like.
     """
 
     z: np.ndarray
@@ -436,6 +440,7 @@ class HypothesisTables:
     prec_d: np.ndarray
     A: np.ndarray
     B: np.ndarray
+    mirror_candidates: bool = True
 
     def __post_init__(self):
         _, b = as_array(self.z, "z", ["N", "d"])
@@ -478,8 +483,11 @@ class HypothesisTables:
         return 0.5 * np.maximum(out, 0.0)
 
     def candidates(self, idx) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`frame_candidates` of these examples with the mirror (float64): ``idx`` ndarray[P] int in [0, N)."""
+        """:func:`frame_candidates` of these examples, with the mirror when ``mirror_candidates`` (float64):
+        ``idx`` ndarray[P] int in [0, N) → X [P or 2P, m], Z [P or 2P, d]."""
         X = self._x64[idx]
+        if not self.mirror_candidates:
+            return X, self._z64[idx]
         perm, sign = self.mirror
         return np.concatenate([X, X[:, perm] * sign]), np.concatenate([self._z64[idx], self._z64[idx]])
 
@@ -489,7 +497,7 @@ class HypothesisTables:
                 "perm": np.asarray(self.perm, np.int64), "sign": np.asarray(self.sign, np.float32),
                 "var_z": np.asarray(self.var_z, np.float64), "prec_x": np.asarray(self.prec_x, np.float64),
                 "prec_d": np.asarray(self.prec_d, np.float64), "A": np.asarray(self.A, np.float64),
-                "B": np.asarray(self.B, np.float64)}
+                "B": np.asarray(self.B, np.float64), "mirror_candidates": np.asarray(bool(self.mirror_candidates))}
 
     @classmethod
     def from_arrays(cls, arrays) -> "HypothesisTables":
@@ -498,7 +506,8 @@ class HypothesisTables:
             raise ValueError(f"'arrays' lacks the hypothesis tables {missing}")
         return cls(z=np.asarray(arrays["z"]), x=np.asarray(arrays["x"]), perm=np.asarray(arrays["perm"], np.int64),
                    sign=np.asarray(arrays["sign"]), var_z=float(arrays["var_z"]), prec_x=np.asarray(arrays["prec_x"]),
-                   prec_d=np.asarray(arrays["prec_d"]), A=np.asarray(arrays["A"]), B=np.asarray(arrays["B"]))
+                   prec_d=np.asarray(arrays["prec_d"]), A=np.asarray(arrays["A"]), B=np.asarray(arrays["B"]),
+                   mirror_candidates=bool(arrays["mirror_candidates"]) if "mirror_candidates" in arrays else True)
 
 
 def squared_distances(z, z_train) -> np.ndarray:

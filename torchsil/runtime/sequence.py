@@ -55,7 +55,7 @@ from torchsil.runtime.checks import as_array, check_int, check_param
 from torchsil.runtime.hypotheses import beam_search, kde_unary, nearest_examples, squared_distances, viterbi_second_order
 
 __all__ = ["SequenceResult", "Step", "run_sequence", "track_sequence", "candidate_starts", "track_score",
-           "ACTIVITY_EPS", "MODES", "DEFAULT_HYPOTHESES", "resolve_mode", "track_offline", "track_online",
+           "ACTIVITY_EPS", "MODES", "DEFAULT_HYPOTHESES", "resolve_mode", "nearest_count", "track_offline", "track_online",
            "track_modes", "path_activity"]
 
 #: Step(x_prev [B, m], x_prev2 [B, m], z [B, d], empty [B] bool) -> (x [B, m], activity [B, p])
@@ -265,6 +265,15 @@ def _frame_sets(tables, z, idx, t, obs_x, observation_candidate):
     return X, Z
 
 
+def nearest_count(tables, k: int) -> int:
+    """How many nearest training examples a frame offers for ``k`` (``hypotheses`` or ``nearest``): 2k candidates
+    in both kinds of model, so that cost and meaning agree: the k nearest and their mirrors
+    (``tables.mirror_candidates``), or the 2k nearest when the examples hold the rendered mirrors themselves; at most
+    the number of examples."""
+    n = k if tables.mirror_candidates else 2 * k
+    return min(n, int(tables.z.shape[0]))
+
+
 def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAULT_HYPOTHESES,
                   observation_candidate: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The offline mode: per run of non-empty frames, the exact second-order Viterbi path
@@ -275,7 +284,8 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
         tables: :class:`torchsil.runtime.hypotheses.HypothesisTables`.
         z: ndarray[T, d]; empty: ndarray[T] bool; obs_x: ndarray[T, m], the observation-only estimates.
         init: optional ndarray[2, m]: frames 0 and 1 are pinned to it.
-        hypotheses: K ≥ 1 nearest examples per frame (2K candidates with the mirrors).
+        hypotheses: K ≥ 1: 2K candidates per frame (:func:`nearest_count`: the K nearest examples and their
+            mirrors, or the 2K nearest when the examples include rendered mirrors).
         observation_candidate: also offer obs_x[t] as a candidate (scored by the KDE like any other pose).
 
     Returns:
@@ -284,8 +294,7 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
     """
     z, empty, obs_x, T = _checked(z, empty, obs_x)
     m = obs_x.shape[1]
-    N = tables.z.shape[0]
-    K = check_int("hypotheses", hypotheses, 1, N)
+    K = nearest_count(tables, check_int("hypotheses", hypotheses, 1))
     pin = None
     if init is not None:
         pin, _ = as_array(init, "init", [2, m], dtype=np.float64)
@@ -315,7 +324,7 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
         for i, k in enumerate(path.tolist()):
             t = s + i
             x[t] = Xs[i][k]
-            src[t] = -3 if (pin is not None and t < 2) else (k if k < 2 * K else -1)
+            src[t] = -3 if (pin is not None and t < 2) else (k if k < Xs[i].shape[0] - observation_candidate else -1)
     have = seen.copy()
     for t in range(T):  # empty frames: coast forwards on the dynamics from the path
         if not have[t] and t >= 1 and have[t - 1]:
@@ -341,7 +350,7 @@ def track_online(tables, step: Step, z, empty, obs_x, init=None, *, hypotheses: 
     z, empty, obs_x, T = _checked(z, empty, obs_x)
     m = obs_x.shape[1]
     K = check_int("hypotheses", hypotheses, 1)
-    P = check_int("nearest", nearest, 1, tables.z.shape[0])
+    P = nearest_count(tables, check_int("nearest", nearest, 1))
     dtype = obs_x.dtype
     idx = np.zeros((T, P), np.int64)
     live = np.flatnonzero(~empty)

@@ -110,9 +110,12 @@ class TrainConfig:
                               "each held-out stretch is tracked")
     peer_mlp_max_epochs: int = _opt(120, "the MLP peer's epoch cap (early stopping on validation usually ends it "
                                     "sooner; the epochs used are in report.json)")
-    hypotheses: int = _opt(20, "multiple-hypothesis tracking: candidate poses per frame (the training examples nearest "
-                            "in z, each with its front/back mirror); the shipped tracker's default mode is offline "
-                            "Viterbi over them")
+    hypotheses: int = _opt(20, "multiple-hypothesis tracking: K, for 2K candidate poses per frame (the 2K training "
+                            "examples nearest in z, rendered mirrors included, or the K nearest and their copied "
+                            "mirrors); the shipped tracker's default mode is offline Viterbi over them")
+    mirror_examples: bool = _opt(True, "render the front/back mirror of every training pose and keep it among the "
+                                       "hypothesis examples, scored by its own silhouette (off: each example's mirror "
+                                       "is offered with the example's descriptor)")
     hypothesis_examples: int = _opt(0, "training examples the hypothesis model keeps (0: all; a uniform subset "
                                        "otherwise: fewer is smaller and faster, and less accurate)")
     max_centres: int = _opt(1000, "candidate basis functions offered to the bridge (subsampled)")

@@ -6,6 +6,8 @@
                          camera → :class:`Renders`
 ``describe_silhouettes`` the descriptor's codebook fitted on training shape contexts, every silhouette described
                          (z), poses and descriptors split by sequence → :class:`Features`
+``mirror_features``      the depth mirror of every training sequence rendered and described, row for row
+                         → :class:`MirrorFeatures` (the rendered mirrors of the hypothesis model)
 
 Each returns a frozen dataclass; each takes the config and the results it needs, so each runs alone.
 """
@@ -25,8 +27,8 @@ from torchsil.render.camera import Camera
 from torchsil.render.dataset import SequenceSpec, SilhouetteSet, build_silhouette_set
 from torchsil.training.config import TrainConfig, check_config
 
-__all__ = ["MotionData", "Renders", "DescriptorFit", "Features", "load_data", "render_sets", "fit_training_descriptor",
-           "describe_silhouettes", "describe"]
+__all__ = ["MotionData", "Renders", "DescriptorFit", "Features", "MirrorFeatures", "load_data", "render_sets",
+           "fit_training_descriptor", "describe_silhouettes", "describe", "mirror_features"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,19 @@ class Features:
     z_test: Tensor
     xs_train: list[Tensor]
     zs_train: list[Tensor]
+
+
+@dataclass(frozen=True)
+class MirrorFeatures:
+    """The rendered depth mirrors of the training rows: row n of ``z`` / ``x`` is the mirror of training row n.
+
+    Shape:
+        z [N, d], x [N, m] float32 on the config's device; empty [N] bool (no silhouette in the mirror's render).
+    """
+
+    z: Tensor
+    x: Tensor
+    empty: Tensor
 
 
 def load_data(config: TrainConfig, *, progress: bool = True) -> MotionData:
@@ -150,3 +165,29 @@ def describe_silhouettes(config: TrainConfig, renders: Renders, fitted: Descript
     return Features(descriptor=descriptor, info=fitted.info, x_train=x_train, z_train=z_train, x_val=x_val, z_val=z_val,
                     x_test=x_test, z_test=z_test, xs_train=renders.train.split(x_train),
                     zs_train=renders.train.split(z_train))
+
+
+def mirror_features(config: TrainConfig, data: MotionData, renders: Renders, features: Features, *,
+                    progress: bool = True) -> MirrorFeatures:
+    """Render and describe the depth mirror (:func:`torchsil.mocap.mirror.mirror_motion`) of every training
+    sequence: the same specs as the training set (views, bodies, outfits, augmentation), each motion replaced by its
+    mirror as seen from its camera; rows in the training set's order.
+
+    Raises:
+        ValueError: the mirrored set does not have the training set's rows (a changed spec list).
+    """
+    from dataclasses import replace
+
+    from torchsil.mocap.mirror import mirror_motion
+    from torchsil.training.domain_gap import training_specs  # lazy, as render_sets
+
+    check_config(config)
+    specs = [replace(sp, motion=mirror_motion(sp.motion, data.codec, sp.azimuths()))
+             for sp in training_specs(config, data.train, renders.views)]
+    mirrored = build_silhouette_set(specs, data.codec, camera=renders.camera, n_points=config.n_points,
+                                    progress=progress, desc="render mirrors")
+    if len(mirrored) != len(renders.train):
+        raise ValueError(f"the mirrored training set has {len(mirrored)} rows, the training set {len(renders.train)}")
+    dev = torch.device(config.device)
+    return MirrorFeatures(z=describe(features.descriptor, mirrored, dev), x=mirrored.x.to(dev, torch.float32),
+                          empty=mirrored.empty.to(dev))

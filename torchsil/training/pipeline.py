@@ -45,7 +45,8 @@ from torchsil.training.baselines import fit_peer_models
 from torchsil.training.config import (DEFAULT_TEST, DEFAULT_TRAIN, DEFAULT_VAL, TrainConfig, add_config_arguments,
                                       config_from_args)
 from torchsil.training.domain_gap import check_appearance_config, domain_gap_report
-from torchsil.training.data import describe_silhouettes, fit_training_descriptor, load_data, render_sets
+from torchsil.training.data import (describe_silhouettes, fit_training_descriptor, load_data, mirror_features,
+                                    render_sets)
 from torchsil.training.evaluation import evaluate, evaluate_modes, measure_autoinit, sweep_damping
 from torchsil.training.report import StageTimer, build_report, save_outputs, summary_table, write_json
 from torchsil.training.selection import (fit_dynamics_stage, fit_observation_model, fit_observation_split,
@@ -99,11 +100,15 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         search = search_joint(problem, progress=progress)
     with timer.stage("closed-loop refits"):
         refits = refit_closed_loop(problem, search)
+    mirrors = None
+    if cfg.mirror_examples:
+        with timer.stage("render mirrors"):
+            mirrors = mirror_features(cfg, data, renders, features, progress=progress)
     with timer.stage("model selection"):
         held_out = not bool(split.fit_rows.all())
         peers_split = fit_peer_models(cfg, features, rows=split.fit_rows) if held_out else peers
         hypothesis_split, _ = hypothesis_stage(cfg, features, renders.train.empty, data.codec, dynamics,
-                                               rows=split.fit_rows)  # no held-out frame among the examples
+                                               rows=split.fit_rows, mirrors=mirrors)  # no held-out frame among them
         selection = select_model(problem, search, fit_observation_split(problem, observation), peers_split.peers,
                                  hypothesis_split)
     joint_tracker = problem.with_activity_floor(refits.activity_floor).make_tracker(refits.regressor)
@@ -116,7 +121,8 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     shipped_error = evaluation.error_deg["joint"] if evaluation.shipped is None else \
         angle_error(evaluation.shipped.x, features.x_test)
     with timer.stage("fit hypothesis model"):
-        hypothesis_model, hypothesis_info = hypothesis_stage(cfg, features, renders.train.empty, data.codec, dynamics)
+        hypothesis_model, hypothesis_info = hypothesis_stage(cfg, features, renders.train.empty, data.codec, dynamics,
+                                                             mirrors=mirrors)
         tracker.hypothesis_model = hypothesis_model
         tracker.config = replace(tracker.config, default_mode=selection.default_mode)
     with timer.stage("automatic initialisation"):  # of the shipped tracker in its default mode

@@ -606,16 +606,22 @@ def decide_shipped(errors: dict[str, float]) -> tuple[str, str]:
 
 
 def hypothesis_stage(config: TrainConfig, features: Features, empty: Tensor, codec: PoseCodec, dynamics: DynamicsFit,
-                     rows: Tensor | None = None):
+                     rows: Tensor | None = None, mirrors=None):
     """The hypothesis model (:func:`~torchsil.learning.hypothesis_model.fit_hypothesis_model`) on the training
     examples that have a silhouette (``~empty``, Tensor[N] bool over the training rows), restricted to ``rows``
-    (the selection split's ``fit_rows``: no held-out frame may be an example) when given; noise scales measured on
-    the validation sequence. Returns (model, diagnostics)."""
+    (the selection split's ``fit_rows``: no held-out frame may be an example) when given; with ``mirrors``
+    (:class:`~torchsil.training.data.MirrorFeatures`, row for row) their rendered mirrors too (rows whose mirror has
+    a silhouette); noise scales measured on the validation sequence. Returns (model, diagnostics)."""
     keep = ~empty.to(features.z_train.device)
     if rows is not None:
         keep = keep & rows.to(keep.device)
+    mirrored = None
+    if mirrors is not None:
+        keep = keep & ~mirrors.empty.to(keep.device)
+        mirrored = (mirrors.z[keep], mirrors.x[keep])
     return fit_hypothesis_model(features.z_train[keep], features.x_train[keep], features.z_val, features.x_val, codec,
-                                dynamics.dynamics, max_examples=config.hypothesis_examples or None, seed=config.seed)
+                                dynamics.dynamics, max_examples=config.hypothesis_examples or None, seed=config.seed,
+                                mirrored=mirrored)
 
 
 def mode_window_errors(tracker: Tracker, windows: Sequence[SelectionWindow], mode: str, hypotheses: int
