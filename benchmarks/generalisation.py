@@ -1,0 +1,143 @@
+"""Generalisation study (issue 10): the whole training pipeline on folds it was not tuned on, every row beside the
+peers it must beat.
+
+    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite loco --out /work/runs/loco
+    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite bvh --out /work/runs/bvh
+    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite loco --full   # the default CV grids
+
+Suites:
+
+* ``loco``: leave one DeepMimic walker clip out. The test is the clip left out; the validation is
+  ``walker/turn_right1`` (``walker/turn_left1`` when turn_right1 is the one left out); the training set is the
+  humanoid walk and run plus every other walker clip (the default repeats). The fold that leaves
+  ``walker/turn_left1`` out is the default configuration.
+* ``bvh``: own-data checks on the real captures in ``../shared/data/mocap`` (other skeletons, frame rates and
+  conventions; skipped with a message where that folder is absent). The captures are straight-line walks and runs,
+  so the validation and test walks are made to turn with the ``:turnD`` spec suffix (``Motion.turned``): e.g.
+  training on a GAMES-105 walk, run and idle, validating on the walk turning at −60°/s and testing on the run
+  turning at 90°/s (every heading, both turn directions seen only through the mirror). The test motions share
+  poses with the training ones (there are too few captures per skeleton to hold a motion out), so these check
+  skeletons, conventions and heading, not pose generalisation.
+
+Per fold, :func:`torchsil.training.pipeline.train` runs with the default config except the motions; without
+``--full`` the joint regressor's grids are fixed at the default run's chosen values (β_x 0.1, heading ×30, β_z 30,
+ν 6·10⁴, C 0; observation-only β_z 3, ν 3·10³) and there are no closed-loop refits, to keep a fold to minutes:
+this changes the single-hypothesis "joint" row only (the default mode, offline, does not use the regressor's
+output). Each row: the tracker as shipped (its default mode, automatic start), the single-hypothesis joint tracker
+(true initial poses), observation-only, every peer, and the tracker over the best peer. Writes ``results.json``
+and ``results.md`` to ``--out``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data" / "mocap"
+WALKERS = {"walker/0walk_forward": 4, "walker/turn_left0": 12, "walker/turn_right0": 12, "walker/turn_left1": 7,
+           "walker/turn_right1": 7}
+HUMANOID = ("humanoid3d_walk:x4", "humanoid3d_run:x6")
+FAST = dict(beta_x_scales=(0.1,), heading_weights=(30.0,), beta_z_scales=(30.0,), nus=(6e4,), dampings=(0.0,),
+            obs_beta_z_scales=(3.0,), obs_nus=(3e3,), closed_loop_rounds=0, autoinit_stride=20)
+
+
+def loco_folds() -> list[dict]:
+    folds = []
+    for held, rep in WALKERS.items():
+        val = "walker/turn_left1" if held == "walker/turn_right1" else "walker/turn_right1"
+        train = HUMANOID + tuple(f"{c}:x{r}" for c, r in WALKERS.items() if c not in (held, val))
+        folds.append({"name": f"leave out {held.split('/')[1]}", "train": train, "val": f"{val}:x{WALKERS[val]}",
+                      "test": f"{held}:x{rep}"})
+    return folds
+
+
+def bvh_folds() -> list[dict]:
+    if not SHARED.is_dir():
+        print(f"skipping the bvh suite: no {SHARED} (the shared real-capture folder is absent)")
+        return []
+    g, c = (lambda n: str(SHARED / f"games105_{n}.bvh")), (lambda n: str(SHARED / f"cmu_{n}.bvh"))
+    return [
+        {"name": "GAMES-105 (20 joints, 100/60 fps, metres): test run turning", "train": (g("walk_forward"),
+         g("run_forward"), g("idle")), "val": g("walk_forward") + ":turn-60", "test": g("run_forward") + ":turn90"},
+        {"name": "GAMES-105: test walk turning", "train": (g("walk_forward"), g("run_forward"), g("idle")),
+         "val": g("run_forward") + ":turn-60", "test": g("walk_forward") + ":turn120"},
+        {"name": "CMU (31 joints, 120 fps, T-pose frame): test walk turning", "train": (
+            c("walk_trial_unidentified"), c("141_16_wave_hello")), "val": c("141_16_wave_hello") + ":turn-45",
+         "test": c("walk_trial_unidentified") + ":turn90"},
+    ]
+
+
+def row(name: str, report: dict, seconds: float) -> dict:
+    t = report["test"]
+    e, peers = t["error_deg"], t["error_deg"].get("peers", {})
+    best = min(peers, key=peers.get)
+    trk = t["tracker"]
+    return {"fold": name, "test": report["data"]["test"], "frames": report["data"]["sizes"]["test_frames"],
+            "tracker_mode": trk["mode"], "tracker": trk["error_deg"], "tracker_heading_rms": trk["heading_rms_deg"],
+            "joint_single": e["joint"], "observation_only": e["observation_only"],
+            "peers": peers, "best_peer": best, "tracker_over_best_peer": round(trk["error_deg"] / peers[best], 3),
+            "beats_all": trk["error_deg"] < min(e["observation_only"], *peers.values()),
+            "autoinit_success": report["autoinit"]["success_rate"], "shipped": report["selection"]["shipped"],
+            "mode_verdict": report["selection"]["mode_verdict"], "seconds": round(seconds)}
+
+
+def markdown(rows: list[dict]) -> str:
+    peers = list(rows[0]["peers"]) if rows else []
+    head = ("| fold | tracker (mode) | heading RMS | joint, single | obs-only | " + " | ".join(peers)
+            + " | tracker / best peer | beats all | auto-init ≤ 1° |")
+    out = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        out.append(f"| {r['fold']} | **{r['tracker']:.2f}** ({r['tracker_mode']}) | {r['tracker_heading_rms']:.1f} | "
+                   f"{r['joint_single']:.2f} | {r['observation_only']:.2f} | "
+                   + " | ".join(f"{r['peers'][p]:.2f}" for p in peers)
+                   + f" | {r['tracker_over_best_peer']:.2f}× | {'yes' if r['beats_all'] else 'NO'} | "
+                   f"{r['autoinit_success']:.0%} |")
+    if rows:
+        n = len(rows)
+        mean = lambda k: sum(r[k] for r in rows) / n  # noqa: E731
+        out.append(f"| mean of {n} | **{mean('tracker'):.2f}** | {mean('tracker_heading_rms'):.1f} | "
+                   f"{mean('joint_single'):.2f} | {mean('observation_only'):.2f} | "
+                   + " | ".join(f"{sum(r['peers'][p] for r in rows) / n:.2f}" for p in peers)
+                   + f" | {mean('tracker_over_best_peer'):.2f}× | {sum(r['beats_all'] for r in rows)}/{n} | "
+                   f"{mean('autoinit_success'):.0%} |")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--suite", choices=["loco", "bvh"], default="loco")
+    p.add_argument("--out", default="runs/generalisation")
+    p.add_argument("--full", action="store_true", help="the default CV grids and closed-loop refits in every fold")
+    p.add_argument("--folds", nargs="*", default=None, help="run only the folds whose name contains one of these")
+    args = p.parse_args(argv)
+    from torchsil.training.config import TrainConfig
+    from torchsil.training.pipeline import train
+
+    folds = loco_folds() if args.suite == "loco" else bvh_folds()
+    if args.folds:
+        folds = [f for f in folds if any(s in f["name"] for s in args.folds)]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i, fold in enumerate(tqdm(folds, desc=f"{args.suite} folds")):
+        cfg = TrainConfig(train=tuple(fold["train"]), val=fold["val"], test=fold["test"], out=str(out / f"fold{i}"),
+                          **({} if args.full else FAST))
+        t0 = time.perf_counter()
+        _, report = train(cfg, progress=False)
+        rows.append(row(fold["name"], report, time.perf_counter() - t0))
+        tqdm.write(f"{fold['name']}: tracker {rows[-1]['tracker']:.2f} deg ({rows[-1]['tracker_mode']}), best peer "
+                   f"{rows[-1]['best_peer']} {rows[-1]['peers'][rows[-1]['best_peer']]:.2f}, "
+                   f"obs-only {rows[-1]['observation_only']:.2f}, {rows[-1]['seconds']} s")
+        (out / "results.json").write_text(json.dumps({"suite": args.suite, "full": args.full, "rows": rows}, indent=1))
+        (out / "results.md").write_text(markdown(rows) + "\n")
+    print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
