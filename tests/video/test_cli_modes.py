@@ -108,3 +108,36 @@ def test_the_models_default_mode_is_what_auto_runs(hyp_model, synthetic_video: S
                                onnx.track(synthetic_video.truth[:16], init="auto", mode="single").x)
     with pytest.raises(ValueError, match="'default_mode'"):
         TrackerConfig(default_mode="fast")
+
+
+def test_rendered_mirror_examples_survive_the_export(tiny_model, synthetic_video: SyntheticVideo, tmp_path):
+    """A hypothesis model whose examples hold rendered mirrors (mirror_candidates False) tracks the same offline
+    and online in torch and through ONNX Runtime (examples.npz carries the flag)."""
+    import torch
+
+    from torchsil.learning.hypothesis_model import fit_hypothesis_model
+    from torchsil.mocap.mirror import mirror_map
+    from torchsil.runtime.onnx_tracker import OnnxTracker
+    from torchsil.tracking.model_io import load_model, read_model_file, save_model
+
+    tracker = load_model(tiny_model)
+    reg = tracker.regressor
+    perm, sign = mirror_map(tracker.codec)
+    x_m = reg.x_k[:, torch.from_numpy(perm)] * torch.from_numpy(sign).to(reg.x_k)
+    z_m = (reg.z_k + 0.01 * torch.rand_like(reg.z_k)).clamp_min(0)  # stand-in descriptors of the mirrors' renders
+    model, info = fit_hypothesis_model(reg.z_k, reg.x_k, reg.z_k[:12], reg.x_k[:12], tracker.codec, tracker.dynamics,
+                                       mirrored=(z_m, x_m))
+    assert not bool(model.mirror_candidates) and info["examples"] == 2 * reg.z_k.shape[0]
+    tracker.hypothesis_model = model
+    path = save_model(tracker, tmp_path / "m.pt", train_config=read_model_file(tiny_model)["train_config"])
+    assert not bool(load_model(path).hypothesis_model.mirror_candidates)
+    out = tmp_path / "onnx"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["export", "--model", str(path), "--out", str(out), "--quiet"]) == 0
+    onnx = OnnxTracker(out)
+    assert not onnx.hypothesis_tables.mirror_candidates
+    masks = synthetic_video.truth[:16]
+    for mode in ("offline", "online"):
+        a = load_model(path).track(torch.as_tensor(masks), init="auto", mode=mode, hypotheses=4).x.numpy()
+        np.testing.assert_allclose(onnx.track(masks, init="auto", mode=mode, hypotheses=4).x, a, atol=1e-3)
