@@ -92,3 +92,33 @@ def panning_composite(frames: np.ndarray, alpha: np.ndarray, pan_px: int = 9, se
         a = alpha[t][..., None]
         out[t] = np.clip(a * frames[t] + (1 - a) * bg, 0, 255).astype(np.uint8)
     return out
+
+
+def jpeg(frames: np.ndarray, quality: int = 75) -> np.ndarray:
+    """Each frame through a JPEG encode / decode (the blocking and chroma loss of real footage)."""
+    return np.stack([cv2.imdecode(cv2.imencode(".jpg", f, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], cv2.IMREAD_COLOR)
+                     for f in frames])
+
+
+def shaking_composite(frames: np.ndarray, alpha: np.ndarray, seed: int = 1, pan_px: int = 6, shake_px: int = 15,
+                      dark: bool = False, blur: float = 0.0) -> np.ndarray:
+    """The keyed person over a background that pans ``pan_px`` per frame and shakes (a hand-held camera).
+
+    Each frame's background window of :func:`textured_panorama` moves right by ``pan_px`` plus a random
+    ``[0, 20)`` px and jumps up or down by up to ``shake_px``. ``dark``: a low-contrast background (greyed, dark
+    blue-grey like the person's trousers); ``blur``: a Gaussian blur of the background (σ px, depth of field).
+    The person's truth is unchanged. Returns ``[T, H, W, 3]`` uint8.
+    """
+    T, H, W = alpha.shape
+    rng = np.random.default_rng(seed)
+    pano = textured_panorama(H + 2 * shake_px + 10, W + pan_px * T + 30, seed).astype(np.float32)
+    if dark:
+        pano = 0.35 * pano.mean(2, keepdims=True) + 0.25 * pano + np.float32([60, 45, 35])
+    if blur:
+        pano = cv2.GaussianBlur(pano, (0, 0), blur)
+    out = np.empty_like(frames)
+    for t in range(T):
+        dx, dy = pan_px * t + int(rng.integers(0, 20)), shake_px + int(rng.integers(-shake_px, shake_px + 1))
+        a = alpha[t][..., None]
+        out[t] = np.clip(a * frames[t] + (1 - a) * pano[dy:dy + H, dx:dx + W], 0, 255).astype(np.uint8)
+    return out

@@ -10,7 +10,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from segment_helpers import REPO, iou, iou_loop, load_clip, panning_composite
+from segment_helpers import REPO, iou, iou_loop, jpeg, load_clip, panning_composite, shaking_composite
 from torchsil.runtime import segment as S
 
 needs_models = pytest.mark.skipif(not S.learned_available(), reason="learned segmenter models not installed")
@@ -92,6 +92,84 @@ def test_letterbox():
     assert (out[:, :c0] == 0).all() and (out[:, c1:] == 0).all() and (out[:, c0:c1] == 200).all()
 
 
+def test_window_warp_vs_full_frame():
+    """warp_to_window (the fast path: only the crop's footprint) against the full-frame inverse warp."""
+    import cv2
+
+    rng = np.random.default_rng(2)
+    values = rng.random((32, 32)).astype(np.float32)
+    H, W = 90, 160
+    for box in ([40, 10, 70, 90], [-20, -30, 25, 40], [140, 60, 200, 130], [10.5, 20.25, 33.75, 61.0]):
+        M = S.roi_transform(np.array(box, float), 1.25, 32)
+        full = cv2.warpAffine(values, M, (W, H), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+        y0, y1, x0, x1 = S.crop_window(M, 32, H, W)
+        win = S.warp_to_window(values, M, (y0, y1, x0, x1))
+        np.testing.assert_allclose(win, full[y0:y1, x0:x1], atol=1e-6, err_msg=str(box))
+        outside = full.copy()
+        outside[y0:y1, x0:x1] = 0
+        assert not outside.any(), f"the crop's footprint reaches outside crop_window for box {box}"
+    M = S.roi_transform(np.array([500, 500, 540, 560.0]), 1.25, 32)  # the crop misses the frame
+    assert S.crop_window(M, 32, H, W) == (0, 1, 0, 1)
+
+
+def test_landmark_roi():
+    lm = np.zeros((39, 2))
+    lm[33], lm[34] = (100.0, 200.0), (103.0, 196.0)  # hips centre, and 5 px away the body-enclosing point
+    np.testing.assert_allclose(S.landmark_roi(lm), [95, 195, 105, 205])
+    lm[34] = lm[33]
+    assert S.landmark_roi(lm) is None
+    # with the crop scale, the ROI frames the circle as MediaPipe does: side 1.25 × 2 × |34 − 33|
+    M = S.roi_transform(np.array([95.0, 195.0, 105.0, 205.0]), 1.25, 256)
+    assert 256 / M[0, 0] == pytest.approx(12.5)
+
+
+def guided_filter_loop(I, p, r, eps):
+    """Slow reference of S.guided_filter: He et al.'s algorithm 1 with explicit windows clipped to the image."""
+    h, w = I.shape
+    a, b = np.zeros((h, w)), np.zeros((h, w))
+    for y in range(h):
+        for x in range(w):
+            wi = I[max(0, y - r):y + r + 1, max(0, x - r):x + r + 1].astype(np.float64)
+            wp = p[max(0, y - r):y + r + 1, max(0, x - r):x + r + 1].astype(np.float64)
+            cov = (wi * wp).mean() - wi.mean() * wp.mean()
+            a[y, x] = cov / (wi.var() + eps)
+            b[y, x] = wp.mean() - a[y, x] * wi.mean()
+    q = np.zeros((h, w))
+    for y in range(h):
+        for x in range(w):
+            sl = (slice(max(0, y - r), y + r + 1), slice(max(0, x - r), x + r + 1))
+            q[y, x] = a[sl].mean() * I[y, x] + b[sl].mean()
+    return q
+
+
+def test_guided_filter_vs_loop():
+    rng = np.random.default_rng(5)
+    for r, eps in ((1, 1e-2), (2, 1e-3), (3, 1e-1)):
+        I = rng.random((13, 17)).astype(np.float32)
+        p = rng.random((13, 17)).astype(np.float32)
+        np.testing.assert_allclose(S.guided_filter(I, p, r, eps), guided_filter_loop(I, p, r, eps), atol=2e-4)
+
+
+def test_guided_filter_moves_outline_onto_edge():
+    """A soft mask whose 0.5 contour lies 2 px outside a sharp image edge: the filtered one lies on the edge;
+    without an edge in the guide (flat image) the contour stays where it was."""
+    x = np.arange(40, dtype=np.float32)
+    guide = np.tile(np.where(x < 20, 0.2, 0.8).astype(np.float32), (30, 1))  # person dark, background light
+    soft = np.tile(np.clip((22.5 - x) / 4 + 0.5, 0, 1).astype(np.float32), (30, 1))  # 0.5 at x = 22.5
+    q = S.guided_filter(guide, soft, 3, 1e-3)
+    def contour(m):  # where row 15 crosses 0.5, linearly interpolated between pixels
+        k = int(np.argmax(m[15] < 0.5))
+        return k - 1 + (m[15, k - 1] - 0.5) / (m[15, k - 1] - m[15, k])
+
+    assert contour(soft) == pytest.approx(22.5)
+    assert 19.5 <= contour(q) <= 22.1  # pulled towards the edge (part of the way: r = 3 against a 2.5 px offset)
+    wide = S.guided_filter(guide, soft, 8, 1e-3)
+    assert 19.5 <= contour(wide) <= 21.0  # a larger window reaches further
+    flat = S.guided_filter(np.full_like(guide, 0.5), soft, 3, 1e-3)
+    np.testing.assert_array_equal(flat[15] > 0.5, soft[15] > 0.5)
+
+
 # ---------------------------------------------------------------------------------------------- exceptions
 def test_exception():
     with pytest.raises(ValueError, match="'name' parameter must be one of"):
@@ -113,6 +191,12 @@ def test_exception():
         S.LearnedSegmenter(threads=0)
     with pytest.raises(ValueError, match="'aspect' parameter"):
         S.LearnedSegmenter(aspect=(3.0, 1.0))
+    with pytest.raises(TypeError, match="'track' parameter"):
+        S.LearnedSegmenter(track=1)
+    with pytest.raises(ValueError, match="'refine_radius' parameter"):
+        S.LearnedSegmenter(refine_radius=0.0)
+    with pytest.raises(ValueError, match="'candidates' parameter"):
+        S.LearnedSegmenter(candidates=0)
 
 
 @needs_models
@@ -121,6 +205,8 @@ def test_exception_learned(learned, tmp_path):
         learned.segment_frame(np.zeros((8, 8), np.uint8))
     with pytest.raises(ValueError, match="'box'"):
         learned.roi_probability(np.zeros((8, 8, 3), np.uint8), np.zeros(3))
+    with pytest.raises(ValueError, match="'roi'"):
+        learned.segment_frame(np.zeros((8, 8, 3), np.uint8), roi=np.zeros(3))
     (tmp_path / "selfie_landscape.onnx").write_bytes(b"not a model")
     (tmp_path / "pose_landmark_full.onnx").write_bytes(b"not a model")
     with pytest.raises(S.SegmenterError, match="cannot be loaded"):
@@ -169,6 +255,52 @@ def test_feature_moving_camera(clip, learned):
     assert np.median(scores) >= 0.85 and scores.min() >= 0.75
     for name, v in bg.items():
         assert np.median(v) <= 0.5, f"{name} should fail on a moving camera, got IoU median {np.median(v):.3f}"
+
+
+@needs_models
+def test_feature_tracking(clip, learned):
+    """In a clip, stage 1 runs on the first frame only; a frame without the person is empty and the next one
+    detects afresh; tracking and frame-by-frame segmentation agree (both near the truth)."""
+    frames, _, truth = clip
+    video = frames[:24].copy()
+    video[10] = 120  # the person is gone for one frame
+    outs = list(learned.stream(video))
+    assert [t for t, o in enumerate(outs) if o.detected] == [0, 10, 11]
+    assert not outs[10].mask.any() and outs[10].next_roi is None
+    assert all(o.next_roi is not None for t, o in enumerate(outs) if t != 10)
+    tracked = np.stack([o.mask for o in outs])
+    np.testing.assert_array_equal(tracked, learned.segment(video))
+    alone = S.LearnedSegmenter(track=False).segment(video)
+    keep = np.arange(24) != 10
+    a, b = iou(tracked[keep], truth[:24][keep]), iou(alone[keep], truth[:24][keep])
+    print(f"tracked IoU median {np.median(a):.3f}, frame by frame {np.median(b):.3f}")
+    assert np.median(a) >= 0.9 and np.median(b) >= 0.9 and np.median(iou(tracked[keep], alone[keep])) >= 0.95
+
+
+@needs_models
+def test_feature_shaking_camera(clip, learned):
+    """A hand-held camera: the background pans, jumps up to 15 px up and down each frame, JPEG-compressed.
+
+    Measured (all 83 frames): tracked and refined IoU median 0.98, min 0.95. Frame by frame (no tracking) the
+    selfie stage merges background clutter with the person in some frames and loses them (min IoU 0.00)."""
+    frames, alpha, truth = clip
+    video = jpeg(shaking_composite(frames, alpha, seed=1))
+    scores = iou(learned.segment(video), truth)
+    print(f"shaking camera: learned IoU median {np.median(scores):.3f} min {scores.min():.3f}")
+    assert np.median(scores) >= 0.95 and scores.min() >= 0.85
+
+
+@needs_models
+def test_feature_refine(clip, learned):
+    """The guided-filter refinement puts the outline on the image's edges: better IoU on a composite (whose truth
+    is exactly the pasted person), the same probability where refinement is off."""
+    frames, alpha, truth = clip
+    idx = np.arange(0, len(frames), EVERY)
+    moving = panning_composite(frames[idx], alpha[idx], pan_px=9 * EVERY, seed=4)
+    plain = S.LearnedSegmenter(refine=False)
+    a, b = iou(learned.segment(moving), truth[idx]), iou(plain.segment(moving), truth[idx])
+    print(f"refined IoU median {np.median(a):.3f}, raw {np.median(b):.3f}")
+    assert np.median(a) >= np.median(b) + 0.005
 
 
 @needs_models

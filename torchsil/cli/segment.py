@@ -7,8 +7,9 @@ The subcommand's contract with :mod:`torchsil.cli`: ``register(subparsers)`` add
 
 Naming: ``--frames DIR`` takes the folder's images (.png .jpg .jpeg .bmp .tif .tiff .webp, natural name order) and
 names each mask after its image (``00012.jpg`` → ``00012.png``); ``--video`` names masks ``%05d.png`` by frame
-index (0 first). The learned segmenter works frame by frame (images of different sizes are fine); ``median`` and
-``mog2`` need all frames of one size. Bad input gives one line on stderr and exit status 2; an input image is
+index (0 first). The learned segmenter reads the images one at a time and follows the person from one image to the
+next (images of different sizes are fine: a new size starts afresh); ``median`` and ``mog2`` need all frames of
+one size. Bad input gives one line on stderr and exit status 2; an input image is
 never overwritten (an ``--out`` equal to ``--frames`` is refused when a mask would replace an input PNG).
 """
 from __future__ import annotations
@@ -143,7 +144,11 @@ def _run(args: argparse.Namespace) -> int:
         _prepare_out(args.out, files)
         segmenter = S.make_segmenter(name, **options)
         names = mask_names(files)
-        if segmenter.per_frame:
+        if isinstance(segmenter, S.LearnedSegmenter):  # image by image, following the person across images
+            images = (_read_image(f) for f in S._progress(files, progress, "segment"))
+            for out, fname in zip(segmenter.stream(images), names):
+                _write(args.out / fname, out.mask)
+        elif segmenter.per_frame:
             for f, fname in zip(S._progress(files, progress, "segment"), names):
                 _write(args.out / fname, segmenter.segment(_read_image(f)[None])[0])
         else:

@@ -1,30 +1,42 @@
 """Person masks from video frames: a learned segmenter (MediaPipe's models on ONNX Runtime) or background subtraction.
 
 On real footage the silhouette front end decides the result. Background subtraction (:mod:`torchsil.runtime.video`)
-needs a static camera and a background that shows in most frames; the learned backend segments each frame on its
-own, so it works with a moving camera and a person who stands still. Three backends share one interface,
+needs a static camera and a background that shows in most frames; the learned backend needs no background model (it
+follows the person from frame to frame through the pose model's landmarks), so it works with a moving camera and a
+person who stands still. Three backends share one interface,
 :class:`Segmenter` (``segment(frames [T, H, W, 3] uint8 BGR) -> masks [T, H, W] bool``):
 
 ``learned`` (:class:`LearnedSegmenter`, the default where its model files are installed)
     Two MediaPipe models (Apache-2.0, converted once from the mediapipe 0.10.14 wheel's .tflite files to ONNX,
-    see ``torchsil/runtime/models/README.md``), run frame by frame, no state between frames:
+    see ``torchsil/runtime/models/README.md``), as MediaPipe's own pose pipeline runs them on video:
 
-    1. **Find the person**: the *selfie segmenter* (landscape, input 144 × 256) on the whole frame. The frame is
-       resized (area interpolation, aspect kept) to fit 256 × 144 and letterboxed with zeros, converted to RGB
-       float in [0, 1]; the output probability is cropped back to the letterbox's content.
-       :func:`torchsil.runtime.video.largest_person_component` of ``probability > 0.5``, at that resolution,
-       gives the person's box, scaled to the frame; no box → an empty mask.
-    2. **Segment the person**: the *pose landmarker*'s segmentation head (``pose_landmark_full``, input 256 × 256)
-       on a square crop centred on the box, of side ``roi_scale`` × the box's longer side (MediaPipe frames its
-       pose ROI with a 1.25 margin too), upright (no rotation: the crop is not rotated by a body axis as
-       MediaPipe's detector would; fine for people who stand or walk), zero outside the frame, bilinear, RGB float
-       in [0, 1]. The model's presence score must reach ``min_presence`` (if it does not, stage 1 may have boxed
-       part of the person: one retry in a crop ``retry_scale`` times wider, then around that mask's box); its
-       segmentation logits go through a
-       sigmoid, are warped back to the frame (bilinear; 0 outside the crop) and thresholded at ``threshold``.
-    3. **Clean up** as :mod:`torchsil.runtime.video` does: :func:`largest_person_component` keeps the largest
-       person-sized component (area in ``[min_area, max_area]`` of the frame) with its overlapping fragments and
-       fills small holes. The aspect test is wide (``aspect``), since the model already said it is a person.
+    1. **Find the person** (first frame, and after a frame without a person): the *selfie segmenter*
+       (landscape, input 144 × 256) on the whole frame. The frame is resized (area interpolation, aspect kept)
+       to fit 256 × 144 and letterboxed with zeros, converted to RGB float in [0, 1]; the output probability is
+       cropped back to the letterbox's content. The person-sized components of ``probability > 0.5``, at that
+       resolution (:func:`torchsil.runtime.video.largest_person_component`'s person first, then the others by
+       area, at most ``candidates``), give candidate boxes, scaled to the frame; none → an empty mask.
+    2. **Segment the person**: the *pose landmarker* (``pose_landmark_full``, input 256 × 256) on a square crop
+       centred on the box, of side ``roi_scale`` × the box's longer side (MediaPipe frames its pose ROI with a
+       1.25 margin too), upright (MediaPipe also rotates the crop by the body axis; fine for people who stand or
+       walk), zero outside the frame, bilinear, RGB float in [0, 1]. Its presence score must reach
+       ``min_presence``, else the next candidate box is tried (and, for each, one retry in a crop ``retry_scale``
+       times wider, in case stage 1 boxed only part of the person). Its segmentation logits go through a sigmoid
+       and are warped back to the frame (bilinear; 0 outside the crop).
+    3. **Follow the person** (``track``, in :meth:`LearnedSegmenter.segment` / :meth:`~LearnedSegmenter.stream`):
+       the next frame's crop is the ROI of this frame's landmarks (:func:`landmark_roi`: centred on the hips,
+       enclosing the whole body, as MediaPipe's video mode does), so stage 1 is skipped; if the pose model finds
+       no person there, stage 1 runs on that frame. The ROI comes from the body's landmarks, not from the mask,
+       so a limb missing from one mask does not shrink the next crop, and background clutter that stage 1
+       merges with the person does not widen it.
+    4. **Refine the outline** (``refine``): a :func:`guided_filter` of the probability, guided by the frame's
+       grey levels (radius ``refine_radius`` pixels of the model's 256 × 256 output, ``eps = refine_eps``),
+       moves the 0.5 contour onto the image's edges where the image has them (the model's output is coarser
+       than the frame when the person is large), and is a plain box smoothing where it has none.
+    5. **Threshold and clean up** at ``threshold``, as :mod:`torchsil.runtime.video` does:
+       :func:`largest_person_component` keeps the largest person-sized component (area in
+       ``[min_area, max_area]`` of the frame) with its overlapping fragments and fills small holes. The aspect
+       test is wide (``aspect``), since the model already said it is a person.
 
 ``median`` and ``mog2`` (:class:`BackgroundSegmenter`)
     :func:`torchsil.runtime.video.extract_silhouettes` with ``method="median"`` / ``"mog2"``: static camera only,
@@ -45,7 +57,7 @@ from __future__ import annotations
 import abc
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import cv2
 import numpy as np
@@ -74,7 +86,7 @@ SELFIE_MODEL = "selfie_landscape.onnx"  # [1, 144, 256, 3] RGB [0, 1] → [1, 14
 POSE_MODEL = "pose_landmark_full.onnx"  # [1, 256, 256, 3] RGB [0, 1] → presence [1, 1], logits [1, 256, 256, 1]
 _SELFIE_HW = (144, 256)
 _POSE_SIDE = 256
-_POSE_PRESENCE, _POSE_SEGMENTATION = "Identity_1", "Identity_2"
+_POSE_LANDMARKS, _POSE_PRESENCE, _POSE_SEGMENTATION = "Identity", "Identity_1", "Identity_2"
 
 
 class SegmenterError(ValueError):
@@ -103,7 +115,7 @@ class Segmenter(abc.ABC):
     """
 
     name: str = ""
-    per_frame: bool = False  # True: each mask depends on its own frame only (works with a moving camera)
+    per_frame: bool = False  # True: needs no background model, frames may come one at a time (moving camera ok)
 
     @abc.abstractmethod
     def segment(self, frames: np.ndarray, *, progress: bool = False) -> np.ndarray:
@@ -152,15 +164,31 @@ class FrameSegmentation:
 
     Attributes:
         mask: ``[H, W]`` bool person mask (all False when no person).
-        probability: ``[H, W]`` float32 person probability of the pose model (zeros when no person was found).
-        box: ``[x0, y0, x1, y1]`` int64 (ends exclusive) of the person found by the first stage, or ``None``.
+        probability: ``[H, W]`` float32 person probability: the pose model's, refined by the guided filter when
+            ``refine`` (zeros when no person was found; 0 outside the crop).
+        box: ``[x0, y0, x1, y1]`` (ends exclusive, float64) of the region the last crop was framed on (a
+            person box of stage 1, or a landmark ROI), or ``None`` when stage 1 found nobody.
         presence: the pose model's presence score in [0, 1] (0 when stage 1 found nobody).
+        next_roi: the ROI for the next frame, from this frame's landmarks (:func:`landmark_roi`), or ``None`` when
+            there is no person.
+        detected: whether stage 1 (the selfie segmenter) ran on this frame (False: the crop followed ``roi``).
     """
 
     mask: np.ndarray
     probability: np.ndarray
     box: np.ndarray | None
     presence: float
+    next_roi: np.ndarray | None = None
+    detected: bool = True
+
+
+@dataclass
+class _PoseResult:
+    prob: np.ndarray         # [h, w] float32 probability inside the window (0 outside the crop)
+    window: tuple[int, int, int, int]  # (y0, y1, x0, x1) of the frame covered by the crop
+    presence: float
+    landmarks: np.ndarray    # [39, 2] float64 landmark positions in frame pixels (continuous: edges at integers)
+    side: float              # the crop's side in frame pixels
 
 
 def _letterbox(frame: np.ndarray, out_hw: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int, int, int]]:
@@ -198,20 +226,117 @@ def roi_transform(box: np.ndarray, scale: float, side: int) -> np.ndarray:
     return np.array([[s, 0.0, tx], [0.0, s, ty]], dtype=np.float64)
 
 
+def crop_window(M: np.ndarray, side: int, H: int, W: int) -> tuple[int, int, int, int]:
+    """The frame rows and columns ``(y0, y1, x0, x1)`` (ends exclusive) that a square crop covers.
+
+    ``M`` is an upright crop matrix of :func:`roi_transform` (frame → ``side × side`` crop). The crop's footprint
+    (continuous coordinates), widened by the reach of bilinear sampling (one crop pixel) and one pixel more,
+    clipped to the frame; ``(0, 1, 0, 1)`` when the crop misses
+    the frame altogether.
+    """
+    s = float(M[0, 0])
+    u0, v0 = (-0.5 - M[0, 2]) / s + 0.5, (-0.5 - M[1, 2]) / s + 0.5
+    extent = side / s
+    pad = int(np.ceil(1.0 / s)) + 1  # bilinear sampling reaches one crop pixel (1 / s frame pixels) beyond it
+    x0, y0 = max(0, int(np.floor(u0)) - pad), max(0, int(np.floor(v0)) - pad)
+    x1, y1 = min(W, int(np.ceil(u0 + extent)) + pad), min(H, int(np.ceil(v0 + extent)) + pad)
+    if x1 <= x0 or y1 <= y0:
+        return 0, 1, 0, 1
+    return y0, y1, x0, x1
+
+
+def warp_to_window(crop_values: np.ndarray, M: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+    """Warp a crop's values back to the frame (bilinear, 0 outside the crop), only inside ``window``.
+
+    Equals ``cv2.warpAffine(crop_values, M, (W, H), WARP_INVERSE_MAP)[y0:y1, x0:x1]`` (the full-frame warp; a
+    test compares them) at the cost of the window.
+
+    Shape:
+        ``[side, side]`` float32 → ``[y1 − y0, x1 − x0]`` float32.
+    """
+    y0, y1, x0, x1 = window
+    Mw = np.array(M, dtype=np.float64)
+    Mw[:, 2] += Mw[:, :2] @ np.array([x0, y0], dtype=np.float64)  # window pixel (i, j) = frame pixel (x0+i, y0+j)
+    return cv2.warpAffine(crop_values, Mw, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+
+
+def landmark_roi(landmarks: np.ndarray) -> np.ndarray | None:
+    """MediaPipe's tracking ROI from the pose landmarks: a square centred on the hips, side 2 × hips-to-head-top.
+
+    The pose model's landmarks 33 and 34 are its auxiliary "alignment" points: the centre of the hips and a
+    point such that the circle about the hips through it encloses the whole body (MediaPipe's
+    ``pose_landmarks_to_roi``: centre landmark 33, size 2 × |34 − 33|, then scaled by 1.25). Returned as the box
+    of that circle, so that :func:`roi_transform` with ``scale = roi_scale`` (1.25) frames it as MediaPipe does
+    (upright here: MediaPipe also rotates the crop by the body axis).
+
+    Shape:
+        landmarks ``[39, 2]`` (frame pixels, continuous) → ``[4]`` float64 ``x0, y0, x1, y1``, or ``None`` when
+        the points coincide (no usable ROI).
+    """
+    c, top = landmarks[33], landmarks[34]
+    half = float(np.hypot(*(top - c)))
+    if not np.isfinite(half) or half < 1.0:
+        return None
+    return np.array([c[0] - half, c[1] - half, c[0] + half, c[1] + half], dtype=np.float64)
+
+
+def _box_sums(x: np.ndarray, r: int) -> np.ndarray:
+    """Sums over the ``(2r+1)²`` window about each pixel, clipped to the image (zeros outside)."""
+    return cv2.boxFilter(x, -1, (2 * r + 1, 2 * r + 1), normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+
+def guided_filter(guide: np.ndarray, src: np.ndarray, radius: int, eps: float) -> np.ndarray:
+    """He, Sun & Tang's guided filter (ECCV 2010), grey guide: edge-aware smoothing of ``src`` along ``guide``.
+
+    In each ``(2r+1)²`` window ω the output is a linear function of the guide, ``q = a I + b``, with
+    ``a = cov_ω(I, p) / (var_ω(I) + eps)`` and ``b = mean_ω(p) − a mean_ω(I)``; each pixel averages the ``(a, b)``
+    of the windows that contain it. Windows are clipped to the image (means over the pixels inside), as in the
+    paper's reference code. Where the guide has an edge inside the window (variance ≫ ``eps``), ``q`` steps where
+    the guide steps; in flat regions it is the box-smoothed ``p``.
+
+    Args:
+        guide: ``[h, w]`` float32 guide ``I`` (e.g. grey levels in [0, 1]).
+        src: ``[h, w]`` float32 input ``p`` (e.g. a probability).
+        radius: window radius ``r`` in pixels (≥ 1).
+        eps: regularisation (in the guide's units squared).
+
+    Shape:
+        ``[h, w]``, ``[h, w]`` → ``[h, w]`` float32.
+    """
+    I = np.asarray(guide, dtype=np.float32)
+    p = np.asarray(src, dtype=np.float32)
+    n = _box_sums(np.ones_like(I), radius)
+    mean_I, mean_p = _box_sums(I, radius) / n, _box_sums(p, radius) / n
+    cov = _box_sums(I * p, radius) / n - mean_I * mean_p
+    var = _box_sums(I * I, radius) / n - mean_I * mean_I
+    a = cov / (var + np.float32(eps))
+    b = mean_p - a * mean_I
+    return (_box_sums(a, radius) / n) * I + _box_sums(b, radius) / n
+
+
 class LearnedSegmenter(Segmenter):
-    """Per-frame person segmentation with MediaPipe's selfie segmenter and pose landmarker on ONNX Runtime.
+    """Person segmentation with MediaPipe's selfie segmenter and pose landmarker on ONNX Runtime.
 
     See the module docstring for the exact pre- and post-processing.
 
     Args:
-        threshold: person where the pose model's probability exceeds this. ``0.5`` is the neutral choice; the
-            model's masks run about a pixel wide of the true outline at 360p (see docs/segment.md: 0.8 fits the
-            green-screen clip's truth better).
+        threshold: person where the (refined) probability exceeds this; ``0.5`` is the neutral choice.
         roi_scale: crop side / the person box's longer side (MediaPipe's pose ROI margin is 1.25).
         min_presence: the pose model's presence score below which the frame has no person.
         coarse_threshold: probability threshold of the first (selfie) stage.
         retry_scale: when the presence score is too low, look once more in a crop this many times wider and, if
             a person is there, segment again around its box (``1``: no retry).
+        candidates: how many of stage 1's person-sized components (largest first) are tried until one has a
+            person (a patch of background that stage 1 took for a person, or merged into it, is passed over).
+        track: in :meth:`segment`, frame each crop on the previous frame's landmark ROI (:func:`landmark_roi`,
+            MediaPipe's video mode) and run stage 1 only on the first frame and after a frame without a person.
+            ``False``: every frame is segmented on its own.
+        refine: refine the probability with a :func:`guided_filter` guided by the frame's grey levels before the
+            threshold (moves the outline onto the image's edges).
+        refine_radius: the guided filter's radius in the pose model's output pixels (converted to frame pixels
+            with the crop's scale, at least 1).
+        refine_eps: the guided filter's ``eps`` (grey levels in [0, 1]).
         min_area, max_area, aspect, fill_holes, max_hole: see
             :func:`torchsil.runtime.video.largest_person_component`.
         threads: ONNX Runtime intra-op threads (1: one core per segmenter).
@@ -231,14 +356,21 @@ class LearnedSegmenter(Segmenter):
     per_frame = True
 
     def __init__(self, *, threshold: float = 0.5, roi_scale: float = 1.25, min_presence: float = 0.5,
-                 coarse_threshold: float = 0.5, retry_scale: float = 2.0, min_area: float = 0.002,
-                 max_area: float = 0.9, aspect: tuple[float, float] = (0.2, 20.0), fill_holes: bool = True,
-                 max_hole: float = 0.03, threads: int = 1, models_dir: str | Path | None = None) -> None:
+                 coarse_threshold: float = 0.5, retry_scale: float = 2.0, candidates: int = 3, track: bool = True,
+                 refine: bool = True, refine_radius: float = 3.0, refine_eps: float = 1e-3,
+                 min_area: float = 0.002, max_area: float = 0.9, aspect: tuple[float, float] = (0.2, 20.0),
+                 fill_holes: bool = True, max_hole: float = 0.03, threads: int = 1,
+                 models_dir: str | Path | None = None) -> None:
         _check_param("threshold", threshold, low=0.0, high=1.0, low_open=True, high_open=True)
         _check_param("roi_scale", roi_scale, low=1.0, high=4.0)
         _check_param("min_presence", min_presence, low=0.0, high=1.0)
         _check_param("coarse_threshold", coarse_threshold, low=0.0, high=1.0, low_open=True, high_open=True)
         _check_param("retry_scale", retry_scale, low=1.0, high=4.0)
+        _check_param("candidates", candidates, kind=int, low=1)
+        _check_param("track", track, kind=bool)
+        _check_param("refine", refine, kind=bool)
+        _check_param("refine_radius", refine_radius, low=0.0, low_open=True)
+        _check_param("refine_eps", refine_eps, low=0.0, low_open=True)
         _check_param("threads", threads, kind=int, low=1)
         self.component_args = dict(min_area=min_area, max_area=max_area, aspect=aspect, fill_holes=fill_holes,
                                    max_hole=max_hole)
@@ -246,10 +378,13 @@ class LearnedSegmenter(Segmenter):
         self.name = "learned"
         self.threshold, self.roi_scale, self.min_presence = float(threshold), float(roi_scale), float(min_presence)
         self.coarse_threshold, self.threads = float(coarse_threshold), int(threads)
-        self.retry_scale = float(retry_scale)
+        self.retry_scale, self.candidates, self.track = float(retry_scale), int(candidates), bool(track)
+        self.refine, self.refine_radius, self.refine_eps = bool(refine), float(refine_radius), float(refine_eps)
         self.models_dir = MODELS_DIR if models_dir is None else Path(models_dir)
         self._selfie = self._session(SELFIE_MODEL)
         self._pose = self._session(POSE_MODEL)
+        self._selfie_input = self._selfie.get_inputs()[0].name
+        self._pose_input = self._pose.get_inputs()[0].name
 
     def _session(self, filename: str) -> Any:
         import onnxruntime as ort
@@ -271,11 +406,13 @@ class LearnedSegmenter(Segmenter):
 
     def __repr__(self) -> str:
         return (f"LearnedSegmenter(threshold={self.threshold}, roi_scale={self.roi_scale}, "
-                f"min_presence={self.min_presence}, threads={self.threads})")
+                f"min_presence={self.min_presence}, track={self.track}, refine={self.refine}, "
+                f"threads={self.threads})")
 
+    # ---------------------------------------------------------------------------------------- stage 1
     def _coarse(self, frame: np.ndarray) -> tuple[np.ndarray, tuple[int, int, int, int]]:
         boxed, content = _letterbox(frame, _SELFIE_HW)
-        p = self._selfie.run(None, {self._selfie.get_inputs()[0].name: _to_input(boxed)})[0][0, :, :, 0]
+        p = self._selfie.run(None, {self._selfie_input: _to_input(boxed)})[0][0, :, :, 0]
         r0, r1, c0, c1 = content
         return np.ascontiguousarray(p[r0:r1, c0:c1]), content
 
@@ -289,22 +426,65 @@ class LearnedSegmenter(Segmenter):
         p, _ = self._coarse(frame)
         return cv2.resize(p, (dims["W"], dims["H"]), interpolation=cv2.INTER_LINEAR)
 
-    def coarse_box(self, frame: np.ndarray) -> np.ndarray | None:
-        """Stage 1's person box in frame pixels (``[x0, y0, x1, y1]``, ends exclusive), or ``None``.
+    def coarse_boxes(self, frame: np.ndarray) -> list[np.ndarray]:
+        """Stage 1's candidate person boxes in frame pixels (``[x0, y0, x1, y1]``, ends exclusive), best first.
 
-        The largest person-sized component of ``probability > coarse_threshold`` is taken at the model's
-        resolution (the content of the 256 × 144 letterbox) and its box scaled to the frame, outward.
+        At the model's resolution (the content of the 256 × 144 letterbox), the components of
+        ``probability > coarse_threshold``: first :func:`~torchsil.runtime.video.largest_person_component`'s
+        person (the largest person-sized component with its fragments), then the other person-sized components
+        by decreasing area, at most ``candidates`` boxes, each scaled to the frame outward. Empty: nobody.
         """
         dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
         p, (r0, r1, c0, c1) = self._coarse(frame)
+        fg = p > self.coarse_threshold
         args = {**self.component_args, "fill_holes": False}
-        _, box = _video.largest_person_component(p > self.coarse_threshold, **args)
+        person, box = _video.largest_person_component(fg, **args)
         if box is None:
-            return None
+            return []
+        boxes = [box]
+        if self.candidates > 1:
+            n, _, stats, _ = cv2.connectedComponentsWithStats((fg & ~person).astype(np.uint8), connectivity=8)
+            h, w = fg.shape
+            lo, hi = args["min_area"] * h * w, args["max_area"] * h * w
+            a_lo, a_hi = args["aspect"]
+            for k in 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA], kind="stable"):
+                x, y, bw, bh, area = (int(v) for v in stats[k])
+                if lo <= area <= hi and a_lo <= bh / bw <= a_hi:
+                    boxes.append(np.array([x, y, x + bw, y + bh], dtype=np.int64))
+                if len(boxes) >= self.candidates:
+                    break
         sx, sy = dims["W"] / (c1 - c0), dims["H"] / (r1 - r0)
-        x0, y0, x1, y1 = (float(v) for v in box)
-        return np.array([np.floor(x0 * sx), np.floor(y0 * sy), min(dims["W"], np.ceil(x1 * sx)),
-                         min(dims["H"], np.ceil(y1 * sy))], dtype=np.int64)
+        return [np.array([np.floor(b[0] * sx), np.floor(b[1] * sy), min(dims["W"], np.ceil(b[2] * sx)),
+                          min(dims["H"], np.ceil(b[3] * sy))], dtype=np.int64) for b in boxes]
+
+    def coarse_box(self, frame: np.ndarray) -> np.ndarray | None:
+        """Stage 1's best person box (the first of :meth:`coarse_boxes`), or ``None``."""
+        boxes = self.coarse_boxes(frame)
+        return boxes[0] if boxes else None
+
+    # ---------------------------------------------------------------------------------------- stage 2
+    def _pose_crop(self, frame: np.ndarray, box: np.ndarray, scale: float) -> _PoseResult:
+        """The pose model on the crop around ``box``; probability warped back into the crop's frame window."""
+        H, W = frame.shape[:2]
+        M = roi_transform(box, scale, _POSE_SIDE)
+        crop = cv2.warpAffine(frame, M, (_POSE_SIDE, _POSE_SIDE), flags=cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        landmarks, presence, logits = self._pose.run([_POSE_LANDMARKS, _POSE_PRESENCE, _POSE_SEGMENTATION],
+                                                     {self._pose_input: _to_input(crop)})
+        prob = (1.0 / (1.0 + np.exp(-np.clip(logits[0, :, :, 0], -60.0, 60.0)))).astype(np.float32)
+        y0, y1, x0, x1 = crop_window(M, _POSE_SIDE, H, W)
+        back = warp_to_window(prob, M, (y0, y1, x0, x1))
+        s = M[0, 0]
+        # landmarks: crop pixels (continuous, 0..256) → frame pixels (continuous)
+        pts = landmarks.reshape(-1, 5)[:, :2].astype(np.float64)
+        frame_pts = (pts - 0.5 - M[:, 2]) / s + 0.5
+        return _PoseResult(back, (y0, y1, x0, x1), float(np.ravel(presence)[0]), frame_pts, _POSE_SIDE / s)
+
+    def _full(self, r: _PoseResult, shape: tuple[int, int]) -> np.ndarray:
+        out = np.zeros(shape, np.float32)
+        y0, y1, x0, x1 = r.window
+        out[y0:y1, x0:x1] = r.prob
+        return out
 
     def roi_probability(self, frame: np.ndarray, box: np.ndarray, scale: float | None = None
                         ) -> tuple[np.ndarray, float]:
@@ -316,53 +496,121 @@ class LearnedSegmenter(Segmenter):
             scale: crop side / the box's longer side (default ``roi_scale``).
 
         Returns:
-            ``(probability [H, W] float32, presence score)``; the probability is 0 outside the crop.
+            ``(probability [H, W] float32, presence score)``; the probability is 0 outside the crop (not refined).
         """
         dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
         box = np.asarray(box)
         _check_array(box, "box", [4])
-        M = roi_transform(box, self.roi_scale if scale is None else float(scale), _POSE_SIDE)
-        crop = cv2.warpAffine(frame, M, (_POSE_SIDE, _POSE_SIDE), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        presence, logits = self._pose.run([_POSE_PRESENCE, _POSE_SEGMENTATION],
-                                          {self._pose.get_inputs()[0].name: _to_input(crop)})
-        prob = (1.0 / (1.0 + np.exp(-np.clip(logits[0, :, :, 0], -60.0, 60.0)))).astype(np.float32)
-        back = cv2.warpAffine(prob, M, (dims["W"], dims["H"]), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-        return back, float(np.ravel(presence)[0])
+        r = self._pose_crop(frame, box, self.roi_scale if scale is None else float(scale))
+        return self._full(r, (dims["H"], dims["W"])), r.presence
 
-    def segment_frame(self, frame: np.ndarray) -> FrameSegmentation:
-        """Both stages and the clean-up on one frame (see the module docstring).
+    def refine_probability(self, frame: np.ndarray, prob: np.ndarray, side: float) -> np.ndarray:
+        """The guided-filter refinement of a probability map (``refine``), in the box of ``prob > 0.02``.
+
+        Args:
+            frame: uint8 BGR ``[H, W, 3]`` (its grey levels guide the filter).
+            prob: ``[H, W]`` float32 probability.
+            side: the crop's side in frame pixels: the radius is ``refine_radius × side / 256`` frame pixels
+                (at least 1), i.e. ``refine_radius`` pixels of the pose model's output.
+
+        Returns:
+            ``[H, W]`` float32, equal to ``prob`` outside the padded box.
+        """
+        H, W = prob.shape
+        r = max(1, int(round(self.refine_radius * side / _POSE_SIDE)))
+        support = prob > 0.02  # where the filter can matter: q stays near 0 where p is near 0
+        rows, cols = np.flatnonzero(support.any(axis=1)), np.flatnonzero(support.any(axis=0))
+        if rows.size == 0:
+            return prob
+        pad = 2 * r + 1
+        y0, y1 = max(0, rows[0] - pad), min(H, rows[-1] + pad + 1)
+        x0, x1 = max(0, cols[0] - pad), min(W, cols[-1] + pad + 1)
+        grey = cv2.cvtColor(frame[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY).astype(np.float32) * np.float32(1 / 255)
+        out = prob.copy()
+        out[y0:y1, x0:x1] = guided_filter(grey, prob[y0:y1, x0:x1], r, self.refine_eps)
+        return out
+
+    def _finish(self, frame: np.ndarray, r: _PoseResult, box: np.ndarray, detected: bool) -> FrameSegmentation:
+        H, W = frame.shape[:2]
+        prob = self._full(r, (H, W))
+        if r.presence < self.min_presence:
+            return FrameSegmentation(np.zeros((H, W), bool), prob, box, r.presence, None, detected)
+        if self.refine:
+            prob = self.refine_probability(frame, prob, r.side)
+        mask = person_in_window(prob > self.threshold, **self.component_args)
+        roi = landmark_roi(r.landmarks) if mask.any() else None
+        return FrameSegmentation(mask, prob, box, r.presence, roi, detected)
+
+    def _detect(self, frame: np.ndarray) -> FrameSegmentation:
+        """Stage 1, then stage 2 on each candidate box until one holds a person (with the wide retry)."""
+        H, W = frame.shape[:2]
+        boxes = self.coarse_boxes(frame)
+        if not boxes:
+            return FrameSegmentation(np.zeros((H, W), bool), np.zeros((H, W), np.float32), None, 0.0, None, True)
+        first: tuple[_PoseResult, np.ndarray] | None = None
+        for box in boxes:
+            box = box.astype(np.float64)
+            r = self._pose_crop(frame, box, self.roi_scale)
+            if r.presence < self.min_presence and self.retry_scale > 1.0:
+                # stage 1 may box a part of the person (torso lost against a like-coloured background): look
+                # again in a crop retry_scale times wider, then crop that mask's box at the normal scale
+                wide = self._pose_crop(frame, box, self.roi_scale * self.retry_scale)
+                if wide.presence >= self.min_presence:
+                    _, wide_box = _video.largest_person_component(wide.prob > self.threshold, **self.component_args)
+                    if wide_box is not None:
+                        y0, _, x0, _ = wide.window
+                        box = wide_box.astype(np.float64) + np.array([x0, y0, x0, y0])
+                        r = self._pose_crop(frame, box, self.roi_scale)
+            if first is None:
+                first = (r, box)
+            if r.presence >= self.min_presence:
+                return self._finish(frame, r, box, True)
+        assert first is not None
+        return self._finish(frame, first[0], first[1], True)
+
+    def segment_frame(self, frame: np.ndarray, roi: np.ndarray | None = None) -> FrameSegmentation:
+        """Segment one frame (see the module docstring).
+
+        Args:
+            frame: uint8 BGR ``[H, W, 3]``.
+            roi: a crop region from the previous frame (``FrameSegmentation.next_roi``); the pose model runs on
+                it directly, and stage 1 runs only when it holds no person. ``None``: stage 1 first.
 
         Shape:
             frame ``[H, W, 3]`` uint8 BGR → mask ``[H, W]`` bool.
         """
-        dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
-        empty = np.zeros((dims["H"], dims["W"]), dtype=bool)
-        box = self.coarse_box(frame)
-        if box is None:
-            return FrameSegmentation(empty, np.zeros(empty.shape, np.float32), None, 0.0)
-        prob, presence = self.roi_probability(frame, box)
-        if presence < self.min_presence and self.retry_scale > 1.0:
-            # stage 1 may box a part of the person (torso lost against a like-coloured background): look again
-            # in a crop retry_scale times wider, then crop that mask's box at the normal scale
-            wide, wide_presence = self.roi_probability(frame, box, self.roi_scale * self.retry_scale)
-            if wide_presence >= self.min_presence:
-                _, wide_box = _video.largest_person_component(wide > self.threshold, **self.component_args)
-                if wide_box is not None:
-                    box = wide_box
-                    prob, presence = self.roi_probability(frame, box)
-        if presence < self.min_presence:
-            return FrameSegmentation(empty, prob, box, presence)
-        mask = person_in_window(prob > self.threshold, **self.component_args)
-        return FrameSegmentation(mask, prob, box, presence)
+        _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
+        if roi is not None:
+            roi = np.asarray(roi, dtype=np.float64)
+            _check_array(roi, "roi", [4])
+            r = self._pose_crop(frame, roi, self.roi_scale)
+            if r.presence >= self.min_presence:
+                out = self._finish(frame, r, roi, False)
+                if out.mask.any():
+                    return out
+        return self._detect(frame)
+
+    def stream(self, frames: Iterable[np.ndarray]) -> Iterator[FrameSegmentation]:
+        """Segment frames in order, following the person from frame to frame when ``track`` (lazy).
+
+        The crop of each frame is the previous frame's landmark ROI; stage 1 runs on the first frame, after a
+        frame without a person, and when the frame size changes. Frames may come one at a time (a folder of
+        images read lazily).
+        """
+        roi, shape = None, None
+        for frame in frames:
+            if frame.shape != shape:
+                roi, shape = None, frame.shape
+            out = self.segment_frame(frame, roi)
+            roi = out.next_roi if self.track else None
+            yield out
 
     def segment(self, frames: np.ndarray, *, progress: bool = False) -> np.ndarray:
         dims = _check_frames(frames)
         _check_param("progress", progress, kind=bool)
         masks = np.zeros((dims["T"], dims["H"], dims["W"]), dtype=bool)
-        for t in _progress(range(dims["T"]), progress, "segment"):
-            masks[t] = self.segment_frame(frames[t]).mask
+        for t, out in enumerate(self.stream(_progress(frames, progress, "segment"))):
+            masks[t] = out.mask
         return masks
 
 
