@@ -1,17 +1,21 @@
 """Person segmentation: frames per second of each backend at 640 × 360, and IoU against chroma-key truth.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_segment.py                    # 1 and 2 ONNX Runtime threads
-    OMP_NUM_THREADS=1 python benchmarks/bench_segment.py --frames 40 --threads 1
+    OMP_NUM_THREADS=1 python benchmarks/bench_segment.py --frames 60 --threads 1
 
 Speed: the green-screen clip (../shared/data/video/cg_greenscreen_character_walking_short.avi, downscaled to
 640 × 360; a synthetic scene when it is absent), each backend over ``--frames`` frames, best of ``--repeats``
-runs, wall clock. ``learned`` is also split into its stages (selfie segmenter on the whole frame, pose-model crop
-and inference, the rest: resizes, warps, components). ``median`` / ``mog2`` process the clip as a whole (their
-figure includes the background estimate / MOG2 learning pass). Ratios are against ``median`` in the same run.
+runs, wall clock and process CPU time. ``learned`` is the default (following the person by the landmarks' ROI,
+guided-filter refinement); ``learned, frame by frame`` is the previous pipeline (stage 1 on every frame, one
+candidate, no refinement), the baseline of the ratios, timed in the same run. The default is also split into its
+stages (selfie model, pose model, the rest: crop and warps, sigmoid, guided filter, components).
+``median`` / ``mog2`` process the clip as a whole (their figure includes the background estimate / MOG2 pass).
 
 IoU (every frame of the clip): against the chroma-key truth (tests/segment/segment_helpers.py), on the clip as
-filmed (static camera, green screen) and composited over a background panning 9 px per frame (moving camera).
-The load average is printed: on a shared machine the absolute numbers move with it, the ratios less.
+filmed (static camera, green screen) and on composites of the keyed person over moving backgrounds (the truth is
+then exactly the pasted person): panning 9 px per frame; a shaking hand-held camera, JPEG-compressed; the same,
+mirrored, over a dark low-contrast background; over a blurred background (depth of field), JPEG quality 60.
+The load average is printed: on a shared machine the absolute numbers move with it, CPU seconds and ratios less.
 """
 from __future__ import annotations
 
@@ -27,7 +31,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "tests" / "segment")]
 
-from segment_helpers import iou, load_clip, panning_composite, textured_panorama  # noqa: E402
+from segment_helpers import (iou, jpeg, load_clip, panning_composite, shaking_composite,  # noqa: E402
+                             textured_panorama)
 from torchsil.runtime import segment as S  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data"
@@ -43,8 +48,11 @@ def best_time(fn, repeats: int) -> tuple[float, float]:
     return best, best_cpu
 
 
+PREVIOUS = dict(track=False, refine=False, candidates=1, reframe=False, coarse_low=0.5)  # the first release's learned pipeline
+
+
 def stage_times(seg: S.LearnedSegmenter, frames: np.ndarray) -> dict[str, float]:
-    """Mean ms per frame of the learned backend's stages (model calls timed inside the stage functions)."""
+    """Mean wall ms per frame of the learned backend's stages (model calls timed inside the stage functions)."""
     sel, pose = seg._selfie, seg._pose
     acc = {"selfie": 0.0, "pose": 0.0}
 
@@ -58,9 +66,6 @@ def stage_times(seg: S.LearnedSegmenter, frames: np.ndarray) -> dict[str, float]
             acc[self.key] += time.perf_counter() - t0
             return out
 
-        def get_inputs(self):
-            return self.sess.get_inputs()
-
     seg._selfie, seg._pose = Timed(sel, "selfie"), Timed(pose, "pose")
     try:
         t0 = time.perf_counter()
@@ -73,15 +78,19 @@ def stage_times(seg: S.LearnedSegmenter, frames: np.ndarray) -> dict[str, float]
             "rest": 1e3 * (total - acc["selfie"] - acc["pose"]) / n, "total": 1e3 * total / n}
 
 
+def load_text() -> str:
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=30, help="frames timed per backend")
+    ap.add_argument("--frames", type=int, default=60, help="frames timed per backend")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="ONNX Runtime intra-op threads")
     ap.add_argument("--no-iou", action="store_true", help="speed only")
     args = ap.parse_args()
-    print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
-          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
+    print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average {load_text()}, "
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
     if SHARED.is_dir():
         frames, alpha, truth = load_clip(SHARED)
         source = "green-screen clip"
@@ -91,33 +100,43 @@ def main() -> int:
     clip = frames[:args.frames]
     print(f"speed on {len(clip)} frames of the {source}, 640 x 360, best of {args.repeats}")
     fps: dict[str, tuple[float, float]] = {}
-    for name in ("median", "mog2"):
-        seg = S.make_segmenter(name)
+    segs: dict[str, S.Segmenter] = {"median": S.make_segmenter("median"), "mog2": S.make_segmenter("mog2")}
+    for th in args.threads:
+        sfx = f"{th} thread{'s' * (th > 1)}"
+        segs[f"learned, frame by frame, {sfx}"] = S.LearnedSegmenter(threads=th, **PREVIOUS)
+        segs[f"learned, {sfx}"] = S.LearnedSegmenter(threads=th)
+    for name, seg in segs.items():
+        seg.segment(clip[:2])  # warm-up
         wall, cpu = best_time(lambda: seg.segment(clip), args.repeats)
         fps[name] = (len(clip) / wall, len(clip) / cpu)
     for th in args.threads:
-        seg = S.make_segmenter("learned", threads=th)
-        seg.segment(clip[:2])  # warm-up
-        wall, cpu = best_time(lambda: seg.segment(clip), args.repeats)
-        fps[f"learned, {th} thread{'s' * (th > 1)}"] = (len(clip) / wall, len(clip) / cpu)
-        st = stage_times(seg, clip)
+        st = stage_times(segs[f"learned, {th} thread{'s' * (th > 1)}"], clip)
         print(f"  learned ({th} thr) wall ms/frame: " + ", ".join(f"{k} {v:.1f}" for k, v in st.items()))
     print("  (frames per CPU-second = frames/s on one quiet core for 1 thread; with 2 threads it sums both)")
+    base = fps[f"learned, frame by frame, {args.threads[0]} thread{'s' * (args.threads[0] > 1)}"]
     for k, (v, c) in fps.items():
-        print(f"  {k:<20s} {v:7.1f} frames/s wall  x{v / fps['median'][0]:.2f} vs median   "
-              f"{c:7.1f} frames per CPU-second")
+        print(f"  {k:<34s} {v:7.1f} frames/s wall  {c:7.1f} frames per CPU-second  x{c / base[1]:.2f} CPU "
+              f"vs frame by frame")
+    print(f"  load average after the speed runs: {load_text()}")
     if args.no_iou or truth is None:
         return 0
-    print(f"IoU against the chroma-key truth, all {len(frames)} frames")
-    learned = S.make_segmenter("learned")
-    moving = panning_composite(frames, alpha, pan_px=9)
-    for label, video in (("static green screen", frames), ("panning background", moving)):
-        for name in ("learned", "learned t=0.8", "median", "mog2"):
-            seg = S.LearnedSegmenter(threshold=0.8) if name == "learned t=0.8" else (
-                learned if name == "learned" else S.make_segmenter(name))
-            s = iou(seg.segment(video), truth)
-            print(f"  {label:<20s} {name:<14s} IoU median {np.median(s):.3f}  min {s.min():.3f}  "
-                  f"mean {s.mean():.3f}")
+    print(f"IoU against the truth, all {len(frames)} frames (median / min / mean)")
+    mirrored = (frames[:, :, ::-1].copy(), alpha[:, :, ::-1].copy(), truth[:, :, ::-1].copy())
+    clips = {
+        "static green screen": (frames, truth),
+        "panning 9 px/frame": (panning_composite(frames, alpha, pan_px=9), truth),
+        "shaking, JPEG 75": (jpeg(shaking_composite(frames, alpha, seed=1)), truth),
+        "mirrored, dark background": (shaking_composite(mirrored[0], mirrored[1], seed=2, dark=True), mirrored[2]),
+        "blurred background, JPEG 60": (jpeg(shaking_composite(frames, alpha, seed=3, blur=3.0), 60), truth),
+    }
+    backends = {"learned": S.LearnedSegmenter(), "learned, frame by frame": S.LearnedSegmenter(**PREVIOUS),
+                "learned, no refinement": S.LearnedSegmenter(refine=False), "median": S.make_segmenter("median"),
+                "mog2": S.make_segmenter("mog2")}
+    for label, (video, tr) in clips.items():
+        for name, seg in backends.items():
+            sc = iou(seg.segment(video), tr)
+            print(f"  {label:<28s} {name:<24s} IoU {np.median(sc):.3f} / {sc.min():.3f} / {sc.mean():.3f}",
+                  flush=True)
     return 0
 
 

@@ -197,6 +197,8 @@ def test_exception():
         S.LearnedSegmenter(refine_radius=0.0)
     with pytest.raises(ValueError, match="'candidates' parameter"):
         S.LearnedSegmenter(candidates=0)
+    with pytest.raises(ValueError, match="'coarse_low' parameter"):
+        S.LearnedSegmenter(coarse_low=0.6)
 
 
 @needs_models
@@ -302,6 +304,20 @@ def test_feature_refine(clip, learned):
     print(f"refined IoU median {np.median(a):.3f}, raw {np.median(b):.3f}")
     assert np.median(a) >= np.median(b) + 0.005
 
+
+@needs_models
+def test_feature_low_contrast_detection(clip, learned):
+    """Over a dark background like the trousers (first frame of bench_segment.py's "mirrored, dark background"),
+    the selfie stage is sure of the head only (p > 0.5 boxes 33 × 38 px) and the pose model finds no person in a
+    crop around it: the lower threshold (coarse_low) boxes the body."""
+    frames, alpha, truth = clip
+    mirrored = shaking_composite(frames[:, :, ::-1].copy(), alpha[:, :, ::-1].copy(), seed=2, dark=True)[0]
+    found = learned.segment_frame(mirrored)
+    single = S.LearnedSegmenter(coarse_low=0.5).segment_frame(mirrored)
+    score = iou(found.mask[None], truth[:1, :, ::-1])[0]
+    print(f"dark background, first frame: IoU {score:.3f} (presence {found.presence:.2f}); with one threshold "
+          f"presence {single.presence:.2f}")
+    assert score >= 0.8 and not single.mask.any()
 
 @needs_models
 def test_feature_no_person(learned):

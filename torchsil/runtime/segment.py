@@ -15,14 +15,16 @@ person who stands still. Three backends share one interface,
        to fit 256 × 144 and letterboxed with zeros, converted to RGB float in [0, 1]; the output probability is
        cropped back to the letterbox's content. The person-sized components of ``probability > 0.5``, at that
        resolution (:func:`torchsil.runtime.video.largest_person_component`'s person first, then the others by
-       area, at most ``candidates``), give candidate boxes, scaled to the frame; none → an empty mask.
+       area, at most ``candidates``), give candidate boxes, scaled to the frame; if none holds a person (stage
+       2), those of ``probability > coarse_low`` (0.2) are tried too; none → an empty mask.
     2. **Segment the person**: the *pose landmarker* (``pose_landmark_full``, input 256 × 256) on a square crop
        centred on the box, of side ``roi_scale`` × the box's longer side (MediaPipe frames its pose ROI with a
        1.25 margin too), upright (MediaPipe also rotates the crop by the body axis; fine for people who stand or
        walk), zero outside the frame, bilinear, RGB float in [0, 1]. Its presence score must reach
        ``min_presence``, else the next candidate box is tried (and, for each, one retry in a crop ``retry_scale``
        times wider, in case stage 1 boxed only part of the person). Its segmentation logits go through a sigmoid
-       and are warped back to the frame (bilinear; 0 outside the crop).
+       and are warped back to the frame (bilinear; 0 outside the crop). With ``reframe``, the pose model then
+       runs once more on the ROI of the landmarks it found (:func:`landmark_roi`), the crop of step 3.
     3. **Follow the person** (``track``, in :meth:`LearnedSegmenter.segment` / :meth:`~LearnedSegmenter.stream`):
        the next frame's crop is the ROI of this frame's landmarks (:func:`landmark_roi`: centred on the hips,
        enclosing the whole body, as MediaPipe's video mode does), so stage 1 is skipped; if the pose model finds
@@ -325,10 +327,14 @@ class LearnedSegmenter(Segmenter):
         roi_scale: crop side / the person box's longer side (MediaPipe's pose ROI margin is 1.25).
         min_presence: the pose model's presence score below which the frame has no person.
         coarse_threshold: probability threshold of the first (selfie) stage.
+        coarse_low: the lower threshold of stage 1 tried when no box of ``coarse_threshold`` holds a person
+            (at most ``coarse_threshold``; equal: no second try).
         retry_scale: when the presence score is too low, look once more in a crop this many times wider and, if
             a person is there, segment again around its box (``1``: no retry).
         candidates: how many of stage 1's person-sized components (largest first) are tried until one has a
             person (a patch of background that stage 1 took for a person, or merged into it, is passed over).
+        reframe: when stage 1 found the person, segment once more in the ROI of the landmarks found (the crop
+            MediaPipe's model is trained on: stage 1's box may miss the feet or include clutter).
         track: in :meth:`segment`, frame each crop on the previous frame's landmark ROI (:func:`landmark_roi`,
             MediaPipe's video mode) and run stage 1 only on the first frame and after a frame without a person.
             ``False``: every frame is segmented on its own.
@@ -356,8 +362,10 @@ class LearnedSegmenter(Segmenter):
     per_frame = True
 
     def __init__(self, *, threshold: float = 0.5, roi_scale: float = 1.25, min_presence: float = 0.5,
-                 coarse_threshold: float = 0.5, retry_scale: float = 2.0, candidates: int = 3, track: bool = True,
-                 refine: bool = True, refine_radius: float = 3.0, refine_eps: float = 1e-3,
+                 coarse_threshold: float = 0.5, coarse_low: float = 0.2, retry_scale: float = 2.0,
+                 candidates: int = 3, reframe: bool = True, track: bool = True, refine: bool = True,
+                 refine_radius: float = 3.0,
+                 refine_eps: float = 1e-3,
                  min_area: float = 0.002, max_area: float = 0.9, aspect: tuple[float, float] = (0.2, 20.0),
                  fill_holes: bool = True, max_hole: float = 0.03, threads: int = 1,
                  models_dir: str | Path | None = None) -> None:
@@ -365,8 +373,10 @@ class LearnedSegmenter(Segmenter):
         _check_param("roi_scale", roi_scale, low=1.0, high=4.0)
         _check_param("min_presence", min_presence, low=0.0, high=1.0)
         _check_param("coarse_threshold", coarse_threshold, low=0.0, high=1.0, low_open=True, high_open=True)
+        _check_param("coarse_low", coarse_low, low=0.0, high=float(coarse_threshold), low_open=True)
         _check_param("retry_scale", retry_scale, low=1.0, high=4.0)
         _check_param("candidates", candidates, kind=int, low=1)
+        _check_param("reframe", reframe, kind=bool)
         _check_param("track", track, kind=bool)
         _check_param("refine", refine, kind=bool)
         _check_param("refine_radius", refine_radius, low=0.0, low_open=True)
@@ -377,8 +387,10 @@ class LearnedSegmenter(Segmenter):
         _video.largest_person_component(np.zeros((2, 2), dtype=bool), **self.component_args)  # checks them
         self.name = "learned"
         self.threshold, self.roi_scale, self.min_presence = float(threshold), float(roi_scale), float(min_presence)
-        self.coarse_threshold, self.threads = float(coarse_threshold), int(threads)
+        self.coarse_threshold, self.coarse_low = float(coarse_threshold), float(coarse_low)
+        self.threads = int(threads)
         self.retry_scale, self.candidates, self.track = float(retry_scale), int(candidates), bool(track)
+        self.reframe = bool(reframe)
         self.refine, self.refine_radius, self.refine_eps = bool(refine), float(refine_radius), float(refine_eps)
         self.models_dir = MODELS_DIR if models_dir is None else Path(models_dir)
         self._selfie = self._session(SELFIE_MODEL)
@@ -426,17 +438,24 @@ class LearnedSegmenter(Segmenter):
         p, _ = self._coarse(frame)
         return cv2.resize(p, (dims["W"], dims["H"]), interpolation=cv2.INTER_LINEAR)
 
-    def coarse_boxes(self, frame: np.ndarray) -> list[np.ndarray]:
+    def coarse_boxes(self, frame: np.ndarray, threshold: float | None = None) -> list[np.ndarray]:
         """Stage 1's candidate person boxes in frame pixels (``[x0, y0, x1, y1]``, ends exclusive), best first.
 
         At the model's resolution (the content of the 256 × 144 letterbox), the components of
-        ``probability > coarse_threshold``: first :func:`~torchsil.runtime.video.largest_person_component`'s
-        person (the largest person-sized component with its fragments), then the other person-sized components
-        by decreasing area, at most ``candidates`` boxes, each scaled to the frame outward. Empty: nobody.
+        ``probability > threshold`` (default ``coarse_threshold``): first
+        :func:`~torchsil.runtime.video.largest_person_component`'s person (the largest person-sized component with
+        its fragments), then the other person-sized components by decreasing area, at most ``candidates`` boxes,
+        each scaled to the frame outward. Empty: nobody.
         """
         dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
-        p, (r0, r1, c0, c1) = self._coarse(frame)
-        fg = p > self.coarse_threshold
+        p, content = self._coarse(frame)
+        t = self.coarse_threshold if threshold is None else float(threshold)
+        return self._candidates(p, content, dims["H"], dims["W"], t)
+
+    def _candidates(self, p: np.ndarray, content: tuple[int, int, int, int], H: int, W: int, threshold: float
+                    ) -> list[np.ndarray]:
+        r0, r1, c0, c1 = content
+        fg = p > threshold
         args = {**self.component_args, "fill_holes": False}
         person, box = _video.largest_person_component(fg, **args)
         if box is None:
@@ -453,9 +472,9 @@ class LearnedSegmenter(Segmenter):
                     boxes.append(np.array([x, y, x + bw, y + bh], dtype=np.int64))
                 if len(boxes) >= self.candidates:
                     break
-        sx, sy = dims["W"] / (c1 - c0), dims["H"] / (r1 - r0)
-        return [np.array([np.floor(b[0] * sx), np.floor(b[1] * sy), min(dims["W"], np.ceil(b[2] * sx)),
-                          min(dims["H"], np.ceil(b[3] * sy))], dtype=np.int64) for b in boxes]
+        sx, sy = W / (c1 - c0), H / (r1 - r0)
+        return [np.array([np.floor(b[0] * sx), np.floor(b[1] * sy), min(W, np.ceil(b[2] * sx)),
+                          min(H, np.ceil(b[3] * sy))], dtype=np.int64) for b in boxes]
 
     def coarse_box(self, frame: np.ndarray) -> np.ndarray | None:
         """Stage 1's best person box (the first of :meth:`coarse_boxes`), or ``None``."""
@@ -542,30 +561,45 @@ class LearnedSegmenter(Segmenter):
         return FrameSegmentation(mask, prob, box, r.presence, roi, detected)
 
     def _detect(self, frame: np.ndarray) -> FrameSegmentation:
-        """Stage 1, then stage 2 on each candidate box until one holds a person (with the wide retry)."""
+        """Stage 1, then stage 2 on each candidate box until one holds a person (with the wide retry).
+
+        If no candidate of ``probability > coarse_threshold`` holds a person, the candidates of
+        ``probability > coarse_low`` are tried (hysteresis: where the selfie model is unsure of the body and sure
+        only of the head, the lower threshold boxes the whole person).
+        """
         H, W = frame.shape[:2]
-        boxes = self.coarse_boxes(frame)
-        if not boxes:
-            return FrameSegmentation(np.zeros((H, W), bool), np.zeros((H, W), np.float32), None, 0.0, None, True)
+        p, content = self._coarse(frame)
         first: tuple[_PoseResult, np.ndarray] | None = None
-        for box in boxes:
-            box = box.astype(np.float64)
-            r = self._pose_crop(frame, box, self.roi_scale)
-            if r.presence < self.min_presence and self.retry_scale > 1.0:
-                # stage 1 may box a part of the person (torso lost against a like-coloured background): look
-                # again in a crop retry_scale times wider, then crop that mask's box at the normal scale
-                wide = self._pose_crop(frame, box, self.roi_scale * self.retry_scale)
-                if wide.presence >= self.min_presence:
-                    _, wide_box = _video.largest_person_component(wide.prob > self.threshold, **self.component_args)
-                    if wide_box is not None:
-                        y0, _, x0, _ = wide.window
-                        box = wide_box.astype(np.float64) + np.array([x0, y0, x0, y0])
-                        r = self._pose_crop(frame, box, self.roi_scale)
-            if first is None:
-                first = (r, box)
-            if r.presence >= self.min_presence:
-                return self._finish(frame, r, box, True)
-        assert first is not None
+        tried: list[np.ndarray] = []
+        for threshold in (self.coarse_threshold, self.coarse_low):
+            for box in self._candidates(p, content, H, W, threshold):
+                if any(np.array_equal(box, b) for b in tried):
+                    continue
+                tried.append(box)
+                box = box.astype(np.float64)
+                r = self._pose_crop(frame, box, self.roi_scale)
+                if r.presence < self.min_presence and self.retry_scale > 1.0:
+                    # stage 1 may box a part of the person (torso lost against a like-coloured background): look
+                    # again in a crop retry_scale times wider, then crop that mask's box at the normal scale
+                    wide = self._pose_crop(frame, box, self.roi_scale * self.retry_scale)
+                    if wide.presence >= self.min_presence:
+                        _, wide_box = _video.largest_person_component(wide.prob > self.threshold,
+                                                                      **self.component_args)
+                        if wide_box is not None:
+                            y0, _, x0, _ = wide.window
+                            box = wide_box.astype(np.float64) + np.array([x0, y0, x0, y0])
+                            r = self._pose_crop(frame, box, self.roi_scale)
+                if first is None:
+                    first = (r, box)
+                if r.presence >= self.min_presence:
+                    roi = landmark_roi(r.landmarks) if self.reframe else None
+                    if roi is not None:  # once more, framed on the body's landmarks as the tracked frames are
+                        again = self._pose_crop(frame, roi, self.roi_scale)
+                        if again.presence >= self.min_presence:
+                            r, box = again, roi
+                    return self._finish(frame, r, box, True)
+        if first is None:
+            return FrameSegmentation(np.zeros((H, W), bool), np.zeros((H, W), np.float32), None, 0.0, None, True)
         return self._finish(frame, first[0], first[1], True)
 
     def segment_frame(self, frame: np.ndarray, roi: np.ndarray | None = None) -> FrameSegmentation:
