@@ -16,6 +16,12 @@ filmed (static camera, green screen) and on composites of the keyed person over 
 then exactly the pasted person): panning 9 px per frame; a shaking hand-held camera, JPEG-compressed; the same,
 mirrored, over a dark low-contrast background; over a blurred background (depth of field), JPEG quality 60.
 The load average is printed: on a shared machine the absolute numbers move with it, CPU seconds and ratios less.
+
+``--variants``: the pose model alone, CPU ms per call (median and best of interleaved rounds) for ways to speed it
+up that were tried: the shipped model; static int8 quantisation (``onnxruntime.quantization``, QDQ, per channel,
+calibrated on crops of the shaking composite, not of the green-screen clip); ``session.set_denormal_as_zero``;
+graph optimisation ``ORT_ENABLE_EXTENDED`` instead of the default ``ORT_ENABLE_ALL``. With the fraction of crop
+pixels whose mask (logit > 0) differs from the shipped model's.
 """
 from __future__ import annotations
 
@@ -78,6 +84,70 @@ def stage_times(seg: S.LearnedSegmenter, frames: np.ndarray) -> dict[str, float]
             "rest": 1e3 * (total - acc["selfie"] - acc["pose"]) / n, "total": 1e3 * total / n}
 
 
+def pose_variants(frames: np.ndarray, alpha: np.ndarray, rounds: int = 6) -> None:
+    """CPU ms per call of the pose model: shipped, int8 QDQ, denormals as zero, ORT_ENABLE_EXTENDED."""
+    import tempfile
+
+    import cv2
+    import onnxruntime as ort
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    seg = S.LearnedSegmenter(refine=False)
+    video = jpeg(shaking_composite(frames, alpha, seed=1))
+    crops, roi = [], None
+    for t, f in enumerate(video):
+        out = seg.segment_frame(f, roi)
+        roi = out.next_roi
+        if t % 3 == 0 and out.box is not None:
+            crop = cv2.warpAffine(f, S.roi_transform(out.box, seg.roi_scale, 256), (256, 256))
+            crops.append(S._to_input(crop))
+    src = str(S.MODELS_DIR / S.POSE_MODEL)
+
+    def session(path: str, denormal: bool = False, level=ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+                save: str | None = None):
+        o = ort.SessionOptions()
+        o.intra_op_num_threads, o.inter_op_num_threads, o.log_severity_level = 1, 1, 3
+        o.graph_optimization_level = level
+        if denormal:
+            o.add_session_config_entry("session.set_denormal_as_zero", "1")
+        if save:
+            o.optimized_model_filepath = save
+        return ort.InferenceSession(path, o, providers=["CPUExecutionProvider"])
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.it = iter(crops)
+
+        def get_next(self):
+            x = next(self.it, None)
+            return None if x is None else {"input_1": x}
+
+    with tempfile.TemporaryDirectory() as tmp:
+        fp32, pre, qdq = (str(Path(tmp) / n) for n in ("fp32.onnx", "pre.onnx", "qdq.onnx"))
+        session(src, level=ort.GraphOptimizationLevel.ORT_ENABLE_BASIC, save=fp32)  # casts folded: float32 weights
+        quant_pre_process(fp32, pre, skip_symbolic_shape=True)
+        quantize_static(pre, qdq, Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+        sessions = {"shipped": session(src), "int8 QDQ": session(qdq), "denormals as zero": session(src, True),
+                    "ORT_ENABLE_EXTENDED": session(src, level=ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED)}
+        outputs = ["Identity_1", "Identity_2"]
+        ref = [sessions["shipped"].run(outputs, {"input_1": x})[1] > 0 for x in crops]
+        ms: dict[str, list[float]] = {k: [] for k in sessions}
+        for _ in range(rounds):
+            for k, sess in sessions.items():
+                c0 = time.process_time()
+                for x in crops[:10]:
+                    sess.run(outputs, {"input_1": x})
+                ms[k].append(1e3 * (time.process_time() - c0) / 10)
+        print(f"pose model variants, 1 thread, CPU ms per call over {rounds} interleaved rounds of 10 crops "
+              f"(load average {load_text()}):")
+        for k, sess in sessions.items():
+            diff = np.mean([(sess.run(outputs, {"input_1": x})[1] > 0) != r for x, r in zip(crops, ref)])
+            print(f"  {k:<22s} median {np.median(ms[k]):5.1f}  best {min(ms[k]):5.1f}  mask pixels differing "
+                  f"{100 * diff:.1f} %")
+
+
 def load_text() -> str:
     return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
@@ -88,6 +158,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="ONNX Runtime intra-op threads")
     ap.add_argument("--no-iou", action="store_true", help="speed only")
+    ap.add_argument("--variants", action="store_true", help="also time pose-model variants (int8, options)")
     args = ap.parse_args()
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average {load_text()}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
@@ -118,6 +189,8 @@ def main() -> int:
         print(f"  {k:<34s} {v:7.1f} frames/s wall  {c:7.1f} frames per CPU-second  x{c / base[1]:.2f} CPU "
               f"vs frame by frame")
     print(f"  load average after the speed runs: {load_text()}")
+    if args.variants and truth is not None:
+        pose_variants(frames, alpha)
     if args.no_iou or truth is None:
         return 0
     print(f"IoU against the truth, all {len(frames)} frames (median / min / mean)")

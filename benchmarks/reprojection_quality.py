@@ -7,7 +7,10 @@
    scores video, after reframing both with the training framing.
 2. **Real clip**: ``torchsil track`` on the green-screen clip with each segmenter (learned, median, mog2), timed end
    to end (wall clock, a fresh process each) with the per-stage times the command prints; its IoU summary; one
-   overlay frame per backend saved as ``docs/video_quality_<backend>.png``.
+   overlay frame per backend saved as ``docs/video_quality_<backend>.png`` (``--docs``).
+3. **145 frames** (``--long``): the issue's end-to-end target, ``torchsil track`` with the default (learned)
+   segmenter on a 145-frame 640 × 360 clip: the green-screen clip downscaled and played forward then backward
+   (83 + 62 frames, so the walk stays continuous), written as MJPG; wall clock and the process's CPU time.
 
 Run from the repository root (about 4 minutes on the shared 2-core machine):
 
@@ -94,6 +97,37 @@ def real_clip(model: Path, out_dir: Path, max_height: int, docs: bool) -> None:
         print(f"   frame {t_show} → {path.relative_to(REPO)}")
 
 
+def long_clip(path: Path, frames: int = 145) -> None:
+    """The green-screen clip at 640 × 360, forward then backward (a continuous walk), ``frames`` long, MJPG."""
+    from torchsil.runtime.video import read_video
+
+    full, fps = read_video(CLIP)
+    small = [cv2.resize(f, (640, 360), interpolation=cv2.INTER_AREA) for f in full]
+    seq = (small + small[-2::-1]) * (1 + frames // (2 * len(small)))
+    wr = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (640, 360))
+    for f in seq[:frames]:
+        wr.write(f)
+    wr.release()
+
+
+def time_long(model: Path, out_dir: Path) -> None:
+    clip = out_dir / "walk145.avi"
+    long_clip(clip)
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    t0 = time.perf_counter()
+    c0 = os.times()
+    res = subprocess.run([sys.executable, "-m", "torchsil", "track", "--model", str(model), "--video", str(clip),
+                          "--out", str(out_dir / "walk145.bvh")], cwd=REPO, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    c1 = os.times()
+    cpu = (c1.children_user - c0.children_user) + (c1.children_system - c0.children_system)
+    lines = [ln for ln in res.stderr.splitlines() if "times:" in ln or "warning" in ln or "error" in ln]
+    print(f"145 frames, 640 x 360, learned: rc {res.returncode}, end to end {wall:.1f} s wall, {cpu:.1f} s CPU "
+          f"(load average {' '.join(f'{x:.1f}' for x in os.getloadavg())})")
+    for ln in lines:
+        print(f"   {ln}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", type=Path, default=Path("/work/runs/baseline/model.pt"))
@@ -101,6 +135,7 @@ def main() -> None:
     ap.add_argument("--skip-reference", action="store_true")
     ap.add_argument("--skip-clip", action="store_true")
     ap.add_argument("--docs", action="store_true", help="save one overlay frame per backend into docs/")
+    ap.add_argument("--long", action="store_true", help="time track on a 145-frame 640x360 clip (learned)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if not args.skip_reference:
@@ -110,6 +145,8 @@ def main() -> None:
             sys.exit(f"the clip {CLIP} is not here")
         with tempfile.TemporaryDirectory() as tmp:
             real_clip(args.model, Path(tmp), args.max_height, args.docs)
+            if args.long:
+                time_long(args.model, Path(tmp))
 
 
 if __name__ == "__main__":
