@@ -92,6 +92,25 @@ def test_frames_folder_matches_api(capsys, frames_dir, tmp_path):
     np.testing.assert_array_equal(got, ref)
 
 
+@pytest.mark.skipif(not S.learned_available(), reason="learned segmenter models not installed")
+def test_frames_folder_learned_follows_person(capsys, shared_data, tmp_path):
+    """--frames with the learned backend reads the images one at a time and follows the person across them: the
+    PNGs equal segment_frames on the stacked images (which tracks too), and the person is found in each."""
+    from segment_helpers import load_clip
+
+    frames = load_clip(shared_data)[0][:6]
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    for t, f in enumerate(frames):
+        cv2.imwrite(str(shots / f"{t:03d}.png"), f)  # lossless: the CLI sees the same pixels
+    out = tmp_path / "masks"
+    rc, err = run_cli(capsys, "--frames", shots, "--out", out, "--quiet")
+    assert rc == 0, err
+    got = np.stack([cv2.imread(str(out / f"{t:03d}.png"), cv2.IMREAD_GRAYSCALE) == 255 for t in range(6)])
+    np.testing.assert_array_equal(got, S.segment_frames(frames, "learned"))
+    assert got.reshape(6, -1).sum(1).min() > 5000
+
+
 def test_video(capsys, video, tmp_path):
     out = tmp_path / "a" / "b"  # created with its parents
     rc, err = run_cli(capsys, "--video", video, "--out", out, "--segmenter", "median", "--max-frames", "5")
