@@ -14,7 +14,8 @@ stages (selfie model, pose model, the rest: crop and warps, sigmoid, guided filt
 IoU (every frame of the clip): against the chroma-key truth (tests/segment/segment_helpers.py), on the clip as
 filmed (static camera, green screen) and on composites of the keyed person over moving backgrounds (the truth is
 then exactly the pasted person): panning 9 px per frame; a shaking hand-held camera, JPEG-compressed; the same,
-mirrored, over a dark low-contrast background; over a blurred background (depth of field), JPEG quality 60.
+mirrored, over a dark low-contrast background; over a blurred background (depth of field), JPEG quality 60; the
+person at half size (a distant walker), shaking background, JPEG 75.
 The load average is printed: on a shared machine the absolute numbers move with it, CPU seconds and ratios less.
 
 ``--variants``: the pose model alone, CPU ms per call (median and best of interleaved rounds) for ways to speed it
@@ -54,7 +55,7 @@ def best_time(fn, repeats: int) -> tuple[float, float]:
     return best, best_cpu
 
 
-PREVIOUS = dict(track=False, refine=False, candidates=1, reframe=False, coarse_low=0.5)  # the first release's learned pipeline
+PREVIOUS = dict(track=False, refine=False, candidates=1, reframe=False, coarse_low=0.5, zoom=False)  # the first release's learned pipeline
 
 
 def stage_times(seg: S.LearnedSegmenter, frames: np.ndarray) -> dict[str, float]:
@@ -148,6 +149,17 @@ def pose_variants(frames: np.ndarray, alpha: np.ndarray, rounds: int = 6) -> Non
                   f"{100 * diff:.1f} %")
 
 
+def half_size(frames: np.ndarray, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The keyed person at half size (130 px tall in 360), lower in the frame, over a shaking background, JPEG."""
+    import cv2
+
+    T, H, W = alpha.shape
+    M = np.float32([[0.5, 0, W / 4], [0, 0.5, H / 4 + 60]])
+    small = np.stack([cv2.warpAffine(f, M, (W, H), flags=cv2.INTER_AREA) for f in frames])
+    a = np.stack([cv2.warpAffine(x, M, (W, H), flags=cv2.INTER_LINEAR) for x in alpha])
+    return jpeg(shaking_composite(small, a, seed=7)), a >= 0.5
+
+
 def load_text() -> str:
     return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
@@ -201,6 +213,7 @@ def main() -> int:
         "shaking, JPEG 75": (jpeg(shaking_composite(frames, alpha, seed=1)), truth),
         "mirrored, dark background": (shaking_composite(mirrored[0], mirrored[1], seed=2, dark=True), mirrored[2]),
         "blurred background, JPEG 60": (jpeg(shaking_composite(frames, alpha, seed=3, blur=3.0), 60), truth),
+        "half-size person, JPEG 75": half_size(frames, alpha),
     }
     backends = {"learned": S.LearnedSegmenter(), "learned, frame by frame": S.LearnedSegmenter(**PREVIOUS),
                 "learned, no refinement": S.LearnedSegmenter(refine=False), "median": S.make_segmenter("median"),

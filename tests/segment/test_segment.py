@@ -85,6 +85,12 @@ def test_roi_transform_vs_reference():
     assert np.abs(crop.astype(np.float64) - ref).max() <= 1.0  # OpenCV's fixed-point interpolation
 
 
+def test_content_matches_letterbox():
+    for h, w in ((360, 640), (100, 100), (720, 1280), (480, 360), (37, 301)):
+        _, content = S._letterbox(np.zeros((h, w, 3), np.uint8), (144, 256))
+        assert S.LearnedSegmenter._content(h, w) == content, (h, w)
+
+
 def test_letterbox():
     frame = np.full((100, 100, 3), 200, np.uint8)  # square into 144 × 256: pillar-boxed
     out, (r0, r1, c0, c1) = S._letterbox(frame, (144, 256))
@@ -197,6 +203,8 @@ def test_exception():
         S.LearnedSegmenter(refine_radius=0.0)
     with pytest.raises(ValueError, match="'candidates' parameter"):
         S.LearnedSegmenter(candidates=0)
+    with pytest.raises(TypeError, match="'zoom' parameter"):
+        S.LearnedSegmenter(zoom="yes")
     with pytest.raises(ValueError, match="'coarse_low' parameter"):
         S.LearnedSegmenter(coarse_low=0.6)
 
@@ -309,15 +317,35 @@ def test_feature_refine(clip, learned):
 def test_feature_low_contrast_detection(clip, learned):
     """Over a dark background like the trousers (first frame of bench_segment.py's "mirrored, dark background"),
     the selfie stage is sure of the head only (p > 0.5 boxes 33 × 38 px) and the pose model finds no person in a
-    crop around it: the lower threshold (coarse_low) boxes the body."""
+    crop around it: the lower threshold (coarse_low) boxes the body (as the zoomed pass would, after it)."""
     frames, alpha, truth = clip
     mirrored = shaking_composite(frames[:, :, ::-1].copy(), alpha[:, :, ::-1].copy(), seed=2, dark=True)[0]
     found = learned.segment_frame(mirrored)
-    single = S.LearnedSegmenter(coarse_low=0.5).segment_frame(mirrored)
+    single = S.LearnedSegmenter(coarse_low=0.5, zoom=False).segment_frame(mirrored)
     score = iou(found.mask[None], truth[:1, :, ::-1])[0]
     print(f"dark background, first frame: IoU {score:.3f} (presence {found.presence:.2f}); with one threshold "
           f"presence {single.presence:.2f}")
     assert score >= 0.8 and not single.mask.any()
+
+@needs_models
+def test_feature_small_person(clip, learned):
+    """A person half the clip's size (130 px of a 360 px frame, over a shaking JPEG background): in the first
+    frame the whole-frame selfie pass finds nobody; the zoomed pass (3 × 3 tiles at twice the resolution) does."""
+    import cv2
+
+    frames, alpha, truth = clip
+    T, H, W = alpha.shape
+    M = np.float32([[0.5, 0, W / 4], [0, 0.5, H / 4 + 60]])
+    small = np.stack([cv2.warpAffine(f, M, (W, H), flags=cv2.INTER_AREA) for f in frames[:3]])
+    a = np.stack([cv2.warpAffine(x, M, (W, H), flags=cv2.INTER_LINEAR) for x in alpha[:3]])
+    video = jpeg(shaking_composite(small, a, seed=7))
+    assert learned.zoomed_probability(video[0]).shape == (288, 512)
+    found = learned.segment_frame(video[0])
+    lost = S.LearnedSegmenter(zoom=False).segment_frame(video[0])
+    score = iou(found.mask[None], (a[:1] >= 0.5))[0]
+    print(f"small person, first frame: IoU {score:.3f} zoomed; without zoom presence {lost.presence:.2f}")
+    assert score >= 0.85 and not lost.mask.any()
+
 
 @needs_models
 def test_feature_no_person(learned):

@@ -16,7 +16,9 @@ person who stands still. Three backends share one interface,
        cropped back to the letterbox's content. The person-sized components of ``probability > 0.5``, at that
        resolution (:func:`torchsil.runtime.video.largest_person_component`'s person first, then the others by
        area, at most ``candidates``), give candidate boxes, scaled to the frame; if none holds a person (stage
-       2), those of ``probability > coarse_low`` (0.2) are tried too; none → an empty mask.
+       2), those of ``probability > coarse_low`` (0.2) are tried too, then (``zoom``) those of the selfie
+       model run at twice the resolution on 3 × 3 overlapping half-size tiles (a small, distant person); none →
+       an empty mask.
     2. **Segment the person**: the *pose landmarker* (``pose_landmark_full``, input 256 × 256) on a square crop
        centred on the box, of side ``roi_scale`` × the box's longer side (MediaPipe frames its pose ROI with a
        1.25 margin too), upright (MediaPipe also rotates the crop by the body axis; fine for people who stand or
@@ -333,6 +335,8 @@ class LearnedSegmenter(Segmenter):
             a person is there, segment again around its box (``1``: no retry).
         candidates: how many of stage 1's person-sized components (largest first) are tried until one has a
             person (a patch of background that stage 1 took for a person, or merged into it, is passed over).
+        zoom: when stage 1 finds nobody in the whole frame, look again at twice the resolution
+            (:meth:`zoomed_probability`, 9 more runs of the selfie model; a small, distant person).
         reframe: when stage 1 found the person, segment once more in the ROI of the landmarks found (the crop
             MediaPipe's model is trained on: stage 1's box may miss the feet or include clutter).
         track: in :meth:`segment`, frame each crop on the previous frame's landmark ROI (:func:`landmark_roi`,
@@ -363,7 +367,8 @@ class LearnedSegmenter(Segmenter):
 
     def __init__(self, *, threshold: float = 0.5, roi_scale: float = 1.25, min_presence: float = 0.5,
                  coarse_threshold: float = 0.5, coarse_low: float = 0.2, retry_scale: float = 2.0,
-                 candidates: int = 3, reframe: bool = True, track: bool = True, refine: bool = True,
+                 candidates: int = 3, zoom: bool = True, reframe: bool = True, track: bool = True,
+                 refine: bool = True,
                  refine_radius: float = 3.0,
                  refine_eps: float = 1e-3,
                  min_area: float = 0.002, max_area: float = 0.9, aspect: tuple[float, float] = (0.2, 20.0),
@@ -376,6 +381,7 @@ class LearnedSegmenter(Segmenter):
         _check_param("coarse_low", coarse_low, low=0.0, high=float(coarse_threshold), low_open=True)
         _check_param("retry_scale", retry_scale, low=1.0, high=4.0)
         _check_param("candidates", candidates, kind=int, low=1)
+        _check_param("zoom", zoom, kind=bool)
         _check_param("reframe", reframe, kind=bool)
         _check_param("track", track, kind=bool)
         _check_param("refine", refine, kind=bool)
@@ -390,7 +396,7 @@ class LearnedSegmenter(Segmenter):
         self.coarse_threshold, self.coarse_low = float(coarse_threshold), float(coarse_low)
         self.threads = int(threads)
         self.retry_scale, self.candidates, self.track = float(retry_scale), int(candidates), bool(track)
-        self.reframe = bool(reframe)
+        self.reframe, self.zoom = bool(reframe), bool(zoom)
         self.refine, self.refine_radius, self.refine_eps = bool(refine), float(refine_radius), float(refine_eps)
         self.models_dir = MODELS_DIR if models_dir is None else Path(models_dir)
         self._selfie = self._session(SELFIE_MODEL)
@@ -437,6 +443,42 @@ class LearnedSegmenter(Segmenter):
         dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
         p, _ = self._coarse(frame)
         return cv2.resize(p, (dims["W"], dims["H"]), interpolation=cv2.INTER_LINEAR)
+
+    def zoomed_probability(self, frame: np.ndarray) -> np.ndarray:
+        """Stage 1 at twice the resolution: the selfie segmenter on 3 × 3 overlapping half-size tiles.
+
+        Tiles of half the frame's height and width, at offsets 0, ¼ and ½ of each, each letterboxed into the
+        model's 256 × 144 input like the whole frame; their probabilities are pasted (maximum where tiles
+        overlap) into a mosaic twice the size of the whole frame's content at the model's resolution. A person
+        too small for the whole-frame pass (about a tenth of the frame's height in the model's input) is four
+        times larger in a tile.
+
+        Shape:
+            frame ``[H, W, 3]`` uint8 BGR → ``[2h, 2w]`` float32 (``h × w``: the frame's letterbox content).
+        """
+        dims = _check_array(frame, "frame", ["H", "W", 3], (np.uint8,))
+        H, W = dims["H"], dims["W"]
+        r0, r1, c0, c1 = self._content(H, W)
+        mh, mw = 2 * (r1 - r0), 2 * (c1 - c0)
+        mosaic = np.zeros((mh, mw), np.float32)
+        th, tw = max(1, H // 2), max(1, W // 2)
+        for y0 in sorted({0, (H - th) // 2, H - th}):
+            for x0 in sorted({0, (W - tw) // 2, W - tw}):
+                p, _ = self._coarse(np.ascontiguousarray(frame[y0:y0 + th, x0:x0 + tw]))
+                ys, ye = int(round(y0 * mh / H)), int(round((y0 + th) * mh / H))
+                xs, xe = int(round(x0 * mw / W)), int(round((x0 + tw) * mw / W))
+                tile = cv2.resize(p, (xe - xs, ye - ys), interpolation=cv2.INTER_LINEAR)
+                np.maximum(mosaic[ys:ye, xs:xe], tile, out=mosaic[ys:ye, xs:xe])
+        return mosaic
+
+    @staticmethod
+    def _content(H: int, W: int) -> tuple[int, int, int, int]:
+        """The rows and columns of the selfie input that a ``H × W`` frame's letterbox fills."""
+        oh, ow = _SELFIE_HW
+        s = min(oh / H, ow / W)
+        nh, nw = max(1, min(oh, int(round(H * s)))), max(1, min(ow, int(round(W * s))))
+        top, left = (oh - nh) // 2, (ow - nw) // 2
+        return top, top + nh, left, left + nw
 
     def coarse_boxes(self, frame: np.ndarray, threshold: float | None = None) -> list[np.ndarray]:
         """Stage 1's candidate person boxes in frame pixels (``[x0, y0, x1, y1]``, ends exclusive), best first.
@@ -565,14 +607,21 @@ class LearnedSegmenter(Segmenter):
 
         If no candidate of ``probability > coarse_threshold`` holds a person, the candidates of
         ``probability > coarse_low`` are tried (hysteresis: where the selfie model is unsure of the body and sure
-        only of the head, the lower threshold boxes the whole person).
+        only of the head, the lower threshold boxes the whole person); then, with ``zoom``, those of
+        :meth:`zoomed_probability` (a person too small for the whole-frame pass).
         """
         H, W = frame.shape[:2]
         p, content = self._coarse(frame)
         first: tuple[_PoseResult, np.ndarray] | None = None
         tried: list[np.ndarray] = []
-        for threshold in (self.coarse_threshold, self.coarse_low):
-            for box in self._candidates(p, content, H, W, threshold):
+        passes = [(p, content, self.coarse_threshold), (p, content, self.coarse_low)]
+        if self.zoom:
+            passes.append((None, None, self.coarse_threshold))
+        for prob, where, threshold in passes:
+            if prob is None:  # nobody at the whole frame's scale: look for a small (distant) person, zoomed in
+                prob = self.zoomed_probability(frame)
+                where = (0, prob.shape[0], 0, prob.shape[1])
+            for box in self._candidates(prob, where, H, W, threshold):
                 if any(np.array_equal(box, b) for b in tried):
                     continue
                 tried.append(box)
