@@ -55,7 +55,8 @@ def best_time(fn, repeats: int) -> tuple[float, float]:
     return best, best_cpu
 
 
-PREVIOUS = dict(track=False, refine=False, candidates=1, reframe=False, coarse_low=0.5, zoom=False)  # the first release's learned pipeline
+# the first release's learned pipeline: stage 1 on every frame, one candidate, one threshold, no refinement
+PREVIOUS = dict(track=False, refine=False, candidates=1, reframe=False, coarse_low=0.5, zoom=False)
 
 
 def stage_times(seg: S.LearnedSegmenter, frames: np.ndarray) -> dict[str, float]:
