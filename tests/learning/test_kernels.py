@@ -57,3 +57,22 @@ def test_exceptions():
         squared_distances(torch.zeros(2, 3), torch.zeros(2, 4))
     with pytest.raises(ValueError, match="'direct_limit' parameter"):
         squared_distances(torch.zeros(2, 3), torch.zeros(2, 3), direct_limit=-1)
+
+
+def test_row_blocks_match_one_block_and_a_loop(monkeypatch):
+    """The CPU expansion path runs in row blocks of _chunk_rows(P) (multiples of 64, a remainder last): the same
+    numbers as one block of all rows, and as the loop. Regression guard for the blocked loop's bounds."""
+    import torchsil.learning.kernels as K
+    g = torch.Generator().manual_seed(3)
+    a = 60.0 + 5 * torch.randn(300, 6, generator=g, dtype=torch.float64)  # 4 blocks of 64 and a remainder of 44
+    b = 60.0 + 5 * torch.randn(40, 6, generator=g, dtype=torch.float64)
+    monkeypatch.setattr(K, "CHUNK_ELEMENTS", 64 * 40)
+    assert K._chunk_rows(40) == 64
+    blocked = squared_distances(a, b, direct_limit=0)
+    monkeypatch.setattr(K, "CHUNK_ELEMENTS", 1 << 30)
+    assert K._chunk_rows(40) >= 300
+    whole = squared_distances(a, b, direct_limit=0)
+    assert blocked.shape == (300, 40)
+    torch.testing.assert_close(blocked, whole, rtol=1e-13, atol=1e-10)
+    torch.testing.assert_close(blocked, _loop(a, b), rtol=1e-12, atol=1e-9)
+    assert K._chunk_rows(10 ** 9) == 64  # at least one 64-row block, however wide

@@ -197,3 +197,35 @@ def test_fit_regressor_normalised_refits_on_the_kept_set():
     pred, act = reg(x_hat, z)
     assert float((pred - x).pow(2).mean().sqrt()) == pytest.approx(info["train_rms"], rel=1e-6)
     assert info["train_rms"] < 0.5 * float(x.std())
+
+
+def test_fit_regressor_rounds_reach_the_bridge_fixed_point_of_the_module_basis():
+    """rounds > 1 reruns the bridge on the basis normalised over the surviving columns until it keeps them all: a
+    bridge fit on the returned module's own basis (normalised over its relevance set) then prunes nothing."""
+    from torchsil.learning.bridge import fit_bridge
+    from torchsil.learning.regressor import kernel_basis, kernel_log_activity
+    g = torch.Generator().manual_seed(5)
+    n, m, d = 400, 2, 3
+    z = torch.rand(n, d, generator=g, dtype=torch.float64)
+    x = torch.stack([torch.sin(4 * z[:, 0]), z[:, 1] ** 2], 1) * 10
+    x_hat = x + 0.5 * torch.randn(n, m, generator=g, dtype=torch.float64)
+    kw = dict(beta_x=0.01, beta_z=10.0, nu=1.0, C=0.0, centres=120, normalise=True)  # 6 rounds: 40 -> 33 kept
+    one, info1 = fit_regressor(x_hat, z, x, **kw)
+    many, info = fit_regressor(x_hat, z, x, rounds=10, **kw)
+    assert [r["round"] for r in info1["rounds"]] == [0]
+    rows = info["rounds"]
+    assert rows[0] == info1["rounds"][0]  # round 0 is the single-round fit
+    assert all(b["n_offered"] == a["n_kept"] for a, b in zip(rows, rows[1:]))
+    assert 0 < many.num_relevance <= one.num_relevance
+    assert rows[-1]["n_kept"] == rows[-1]["n_offered"] == many.num_relevance  # converged, not cut off
+    # the fixed point, checked from outside with the plain bridge on the module's basis
+    basis = kernel_basis(kernel_log_activity(x_hat, z, many.x_k, many.z_k, many.beta_x, many.beta_z), True)
+    Phi = torch.cat([basis, torch.ones(n, 1, dtype=basis.dtype)], 1)
+    keep = torch.zeros(Phi.shape[1], dtype=torch.bool)
+    keep[-1] = True
+    res = fit_bridge(Phi, x, 1.0, always_keep=keep)
+    assert res.keep.numel() == Phi.shape[1]
+    pred, _ = many(x_hat, z)
+    assert float((pred - x).pow(2).mean().sqrt()) == pytest.approx(info["train_rms"], rel=1e-6)
+    with pytest.raises(ValueError, match="'rounds'"):
+        fit_regressor(x_hat, z, x, rounds=0, **kw)

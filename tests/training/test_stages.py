@@ -67,7 +67,9 @@ def test_joint_search_and_refits(chain):
                              "beta_z_scale": cfg.beta_z_scales[0], "nu": cfg.nus[0], "C": cfg.dampings[0]}
     assert len(search.cv_rows) == 1  # one value per grid: every sweep revisits the same setting
     assert search.val_error == pytest.approx(problem.validate(search.regressor))
-    assert [r["round"] for r in refits.rows] == list(range(cfg.closed_loop_rounds + 1))
+    n = len(refits.rows) - 1  # rounds run: up to the first refit that is not kept
+    assert 1 <= n <= cfg.closed_loop_rounds and [r["round"] for r in refits.rows] == list(range(n + 1))
+    assert all(r["kept"] for r in refits.rows[:-1]) and (n == cfg.closed_loop_rounds or not refits.rows[-1]["kept"])
     assert refits.val_error <= search.val_error  # a refit is kept only when it validates better
     assert refits.val_error == pytest.approx(min(r["val_error_deg"] for r in refits.rows), abs=1e-4)
     assert refits.activity_floor >= 0 and math.isfinite(refits.activity_floor)

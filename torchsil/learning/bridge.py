@@ -90,7 +90,8 @@ class _Normal:
 
     def gram(self, active: Tensor) -> tuple[Tensor, Tensor]:
         if self.cols is None or not bool(torch.isin(active, self.cols).all()):
-            Fa = self.F[:, active]  # [N, k]
+            every = active.numel() == self.F.shape[1]  # all columns (ascending, distinct): no [N, P] copy
+            Fa = self.F if every else self.F[:, active]  # [N, k]
             self.cols, self.G, self.FtT = active, Fa.T @ Fa, Fa.T @ self.T
             return self.G, self.FtT
         pos = torch.searchsorted(self.cols, active)  # [k]

@@ -21,7 +21,7 @@ from torch import Tensor
 
 from torchsil._checks import check_param, check_shape
 
-__all__ = ["squared_distances", "fold_centres", "folded_log_kernel", "DIRECT_LIMIT"]
+__all__ = ["squared_distances", "fold_centres", "folded_log_kernel", "DIRECT_LIMIT", "CHUNK_ELEMENTS"]
 
 #: at most this many elements in the broadcast [N, P, n] difference; larger problems use the expansion in float64
 DIRECT_LIMIT = 1 << 22
@@ -88,4 +88,24 @@ def squared_distances(a: Tensor, b: Tensor, *, direct_limit: int = DIRECT_LIMIT)
     if a.shape[0] * b.shape[0] * n <= direct_limit:
         return ((a[:, None, :] - b[None]) ** 2).sum(-1)  # [N, P]
     mu, G, c, omega = fold_centres(b)
-    return (0.0 - folded_log_kernel(a.double(), mu, G, c, omega)).to(a.dtype)  # 0 − (−0) = +0
+    out = torch.empty(a.shape[0], b.shape[0], dtype=a.dtype, device=a.device)  # [N, P]
+    rows = _chunk_rows(b.shape[0]) if a.device.type == "cpu" else max(a.shape[0], 1)
+    for i in range(0, a.shape[0], rows):  # row blocks: the float64 temporaries stay small (see _chunk_rows)
+        out[i:i + rows] = 0.0 - folded_log_kernel(a[i:i + rows].double(), mu, G, c, omega)  # 0 − (−0) = +0
+    return out
+
+
+#: float64 elements per row block of the expansion path on CPU (2 MiB)
+CHUNK_ELEMENTS = 1 << 18
+
+
+def _chunk_rows(width: int) -> int:
+    """Rows per block of the CPU expansion path: a multiple of 64 with about :data:`CHUNK_ELEMENTS` elements.
+
+    Why blocks: a [N, P] float64 temporary of the whole problem (200 MB for the joint fit's 25,000 × 1,000) is a
+    fresh mmap of the C allocator every time, and its page faults cost more than the arithmetic (measured on
+    this project's 2-core VM: 2.2-3.3x less thread CPU time for ``local_scatter_neighbours`` with 128-row blocks
+    than with 2048-row ones). Whole multiples of 64 rows, because MKL's GEMM gave bit-identical rows for every
+    block of 64 rows or more in a test (and not for blocks of 1 or 7), so blocking does not change the result.
+    """
+    return max(64, (CHUNK_ELEMENTS // max(width, 1)) // 64 * 64)

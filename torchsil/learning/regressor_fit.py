@@ -64,11 +64,12 @@ def trajectory_tangents(x_seqs: Sequence[Tensor]) -> Tensor:
     return torch.cat(out, 0)
 
 
-def local_scatter_neighbours(x: Tensor, k: int, chunk: int = 2048) -> Tensor:
+def local_scatter_neighbours(x: Tensor, k: int, chunk: int = 128) -> Tensor:
     """Indices of the k nearest other training states of every state (Euclidean; the state itself excluded).
 
     Args:
-        x: states. k: neighbours per state (clipped to N - 1). chunk: rows per distance block (memory).
+        x: states. k: neighbours per state (clipped to N - 1). chunk: rows per distance block (memory; small
+            blocks also avoid the page faults of large temporaries: 128 rows took 2-3x less CPU than 2048).
 
     Returns:
         neighbour indices.
@@ -239,7 +240,7 @@ def kernel_widths_from_data(x: Tensor, z: Tensor) -> tuple[float, float]:
 def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor, beta_z: float, nu: float,
                   C: str | float = "learned", observation_only: bool = False, centres: str | int = "training",
                   seed: int = 0, ridge: float = 1e-3, max_iter: int = 50, tol: float = 1e-4,
-                  prune_tol: float = 1e-4, normalise: bool = False,
+                  prune_tol: float = 1e-4, normalise: bool = False, rounds: int = 1,
                   progress: bool = False) -> tuple[SparseKernelRegressor, dict]:
     """Fit ``x = C x_hat + D phi(x_hat, z) + bias`` (paper eqs. 3-4) with the bridge RVM trainer (fig. 4).
 
@@ -258,14 +259,22 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
         centres: "training" (all distinct examples) or the most candidates to draw.
         seed: the subset draw. ridge, max_iter, tol, prune_tol, progress: passed to :func:`fit_bridge`.
         normalise: regress on normalised activations phi / sum phi (:func:`torchsil.learning.regressor.kernel_basis`).
-            The bridge selects the relevance set on the basis normalised over all candidates; the weights are
-            then refitted (ridge, same relative ``ridge``) on the basis normalised over the kept set, which is
-            what the module evaluates.
+            The bridge selects the relevance set on the basis normalised over the candidates of its round (see
+            ``rounds``); the weights are then refitted (ridge, same relative ``ridge``) on the basis normalised
+            over the kept set, which is what the module evaluates.
+        rounds: with ``normalise``, the most bridge fits: round 0 on the basis normalised over all candidates,
+            each later one on the basis renormalised over the previous round's survivors, until a round keeps
+            every column it was offered (a fixed point: the bridge on the module's own basis prunes nothing) or
+            ``rounds`` ran. 1 (the default): round 0 only. Why more: a column pruned in round 0 leaves its
+            responsibility unclaimed there (the basis no longer sums to 1), while the module hands it to the
+            neighbours; measured on the default data (``docs/rvm_benchmark.md``) the fixed point keeps 1-7 %
+            fewer vectors at about the same selection error, after 2-3 rounds.
 
     Returns:
-        (module, info) with info keys ``n_candidates``, ``n_relevance``, ``history`` (bridge), ``train_rms``
-        (RMS of module(x_hat, z) - x over all pairs and dimensions), ``n_iter``, ``converged``, ``C_mode``,
-        ``beta_x``, ``beta_z``, ``nu``.
+        (module, info) with info keys ``n_candidates``, ``n_relevance``, ``history`` (bridge iterations of every
+        round, each with its ``round``), ``rounds`` (per round: ``round``, ``n_offered``, ``n_kept``),
+        ``train_rms`` (RMS of module(x_hat, z) - x over all pairs and dimensions), ``n_iter`` (over all rounds),
+        ``converged`` (of the last round), ``C_mode``, ``beta_x``, ``beta_z``, ``nu``.
 
     Shape:
         x_hat [N, m], z [N, d], x [N, m].
@@ -319,7 +328,8 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
     x_c, z_c = x[cand], z[cand]  # [P, m], [P, d]
 
     check_param("normalise", normalise, kind=bool)
-    phi = kernel_basis(kernel_log_activity(x_hat, z, x_c, z_c, bx, bz, observation_only), normalise)  # [N, P]
+    check_param("rounds", rounds, kind=int, low=1)
+    log_phi = kernel_log_activity(x_hat, z, x_c, z_c, bx, bz, observation_only)  # [N, P]
     ones = torch.ones(n, 1, dtype=dtype, device=device)
     learned = (not observation_only) and C == "learned"
     if observation_only:
@@ -329,19 +339,33 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
     else:
         s = 1.0 if C == "identity" else float(C)
         c_mode = f"s={s:g}"
-    cols = [phi, x_hat, ones] if learned else [phi, ones]
-    Phi = torch.cat(cols, 1)  # [N, P (+ m) + 1]
-    always_keep = torch.zeros(Phi.shape[1], dtype=torch.bool, device=device)
-    always_keep[P:] = True
+    extra_cols = [x_hat, ones] if learned else [ones]
     target = x - s * x_hat if s != 0.0 else x
-    res = fit_bridge(Phi, target, float(nu), ridge=ridge, max_iter=max_iter, tol=tol, prune_tol=prune_tol,
-                     always_keep=always_keep, progress=progress)
-    is_kernel = res.keep < P
-    kept = res.keep[is_kernel]
-    W = res.weights  # [k, m]
-    if normalise and kept.numel() > 0:  # refit on the basis the module evaluates: normalised over the kept set
-        basis = kernel_basis(kernel_log_activity(x_hat, z, x_c[kept], z_c[kept], bx, bz, observation_only), True)
-        Phi_k = torch.cat([basis] + cols[1:], 1).double()  # [N, k]: same column order as res.keep
+    # the bridge, on the basis normalised over the columns still alive (module docstring, "Normalised kernels")
+    alive = torch.arange(P, device=device)  # [k] candidate indices of this round's kernel columns
+    round_rows, history, n_iter = [], [], 0
+    for r in range(rounds if normalise else 1):
+        basis = kernel_basis(log_phi[:, alive], normalise)  # [N, k]
+        Phi = torch.cat([basis] + extra_cols, 1)  # [N, k (+ m) + 1]
+        k = alive.numel()
+        always_keep = torch.zeros(Phi.shape[1], dtype=torch.bool, device=device)
+        always_keep[k:] = True
+        res = fit_bridge(Phi, target, float(nu), ridge=ridge, max_iter=max_iter, tol=tol, prune_tol=prune_tol,
+                         always_keep=always_keep, progress=progress)
+        is_kernel = res.keep < k
+        history += [dict(h, round=r) for h in res.history]
+        n_iter += res.n_iter
+        round_rows.append({"round": r, "n_offered": k, "n_kept": int(is_kernel.sum())})
+        fixed_point = int(is_kernel.sum()) == k
+        alive = alive[res.keep[is_kernel]]
+        if fixed_point or alive.numel() == 0:
+            break
+    kept = alive
+    W = res.weights  # [k', m] (k' = kept kernels + the always-kept columns), rows in res.keep order
+    is_kernel = res.keep < k
+    if normalise and kept.numel() > 0:  # refit (ridge) on the basis the module evaluates: normalised over the kept set
+        basis = kernel_basis(log_phi[:, kept], True)
+        Phi_k = torch.cat([basis] + extra_cols, 1).double()  # [N, k']: same column order as res.keep
         G = Phi_k.T @ Phi_k
         G = G + ridge * torch.diag(G.diagonal().clamp_min(1e-12))
         W = torch.linalg.solve(G, Phi_k.T @ target.double()).to(dtype)
@@ -352,16 +376,18 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
     D = W[is_kernel].T.contiguous()  # [m, p]
     bias = W[res.keep == Phi.shape[1] - 1][0]
     if learned:
-        rows = (res.keep >= P) & (res.keep < P + m)
+        rows = (res.keep >= k) & (res.keep < k + m)
         Cmat = W[rows].T.contiguous()  # rows come ascending: x_hat dimension order
     else:
         Cmat = s * torch.eye(m, dtype=dtype, device=device)
     module = SparseKernelRegressor(x_c[kept], z_c[kept], D, Cmat, bias, bx, bz, observation_only=observation_only,
                                    normalise=normalise)
-    with torch.no_grad():
-        pred, _ = module(x_hat, z)
+    with torch.no_grad():  # module(x_hat, z), from the log-activations at hand (the same formula, paper eq. 3)
+        pred = kernel_basis(log_phi[:, kept], normalise) @ D.T + bias
+        if not observation_only:
+            pred = pred + x_hat @ Cmat.T
     train_rms = float(((pred - x) ** 2).mean().sqrt())
-    info = dict(n_candidates=P, n_relevance=module.num_relevance, history=res.history, train_rms=train_rms,
-                n_iter=res.n_iter, converged=res.converged, C_mode=c_mode, beta_x=bx.detach().clone(),
+    info = dict(n_candidates=P, n_relevance=module.num_relevance, history=history, rounds=round_rows,
+                train_rms=train_rms, n_iter=n_iter, converged=res.converged, C_mode=c_mode, beta_x=bx.detach().clone(),
                 beta_z=float(beta_z), nu=float(nu))
     return module, info

@@ -526,22 +526,25 @@ def search_joint(problem: JointProblem, *, progress: bool = True) -> JointSearch
 
 
 def refit_closed_loop(problem: JointProblem, search: JointSearch) -> Refits:
-    """``config.closed_loop_rounds`` refits, each on the states the previous round's tracker visits on the
-    training sequences (METHOD.md §8, closed-loop drift); a refit is kept only when it tracks the validation
-    sequence better. Then the track-loss floor: 1e-3 × the 1 % quantile of the kept tracker's total kernel
-    activity on its own validation track."""
+    """Up to ``config.closed_loop_rounds`` refits, each on the states the previous round's (kept) tracker visits
+    on the training sequences (METHOD.md §8, closed-loop drift); a refit is kept only when it tracks the
+    validation sequence better, and the rounds stop at the first refit that does not (its states came from a
+    tracker no better than the kept one: the next round would refit on much the same states, and the selection
+    would throw it away too; on the default data no round has ever been kept). Then the track-loss floor:
+    1e-3 × the 1 % quantile of the kept tracker's total kernel activity on its own validation track."""
     cfg, f = problem.config, problem.features
     regressor, info, best_err = search.regressor, search.info, search.val_error
-    rows = [{"round": 0, "val_error_deg": round(best_err, 4), "n_relevance": regressor.num_relevance}]
-    current = regressor
+    rows = [{"round": 0, "val_error_deg": round(best_err, 4), "n_relevance": regressor.num_relevance, "kept": True}]
     for r in range(cfg.closed_loop_rounds):
-        extra = [closed_loop_x_hat(problem.make_tracker(current), z, x) for z, x in zip(f.zs_train, f.xs_train)]
+        extra = [closed_loop_x_hat(problem.make_tracker(regressor), z, x) for z, x in zip(f.zs_train, f.xs_train)]
         cand, cand_info = problem.fit(search.params, extra)
-        current = cand
         err = problem.validate(cand)
-        rows.append({"round": r + 1, "val_error_deg": round(err, 4), "n_relevance": cand.num_relevance})
-        if err < best_err:
-            regressor, info, best_err = cand, cand_info, err
+        better = err < best_err
+        rows.append({"round": r + 1, "val_error_deg": round(err, 4), "n_relevance": cand.num_relevance,
+                     "kept": better})
+        if not better:
+            break
+        regressor, info, best_err = cand, cand_info, err
     act = problem.make_tracker(regressor).track_observations(f.z_val, init=f.x_val[:2], reinit=False).total_activity
     floor = float(torch.quantile(act.double(), 0.01)) * 1e-3
     return Refits(regressor=regressor, info=info, val_error=best_err, rows=rows, activity_floor=floor)
