@@ -87,17 +87,23 @@ class _Normal:
         self.cols: Tensor | None = None  # [c] columns the cached Gram matrix covers, ascending
         self.G: Tensor | None = None  # [c, c]
         self.FtT: Tensor | None = None  # [c, M]
+        self.last: tuple[Tensor, Tensor, Tensor] | None = None  # (active, G, FtT) of the last look-up
 
     def gram(self, active: Tensor) -> tuple[Tensor, Tensor]:
+        last = self.last  # an iteration asks for the same columns three times (objective, solve, objective)
+        if last is not None and last[0].numel() == active.numel() and bool(torch.equal(last[0], active)):
+            return last[1], last[2]
         if self.cols is None or not bool(torch.isin(active, self.cols).all()):
             every = active.numel() == self.F.shape[1]  # all columns (ascending, distinct): no [N, P] copy
             Fa = self.F if every else self.F[:, active]  # [N, k]
             self.cols, self.G, self.FtT = active, Fa.T @ Fa, Fa.T @ self.T
+            self.last = (active, self.G, self.FtT)
             return self.G, self.FtT
         pos = torch.searchsorted(self.cols, active)  # [k]
         G, FtT = self.G[pos][:, pos], self.FtT[pos]
         if active.numel() < 0.75 * self.cols.numel():  # shrink the cache so later look-ups stay cheap
             self.cols, self.G, self.FtT = active, G, FtT
+        self.last = (active, G, FtT)
         return G, FtT
 
     def cached(self, active: Tensor) -> bool:
