@@ -528,10 +528,11 @@ def search_joint(problem: JointProblem, *, progress: bool = True) -> JointSearch
 def refit_closed_loop(problem: JointProblem, search: JointSearch) -> Refits:
     """Up to ``config.closed_loop_rounds`` refits, each on the states the previous round's (kept) tracker visits
     on the training sequences (METHOD.md §8, closed-loop drift); a refit is kept only when it tracks the
-    validation sequence better, and the rounds stop at the first refit that does not (its states came from a
-    tracker no better than the kept one: the next round would refit on much the same states, and the selection
-    would throw it away too; on the default data no round has ever been kept). Then the track-loss floor:
-    1e-3 × the 1 % quantile of the kept tracker's total kernel activity on its own validation track."""
+    validation sequence better, and the rounds stop at the first refit that is not (a later round would start
+    from the states of a tracker the selection rejected; rows say ``kept``). On the default data round 1 is kept
+    and round 2 rejected, so nothing is skipped there; where round 1 is rejected, a fit and a tracking pass of
+    every training sequence are. Then the track-loss floor: 1e-3 × the 1 % quantile of the kept tracker's total
+    kernel activity on its own validation track."""
     cfg, f = problem.config, problem.features
     regressor, info, best_err = search.regressor, search.info, search.val_error
     rows = [{"round": 0, "val_error_deg": round(best_err, 4), "n_relevance": regressor.num_relevance, "kept": True}]
