@@ -33,6 +33,8 @@ def chain(tiny_training, tmp_path_factory) -> dict:
     r["peers_split"] = B.fit_peer_models(cfg, r["features"], rows=r["split"].fit_rows)
     r["mirrors"] = D.mirror_features(cfg, r["data"], r["renders"], r["features"], progress=False) \
         if cfg.mirror_examples else None
+    r["rendered_mirrors"] = r["mirrors"] if r["mirrors"] is not None else \
+        D.mirror_features(cfg, r["data"], r["renders"], r["features"], progress=False)
     r["hypothesis_split"], _ = S.hypothesis_stage(cfg, r["features"], r["renders"].train.empty, r["data"].codec,
                                                   r["dynamics"], rows=r["split"].fit_rows, mirrors=r["mirrors"])
     r["selection"] = S.select_model(r["problem"], r["search"], r["obs_split"], r["peers_split"].peers,

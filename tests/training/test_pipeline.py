@@ -15,7 +15,7 @@ REPORT_KEYS = ["torchsil_version", "config", "data", "test", "val", "selection",
                "damping_sweep", "machine", "domain_gap", "hypotheses", "timings_s"]
 STAGES = ["load motions", "render silhouettes", "fit descriptor", "describe silhouettes", "fit dynamics",
           "fit observation-only RVM", "fit peers", "fit joint regressor (cross-validation)", "closed-loop refits",
-          "render mirrors", "model selection", "evaluate",
+          "model selection", "evaluate",  # + "render mirrors" before "model selection" with mirror_examples
           "fit hypothesis model", "automatic initialisation", "evaluate tracking modes", "reprojection IoU (reference)",
           "domain gap", "save", "total"]
 

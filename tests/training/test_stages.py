@@ -157,16 +157,17 @@ def test_rendered_mirrors_are_the_training_rows_mirrored(chain):
     from torchsil.runtime.hypotheses import apply_mirror
     from torchsil.runtime.sequence import nearest_count
 
-    mir, f, cfg = chain["mirrors"], chain["features"], chain["config"]
-    assert cfg.mirror_examples and mir is not None
+    mir, f, cfg = chain["rendered_mirrors"], chain["features"], chain["config"]
     assert mir.z.shape == f.z_train.shape and mir.x.shape == f.x_train.shape
     perm, sign = mirror_map(chain["data"].codec)
     np.testing.assert_allclose(mir.x.numpy(), apply_mirror(f.x_train.numpy(), perm, sign), atol=1e-3)
     both = ~chain["renders"].train.empty & ~mir.empty
     gap = (mir.z[both] - f.z_train[both]).norm(dim=1)
     assert float(gap.median()) > 1e-3  # a mirror's render differs from the original's (perspective, occlusion)
-    model = chain["hypothesis_model"]
+    model, _ = S.hypothesis_stage(cfg, f, chain["renders"].train.empty, chain["data"].codec, chain["dynamics"],
+                                  mirrors=mir)
     assert not bool(model.mirror_candidates) and model.num_examples == 2 * int(both.sum())
+    assert bool(chain["hypothesis_model"].mirror_candidates) == (not cfg.mirror_examples)
     tables = model.tables(chain["dynamics"].dynamics)
     assert nearest_count(tables, 5) == 10
     X, Z = tables.candidates(np.array([0, 3]))

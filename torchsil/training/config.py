@@ -113,9 +113,10 @@ class TrainConfig:
     hypotheses: int = _opt(20, "multiple-hypothesis tracking: K, for 2K candidate poses per frame (the 2K training "
                             "examples nearest in z, rendered mirrors included, or the K nearest and their copied "
                             "mirrors); the shipped tracker's default mode is offline Viterbi over them")
-    mirror_examples: bool = _opt(True, "render the front/back mirror of every training pose and keep it among the "
-                                       "hypothesis examples, scored by its own silhouette (off: each example's mirror "
-                                       "is offered with the example's descriptor)")
+    mirror_examples: bool = _opt(False, "render the front/back mirror of every training pose and keep it among the "
+                                        "hypothesis examples, scored by its own silhouette (off: each example's "
+                                        "mirror is offered with the example's descriptor; the two tie on held-out "
+                                        "clips, see benchmarks/generalisation.py, and off is smaller and faster)")
     hypothesis_examples: int = _opt(0, "training examples the hypothesis model keeps (0: all; a uniform subset "
                                        "otherwise: fewer is smaller and faster, and less accurate)")
     max_centres: int = _opt(1000, "candidate basis functions offered to the bridge (subsampled)")
