@@ -11,7 +11,10 @@
 ``refit_closed_loop``    rounds on the states the tracker itself visits on the training sequences, kept only when
                          they track the validation sequence better; the track-loss floor → :class:`Refits`
 ``select_model``         the shipped model: the joint regressor, or the observation-only one when the joint loses
-                         to it or to the best peer on the selection data → :class:`Selection`
+                         to it or to the best peer on the selection data; and the tracker's default mode (offline
+                         multiple hypotheses unless the single-hypothesis tracker beats it there) → :class:`Selection`
+``hypothesis_stage``     the offline / online modes' examples and noise scales (on the selection split's rows for
+                         the selection, on all rows for the shipped tracker)
 
 Selection data (:func:`selection_split`). Hyperparameters used to be chosen on the closed-loop error over the
 validation sequence alone, and a validation walk that does not turn did not warn of a joint model that fails on
@@ -39,6 +42,13 @@ only when its selection error is below the observation-only model's and no worse
 the observation-only regressor is shipped as the tracker's regressor (a ``SparseKernelRegressor`` with β_x = 0,
 C = 0, so ``Tracker(regressor=observation_regressor)`` tracks exactly as observation-only). When the best peer
 beats both, the verdict says so (a peer is no tracker: it has no dynamics and no track-loss signal).
+
+Default mode (:func:`decide_default_mode`): the offline mode (second-order Viterbi over training examples,
+:func:`torchsil.runtime.sequence.track_offline`) is scored on the same windows from an automatic start, its
+examples those of the selection split only (:func:`hypothesis_stage` with ``rows``: no held-out frame is an
+example, so it cannot look its answer up). It is the tracker's ``TrackerConfig.default_mode`` (what
+``mode="auto"`` runs) unless the shipped regressor's single-hypothesis error there is lower; a peer that beats the
+chosen mode is a WARNING in the verdict.
 """
 from __future__ import annotations
 
