@@ -32,7 +32,8 @@ def load(name: str, shared):
     return _CACHE[name]
 OUTFITS = [Outfit(legwear="skirt", hem=0.5), Outfit(legwear="skirt", hem=1.0, flare=0.1), Outfit(legwear="loose"),
            Outfit(coat=0.7), Outfit(hair="long"), Outfit(hair="bun"), Outfit(hair="ponytail"),
-           Outfit(bag="handbag", bag_side="left"), Outfit(bag="shoulder_bag"), Outfit(bag="backpack")]
+           Outfit(bag="handbag", bag_side="left"), Outfit(bag="shoulder_bag"), Outfit(bag="backpack"),
+           Outfit(ease=0.02, shoes=0.01)]
 
 
 @pytest.fixture(params=BVH_FILES + ["deepmimic_walk"])
@@ -64,6 +65,10 @@ class TestSampling:
         outfits = [sample_outfit(torch.Generator().manual_seed(s)) for s in range(400)]
         assert {o.hair for o in outfits} == set(HAIR) and {o.bag for o in outfits} == set(BAGS)
         assert 0.15 < np.mean([o.legwear == "skirt" for o in outfits]) < 0.35
+        ease, shoes = np.array([o.ease for o in outfits]), np.array([o.shoes for o in outfits])
+        assert 0.005 <= ease.min() and ease.max() <= 0.025 and ease.std() > 0.004
+        assert 0.004 <= shoes.min() and shoes.max() <= 0.012 and shoes.std() > 0.001
+        assert not any(o.is_plain() for o in outfits)  # everyone sampled wears clothes
 
     def test_reproducible(self):
         a = sample_body_shape(torch.Generator().manual_seed(3)), sample_outfit(torch.Generator().manual_seed(3))
@@ -120,6 +125,25 @@ class TestShapedBody:
                 for n, b in (("plain", plain), ("wide", body_model(sk, shape=BodyShape(hips=1.3, shoulders=1.1))))}
         assert int(wide["wide"].sum()) > int(wide["plain"].sum())
         assert int(wide["wide"].sum(1).max()) > int(wide["plain"].sum(1).max())
+
+    def test_ease_and_shoes_widen_clothed_parts(self):
+        sk = load("deepmimic_walk", None).skeleton
+        h = sk.height()
+        plain = body_model(sk)
+        body = body_model(sk, outfit=Outfit(ease=0.02, shoes=0.01))
+        assert torch.equal(body.start, plain.start) and body.kinds == plain.kinds
+        for k, (rp, rb) in enumerate(zip(plain.radius_start.tolist(), body.radius_start.tolist())):
+            kind = body.kinds[k]
+            add = 0.02 if kind in ("thigh", "shin", "upper_arm", "forearm", "torso", "pelvis") else (
+                0.01 if kind == "foot" else None)
+            if add is not None:
+                assert rb == pytest.approx(rp + add * h), kind
+            elif kind in ("head", "neck", "hand"):
+                assert rb == pytest.approx(rp), kind
+        with pytest.raises(ValueError, match="'ease'"):
+            Outfit(ease=0.1)
+        with pytest.raises(ValueError, match="'shoes'"):
+            Outfit(shoes=-0.01)
 
     def test_outfits_on_every_skeleton(self, motion):
         sk = motion.skeleton

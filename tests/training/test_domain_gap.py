@@ -40,10 +40,28 @@ def test_training_specs():
         G.training_specs(TrainConfig(appearance_copies=1), [m], views)
 
 
+def test_clothed_training_specs():
+    m = load_motion("humanoid3d_walk", fps=30.0)
+    views = [0.0, 90.0]
+    plain = G.training_specs(TrainConfig(), [m], views)
+    one = G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="clothed"), [m], views)
+    assert one[:2] == plain and len(one) == 4
+    assert all(s.body_shape is None and s.augment is None for s in one[2:])
+    assert [(s.outfit.ease, s.outfit.shoes) for s in one[2:]] == [(0.015, G.CLOTHED_SHOES)] * 2
+    three = G.training_specs(TrainConfig(appearance_copies=3, appearance_kind="clothed", augment="real_masks"),
+                             [m], views)
+    assert [s.outfit.ease for s in three[2:]] == [0.01, 0.01, 0.015, 0.015, 0.02, 0.02]  # one copy per thickness
+    assert all(s.augment == REAL_MASKS for s in three[2:]) and len({s.augment_seed for s in three[2:]}) == 6
+    assert [o.ease for o in G.clothed_outfits(2)] == list(G.CLOTHED_EASE) and G.clothed_outfits(0) == []
+    with pytest.raises(ValueError, match="'n'"):
+        G.clothed_outfits(-1)
+
+
 @pytest.mark.parametrize("changes, name", [
     (dict(appearance_copies=-1), "appearance_copies"), (dict(appearance_copies=1.5), "appearance_copies"),
     (dict(augment="blur", appearance_copies=1), "augment"), (dict(augment="real_masks"), "augment"),
     (dict(keep_plain=False), "keep_plain"), (dict(appearance_seed=-1), "appearance_seed"),
+    (dict(appearance_kind="naked", appearance_copies=1), "appearance_kind"),
     (dict(real_masks="x.npz"), "real_masks"), (dict(real_masks=("/nonexistent/masks.npz",)), "real_masks\\[0\\]"),
 ])
 def test_exception(changes, name, tmp_path):

@@ -440,7 +440,8 @@ def _split_arm(t: _Tree, chain: list[int]) -> tuple[int, int, int]:
 
 
 def _shaped_radii(shape: BodyShape | None, outfit: Outfit | None) -> dict[str, tuple[float, ...]]:
-    """:data:`RADII` under a body shape and an outfit's loose trousers / coat (``RADII`` itself when plain).
+    """:data:`RADII` under a body shape and an outfit's loose trousers / coat / clothing ease / shoes (``RADII``
+    itself when plain).
 
     Trunk corners grow additively (0.11 H of shoulder-corner radius per unit of ``shoulders``, 0.08 H of
     hip-corner radius per unit of ``hips``), so that ``shoulders`` and ``hips`` move the trunk's outline by
@@ -448,7 +449,9 @@ def _shaped_radii(shape: BodyShape | None, outfit: Outfit | None) -> dict[str, t
     """
     loose = outfit is not None and outfit.legwear == "loose"
     coat = outfit is not None and outfit.coat > 0
-    if (shape is None or shape.is_default()) and not loose and not coat:
+    ease = float(outfit.ease) if outfit is not None else 0.0
+    shoes = float(outfit.shoes) if outfit is not None else 0.0
+    if (shape is None or shape.is_default()) and not loose and not coat and ease == 0.0 and shoes == 0.0:
         return RADII
     s = shape if shape is not None else BodyShape()
     mult = {"pelvis": s.hips, "torso": s.girth, "clavicle": s.shoulders, "neck": s.girth ** 0.5, "head": s.head,
@@ -465,7 +468,16 @@ def _shaped_radii(shape: BodyShape | None, outfit: Outfit | None) -> dict[str, t
         k = outfit.looseness
         for part in ("upper_arm", "forearm"):
             R[part] = tuple(r * k for r in R[part])
+    if ease > 0:  # clothes over the trunk, arms and legs (not the head, neck or hands)
+        for part in _CLOTHED:
+            R[part] = tuple(r + ease for r in R[part])
+    if shoes > 0:
+        R["foot"] = tuple(r + shoes for r in R["foot"])
     return R
+
+
+#: the parts an outfit's ``ease`` (clothing thickness) widens
+_CLOTHED = ("pelvis", "torso", "clavicle", "hip_corner", "shoulder_corner", "thigh", "shin", "upper_arm", "forearm")
 
 
 def _dress(bld: "_Builder", outfit: Outfit, R: dict, *, legs, leg_parts, arms, hips, shoulders, spine, neck, base,

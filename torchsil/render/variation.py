@@ -50,6 +50,8 @@ _LIMB_JITTER = (0.90, 1.10)
 _SHOULDERS = (0.90, 1.10)
 _HIPS = (0.90, 1.20)
 _HEAD = (0.93, 1.07)
+_EASE = (0.005, 0.025)  # clothing thickness per side, statures (see Outfit.ease)
+_SHOES = (0.004, 0.012)  # shoe allowance on the foot radii, statures
 
 
 @dataclass(frozen=True)
@@ -97,6 +99,9 @@ class Outfit:
         bag: ``"none"``, ``"handbag"`` (hanging from a hand), ``"shoulder_bag"`` (at a hip) or ``"backpack"``.
         bag_side: ``"left"`` or ``"right"`` (handbag and shoulder bag).
         bag_size: bag radius in statures (0.03 – 0.07).
+        ease: clothing thickness in statures, added to the radius of the trunk, arms and legs (0: the bare
+            capsule body; everyday clothes 0.005 – 0.025, i.e. 1 – 4 cm a side on a 170 cm person).
+        shoes: added to the foot radii, in statures (0: bare capsule feet; shoes 0.004 – 0.012).
     """
 
     legwear: str = "fitted"
@@ -109,6 +114,8 @@ class Outfit:
     bag: str = "none"
     bag_side: str = "right"
     bag_size: float = 0.045
+    ease: float = 0.0
+    shoes: float = 0.0
 
     def __post_init__(self) -> None:
         check_param("legwear", self.legwear, choices=LEGWEAR)
@@ -121,9 +128,12 @@ class Outfit:
         check_param("bag", self.bag, choices=BAGS)
         check_param("bag_side", self.bag_side, choices=("left", "right"))
         check_param("bag_size", self.bag_size, kind=(int, float), low=0.02, high=0.1)
+        check_param("ease", self.ease, kind=(int, float), low=0.0, high=0.05)
+        check_param("shoes", self.shoes, kind=(int, float), low=0.0, high=0.03)
 
     def is_plain(self) -> bool:
-        return self.legwear == "fitted" and self.coat == 0.0 and self.hair == "none" and self.bag == "none"
+        return (self.legwear == "fitted" and self.coat == 0.0 and self.hair == "none" and self.bag == "none"
+                and self.ease == 0.0 and self.shoes == 0.0)
 
 
 def _check_generator(generator) -> None:
@@ -190,7 +200,7 @@ def sample_outfit(generator: torch.Generator, *, p_skirt: float = 0.25, p_loose:
     if p_long_hair + p_bun + p_ponytail > 1 + 1e-12:
         raise ValueError(f"'p_long_hair' + 'p_bun' + 'p_ponytail' must be <= 1, got "
                          f"{p_long_hair + p_bun + p_ponytail} instead")
-    u = torch.rand(12, generator=generator, dtype=torch.float64).tolist()
+    u = torch.rand(14, generator=generator, dtype=torch.float64).tolist()
     legwear = "skirt" if u[0] < p_skirt else "loose" if u[0] < p_skirt + p_loose else "fitted"
     hair = ("long" if u[1] < p_long_hair else "bun" if u[1] < p_long_hair + p_bun
             else "ponytail" if u[1] < p_long_hair + p_bun + p_ponytail else "none")
@@ -198,4 +208,5 @@ def sample_outfit(generator: torch.Generator, *, p_skirt: float = 0.25, p_loose:
     bag = BAGS[1 + min(int(u[5] * 3), 2)] if u[4] < p_bag else "none"
     return Outfit(legwear=legwear, hem=0.4 + 0.6 * u[6], flare=0.05 + 0.05 * u[7], coat=coat,
                   looseness=1.2 + 0.4 * u[8], hair=hair, hair_length=0.15 + 0.17 * u[9], bag=bag,
-                  bag_side="left" if u[10] < 0.5 else "right", bag_size=0.035 + 0.03 * u[11])
+                  bag_side="left" if u[10] < 0.5 else "right", bag_size=0.035 + 0.03 * u[11],
+                  ease=_EASE[0] + (_EASE[1] - _EASE[0]) * u[12], shoes=_SHOES[0] + (_SHOES[1] - _SHOES[0]) * u[13])

@@ -127,6 +127,10 @@ class TrainConfig:
     appearance_copies: int = _opt(0, "extra renders of every training motion x view, each copy with its own sampled "
                                   "body shape and outfit (torchsil.render.variation); 0: capsule bodies only "
                                   "(measured: docs/appearance_tradeoff.md)")
+    appearance_kind: str = _opt("sampled", "what the appearance copies wear: 'sampled' (a random body shape and "
+                                "outfit per sequence) or 'clothed' (copy c of N: the average body in everyday "
+                                "clothes, ease 0.010-0.020 statures a side from the first copy to the last, and "
+                                "shoes; the same person in every sequence of a copy)")
     keep_plain: bool = _opt(True, "with appearance_copies, keep the plain capsule-body renders too")
     augment: str = _opt("none", "mask augmentation of the appearance copies: 'none' or 'real_masks' "
                         "(torchsil.render.augment.REAL_MASKS)")

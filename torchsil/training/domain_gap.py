@@ -4,9 +4,12 @@ The tracker learns from capsule-body renders; real silhouettes (clothes, hair, b
 soft edges) fall further from every training descriptor than synthetic test renders do. Two halves:
 
 * :func:`training_specs`: the training sequences of the render stage: the plain motion × view sequences
-  (kept unless ``keep_plain=False``) plus ``appearance_copies`` copies of them, each copy with a sampled body
-  shape and outfit per sequence (:func:`torchsil.render.dataset.vary_sequences`, seed ``appearance_seed + copy``)
-  and the ``augment`` policy (:data:`AUGMENT_POLICIES`). Validation and test stay plain renders.
+  (kept unless ``keep_plain=False``) plus ``appearance_copies`` copies of them. ``appearance_kind="sampled"``:
+  each copy with a sampled body shape and outfit per sequence (:func:`torchsil.render.dataset.vary_sequences`,
+  seed ``appearance_seed + 1009·copy``); ``"clothed"``: copy c of N is the average body in everyday clothes in
+  every sequence (:func:`clothed_outfits`: clothing ease from 0.010 to 0.020 statures a side over the copies,
+  shoes 0.008), so each clothing thickness is seen in every pose and view. Both take the ``augment`` policy
+  (:data:`AUGMENT_POLICIES`). Validation and test stay plain renders.
 * :func:`domain_gap_report`: for the synthetic test renders and each ``real_masks`` set, the median over frames
   of the distance from a frame's z to the nearest training z (``nn_distance``), its ratio to the synthetic
   test's (``ratio``: the gap; 1 = real frames are as close to the training set as synthetic ones), and the
@@ -26,6 +29,7 @@ Example:
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -36,14 +40,24 @@ from torch import Tensor
 from torchsil.mocap.motion import Motion
 from torchsil.render.augment import REAL_MASKS, AugmentPolicy
 from torchsil.render.dataset import SequenceSpec, vary_sequences
+from torchsil.render.variation import Outfit
 from torchsil.runtime.checks import check_param
 from torchsil.training.config import TrainConfig, check_config
 
-__all__ = ["AUGMENT_POLICIES", "check_appearance_config", "training_specs", "load_real_masks",
+__all__ = ["AUGMENT_POLICIES", "APPEARANCE_KINDS", "CLOTHED_EASE", "CLOTHED_SHOES", "clothed_outfits",
+           "check_appearance_config", "training_specs", "load_real_masks",
            "nearest_distances", "domain_gap_report"]
 
 #: the ``augment`` config values and their policies
 AUGMENT_POLICIES: dict[str, AugmentPolicy | None] = {"none": None, "real_masks": REAL_MASKS}
+
+#: the ``appearance_kind`` config values
+APPEARANCE_KINDS = ("sampled", "clothed")
+#: clothing ease (statures a side) of the first and last ``clothed`` copy: a shirt and trousers to a jacket
+#: (1.7 - 3.4 cm on a 170 cm person); one copy gets the middle, 0.015
+CLOTHED_EASE = (0.010, 0.020)
+#: shoe allowance of the ``clothed`` copies (statures, on the foot radii)
+CLOTHED_SHOES = 0.008
 
 #: seed offset between appearance copies (copy c draws its people with ``appearance_seed + _COPY_STRIDE * c``)
 _COPY_STRIDE = 1009
@@ -53,6 +67,7 @@ def check_appearance_config(config: TrainConfig) -> None:
     """Check the appearance / domain-gap fields of a config; raise a ValueError / TypeError naming the field."""
     check_config(config)
     check_param("appearance_copies", config.appearance_copies, kind=int, low=0)
+    check_param("appearance_kind", config.appearance_kind, choices=list(APPEARANCE_KINDS))
     check_param("keep_plain", config.keep_plain, kind=bool)
     check_param("augment", config.augment, choices=list(AUGMENT_POLICIES))
     check_param("appearance_seed", config.appearance_seed, kind=int, low=0)
@@ -71,17 +86,34 @@ def check_appearance_config(config: TrainConfig) -> None:
             raise ValueError(f"The 'real_masks[{i}]' parameter must name an existing folder or .npz, got '{p}'")
 
 
+def clothed_outfits(n: int) -> list[Outfit]:
+    """The outfits of ``n`` ``clothed`` appearance copies: the plain body with clothing ease spread evenly over
+    :data:`CLOTHED_EASE` (one copy: its middle) and :data:`CLOTHED_SHOES`.
+
+    Example:
+        >>> [o.ease for o in clothed_outfits(3)]
+        [0.01, 0.015, 0.02]
+    """
+    check_param("n", n, kind=int, low=0)
+    lo, hi = CLOTHED_EASE
+    eases = [0.5 * (lo + hi)] if n == 1 else [lo + (hi - lo) * c / (n - 1) for c in range(n)]
+    return [Outfit(ease=round(e, 6), shoes=CLOTHED_SHOES) for e in eases]
+
+
 def training_specs(config: TrainConfig, motions: Sequence[Motion], views: Sequence[float]) -> list[SequenceSpec]:
     """The training sequences: plain motion × view (unless ``keep_plain=False``), then the appearance copies.
 
     Args:
-        config: ``appearance_copies``, ``keep_plain``, ``augment`` and ``appearance_seed`` are read.
+        config: ``appearance_copies``, ``appearance_kind``, ``keep_plain``, ``augment`` and ``appearance_seed``
+            are read.
         motions: the training motions.
         views: camera azimuths (degrees).
 
     Returns:
-        the specs, plain ones first; copy ``c`` is :func:`~torchsil.render.dataset.vary_sequences` of the plain
-        specs with seed ``appearance_seed + 1009 c`` (one body and outfit per sequence).
+        the specs, plain ones first; copy ``c`` is (``sampled``) :func:`~torchsil.render.dataset.vary_sequences`
+        of the plain specs with seed ``appearance_seed + 1009 c`` (one body and outfit per sequence) or
+        (``clothed``) the plain specs wearing ``clothed_outfits(appearance_copies)[c]``, each sequence with its own
+        augmentation seed drawn from ``appearance_seed + 1009 c``.
     """
     check_appearance_config(config)
     plain = [SequenceSpec(m, float(az)) for m in motions for az in views]
@@ -89,8 +121,14 @@ def training_specs(config: TrainConfig, motions: Sequence[Motion], views: Sequen
         raise ValueError("'motions' and 'views' must give at least one training sequence, got none")
     out = list(plain) if config.keep_plain else []
     policy = AUGMENT_POLICIES[config.augment]
+    clothes = clothed_outfits(config.appearance_copies) if config.appearance_kind == "clothed" else None
     for c in range(config.appearance_copies):
-        out += vary_sequences(plain, config.appearance_seed + _COPY_STRIDE * c, augment=policy)
+        seed = config.appearance_seed + _COPY_STRIDE * c
+        if clothes is None:
+            out += vary_sequences(plain, seed, augment=policy)
+        else:
+            out += vary_sequences([replace(s, outfit=clothes[c]) for s in plain], seed, shapes=False, outfits=False,
+                                  augment=policy)
     return out
 
 
@@ -189,6 +227,7 @@ def domain_gap_report(config: TrainConfig, tracker: Any, features: Any, codec: A
         syn = synthetic["nn_distance"]
         row["ratio"] = row["nn_distance"] / syn if row["nn_distance"] is not None and syn else None
         rows[name] = row
-    return {"appearance": {"appearance_copies": config.appearance_copies, "keep_plain": config.keep_plain,
+    return {"appearance": {"appearance_copies": config.appearance_copies,
+                           "appearance_kind": config.appearance_kind, "keep_plain": config.keep_plain,
                            "augment": config.augment, "appearance_seed": config.appearance_seed},
             "training_frames": int(z_train.shape[0]), "synthetic_test": synthetic, "real": rows}
