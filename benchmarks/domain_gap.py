@@ -1,22 +1,32 @@
-"""How far real silhouettes lie from the training renders, in descriptor space, for three training sets.
+"""How far real silhouettes lie from the training renders, in descriptor space, for several training sets.
 
-For each training set (``plain`` capsule bodies; ``varied``: a sampled body shape and outfit per sequence;
-``varied+augment``: the same plus ``augment_silhouettes(REAL_MASKS)``) a descriptor is fitted on its renders
-as training does (``fit_descriptor``, k = 100), and for every frame of an evaluation set the distance from its
-descriptor z to the nearest training z is taken; the median over frames is reported for
+For each training set a descriptor is fitted on its renders as training does (``fit_descriptor``, k = 100), and
+for every frame of an evaluation set the distance from its descriptor z to the nearest training z is taken; the
+median over frames is reported. Training sets (``--sets``):
+
+* ``plain``: the capsule body; ``varied``: a sampled body shape and outfit per sequence;
+  ``varied+augment``: the same plus ``augment_silhouettes(REAL_MASKS)``; ``plain+varied(+augment)``: both;
+* ``plain+clothed`` / ``plain+clothed2``: the plain renders plus one / two ``appearance_kind="clothed"`` copies
+  (the same body in everyday clothes, clothing ease 0.015 / 0.010 and 0.020 statures a side, shoes), exactly as
+  ``torchsil train --appearance-copies N --appearance-kind clothed`` builds them.
+
+Evaluation sets:
 
 * ``synthetic``: plain renders of a held-out DeepMimic clip (the pipeline's test clip) at azimuth 0;
-* ``real``: the green-screen clip, chroma-keyed (HSV green → background, opening and closing, the largest
-  person component) and framed as the CLI frames video for the tracker (``training_framing``).
+* ``chroma``: the green-screen clip, chroma-keyed (HSV green → background, opening and closing, the largest
+  person component) and framed as the CLI frames video for the tracker (``training_framing``);
+* ``segmenter``: the same clip through the learned segmenter (``torchsil.runtime.segment``, when installed);
+* ``corrupted``: the synthetic test renders, each frame corrupted by one of holes / shadow / ragged edges
+  (``corrupt_silhouettes``, strength 0.1, the mode cycling with the frame).
 
-and their ratio real / synthetic (the gap; issue 15's goal is <= 1.5 without losing synthetic accuracy), and
-real / the plain set's synthetic distance (which does not move when a set's own synthetic distance does).
-``--sets`` also offers ``plain+varied+augment`` (both, twice the masks).
+For each real set: ``ratio`` = real / synthetic (the gap; issue 15's goal is <= 1.5 without losing synthetic
+accuracy), and real / the plain set's synthetic distance (which does not move when a set's own synthetic
+distance does). ``--save-masks DIR`` writes the framed real sets as ``DIR/<name>.npz`` (``--real-masks`` input).
 
-Run from the repository root (about 3 minutes on one idle thread; 12 on the shared 2-core machine):
+Run from the repository root (about 3 minutes per set on one idle thread; 2-3x that on the shared machine):
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/domain_gap.py
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/domain_gap.py --sets plain plain+varied+augment
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/domain_gap.py --sets plain varied+augment
 """
 from __future__ import annotations
 
@@ -35,8 +45,15 @@ from torchsil.mocap.pose import PoseCodec
 from torchsil.mocap.sources import align_to_skeleton, load_motion
 from torchsil.render.augment import REAL_MASKS
 from torchsil.render.camera import Camera
+from torchsil.render.corrupt import corrupt_silhouettes
 from torchsil.render.dataset import SequenceSpec, build_silhouette_set, vary_sequences
 from torchsil.runtime import video as V
+from torchsil.training.config import TrainConfig
+from torchsil.training.domain_gap import training_specs
+
+SETS = ("plain", "varied", "varied+augment", "plain+varied", "plain+varied+augment", "plain+clothed",
+        "plain+clothed2")
+CORRUPTIONS = ("holes", "shadow", "ragged")
 
 VIDEO = "cg_greenscreen_character_walking_short.avi"
 TRAIN = ("humanoid3d_walk:x2", "walker/0walk_forward:x2", "walker/turn_left0:x4", "walker/turn_right0:x4")
@@ -72,14 +89,39 @@ def nn_median(z: torch.Tensor, z_train: torch.Tensor) -> float:
     return float(d.min(1).values.median())
 
 
+def learned_masks(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The learned segmenter's person masks of the frames (None when its models are not installed)."""
+    from torchsil.runtime import segment as S
+    if not S.learned_available():
+        return None
+    masks = np.asarray(S.segment_frames(frames, S.make_segmenter("learned"), progress=False)) > 0
+    return masks, masks.reshape(len(masks), -1).any(1)
+
+
+def corrupted(masks: torch.Tensor, seed: int) -> np.ndarray:
+    """Each frame corrupted by one of :data:`CORRUPTIONS` (cycling), strength 0.1."""
+    out = masks.clone()
+    for i, mode in enumerate(CORRUPTIONS):
+        out[i::len(CORRUPTIONS)] = corrupt_silhouettes(masks[i::len(CORRUPTIONS)], mode, 0.1, seed=seed + i)
+    return out.numpy()
+
+
+def training_set_specs(name: str, plain: list[SequenceSpec], motions, views, seed: int) -> list[SequenceSpec]:
+    if name.startswith("plain+clothed"):
+        n = 2 if name.endswith("2") else 1
+        return training_specs(TrainConfig(appearance_copies=n, appearance_kind="clothed", appearance_seed=seed),
+                              motions, views)
+    varied = vary_sequences(plain, seed, augment=REAL_MASKS if name.endswith("augment") else None)
+    return plain + varied if name.startswith("plain+") else (plain if name == "plain" else varied)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--views", type=int, default=4, help="training azimuths per clip")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--sets", nargs="+", default=["plain", "varied", "varied+augment"],
-                    choices=["plain", "varied", "varied+augment", "plain+varied+augment"],
-                    help="training sets to compare (plain+varied+augment: both, twice the masks)")
-    ap.add_argument("--save-masks", type=Path, default=None, help="write the framed real masks to this .npz")
+    ap.add_argument("--sets", nargs="+", default=["plain", "plain+varied", "plain+clothed", "plain+clothed2"],
+                    choices=SETS, help="training sets to compare")
+    ap.add_argument("--save-masks", type=Path, default=None, help="write the framed real sets to DIR/<name>.npz")
     args = ap.parse_args()
     t0 = time.perf_counter()
 
@@ -90,44 +132,52 @@ def main() -> None:
     camera = Camera(image_size=(128, 128))
     views = [360.0 * i / args.views for i in range(args.views)]
     plain = [SequenceSpec(m, az) for m in motions for az in views]
-    varied_aug = vary_sequences(plain, args.seed, augment=REAL_MASKS)
-    sets = {"plain": plain, "varied": vary_sequences(plain, args.seed), "varied+augment": varied_aug,
-            "plain+varied+augment": plain + varied_aug}
-    sets = {k: sets[k] for k in args.sets}
     test_set = build_silhouette_set([SequenceSpec(test, 0.0)], codec, camera=camera, use_cache=False,
                                     progress=False)
 
     frames, _ = V.read_video(find_video(), max_height=360)
-    raw, found = chroma_key(frames)
     framing = training_framing(codec, camera)
-    real = V.normalise_silhouettes(raw, found, 128, framing.fill, centre=(framing.centre_u, framing.centre_v))
-    real = torch.from_numpy(real[found])
+    raw_sets = {"chroma": chroma_key(frames)}
+    learned = learned_masks(frames)
+    if learned is not None:
+        raw_sets["segmenter"] = learned
+    real = {}
+    for name, (raw, found) in raw_sets.items():
+        framed = V.normalise_silhouettes(raw, found, 128, framing.fill, centre=(framing.centre_u, framing.centre_v))
+        real[name] = framed[found]
+    real["corrupted"] = corrupted(test_set.masks, args.seed)
     if args.save_masks is not None:
-        np.savez_compressed(args.save_masks, masks=real.numpy())
-    rp, rv, re_ = outline_points_batch(real, n_points=400)
-    rp, rv = rp[~re_], rv[~re_]
-    print(f"real: {int(found.sum())}/{len(found)} frames keyed, {len(rp)} with an outline; "
-          f"training framing fill {framing.fill:.3f}")
+        args.save_masks.mkdir(parents=True, exist_ok=True)
+        for name, m in real.items():
+            np.savez_compressed(args.save_masks / f"{name}.npz", masks=m)
+    outlines = {}
+    for name, m in real.items():
+        rp, rv, re_ = outline_points_batch(torch.from_numpy(np.ascontiguousarray(m)), n_points=400)
+        outlines[name] = (rp[~re_], rv[~re_])
+        print(f"real set {name}: {len(m)} frames, {int((~re_).sum())} with an outline")
+    print(f"training framing fill {framing.fill:.3f}")
 
     rows = []
-    for name, specs in sets.items():
-        s = build_silhouette_set(specs, codec, camera=camera, use_cache=False, progress=False)
+    for name in args.sets:
+        s = build_silhouette_set(training_set_specs(name, plain, motions, views, args.seed), codec, camera=camera,
+                                 use_cache=False, progress=False)
         keep = ~s.empty
         desc, _ = fit_descriptor(s.points[keep], s.valid[keep], k=100, seed=args.seed, progress=False)
         with torch.no_grad():
             z_train = desc(s.points[keep], s.valid[keep])
-            z_syn = desc(test_set.points[~test_set.empty], test_set.valid[~test_set.empty])
-            z_real = desc(rp, rv)
-        syn, rl = nn_median(z_syn, z_train), nn_median(z_real, z_train)
-        rows.append((name, len(s), syn, rl))
-        print(f"  {name:22s} {len(s):5d} training masks: synthetic {syn:.4f}, real {rl:.4f}, ratio {rl / syn:.2f}")
+            syn = nn_median(desc(test_set.points[~test_set.empty], test_set.valid[~test_set.empty]), z_train)
+            dist = {r: nn_median(desc(p, v), z_train) for r, (p, v) in outlines.items()}
+        rows.append((name, len(s), syn, dist))
+        print(f"  {name:22s} {len(s):5d} training masks: synthetic {syn:.4f}, "
+              + ", ".join(f"{r} {d:.4f} ({d / syn:.2f})" for r, d in dist.items()), flush=True)
 
     print(f"\nmedian nearest-training-z distance ({args.views} views, {len(TRAIN)} clips, "
-          f"{time.perf_counter() - t0:.0f} s):")
-    print(f"{'training set':22s} {'synthetic':>9s} {'real':>8s} {'real/syn':>8s} {'real/plain syn':>14s}")
+          f"{time.perf_counter() - t0:.0f} s); ratio = real / synthetic, [real / plain synthetic]:")
+    print(f"{'training set':22s} {'masks':>6s} {'synthetic':>9s} " + " ".join(f"{r:>22s}" for r in outlines))
     base = next((syn for name, _, syn, _ in rows if name == "plain"), rows[0][2])
-    for name, _, syn, rl in rows:
-        print(f"{name:22s} {syn:9.4f} {rl:8.4f} {rl / syn:8.2f} {rl / base:14.2f}")
+    for name, n, syn, dist in rows:
+        print(f"{name:22s} {n:6d} {syn:9.4f} " + " ".join(
+            f"{d:8.4f} {d / syn:5.2f}x [{d / base:4.2f}]".rjust(22) for d in dist.values()))
 
 
 if __name__ == "__main__":

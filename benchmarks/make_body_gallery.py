@@ -2,7 +2,9 @@
 
 Rows: (1) the plain body and named outfits seen from the side, (2) the same from the front, (3-4) bodies and
 outfits sampled with ``sample_body_shape`` / ``sample_outfit`` (seeds 0..N-1) from the side and 45°, (5) the plain
-body's side view through ``augment_silhouettes(REAL_MASKS)`` with seeds 0..N-1.
+body's side view through ``augment_silhouettes(REAL_MASKS)`` with seeds 0..N-1, (6) the plain body (side, front)
+and the ``clothed`` appearance copies of training (``torchsil.training.domain_gap.clothed_outfits(3)``: clothing
+ease 0.010, 0.015, 0.020 statures, shoes) from the side, at 45° and from the front.
 
 Run from the repository root:
 
@@ -23,6 +25,7 @@ from torchsil.render.body import body_model, body_points
 from torchsil.render.camera import Camera
 from torchsil.render.silhouettes import render_silhouettes, standing_centre
 from torchsil.render.variation import Outfit, sample_body_shape, sample_outfit
+from torchsil.training.domain_gap import clothed_outfits
 
 NAMED = [("plain", None), ("skirt", Outfit(legwear="skirt", hem=0.5)), ("dress", Outfit(legwear="skirt", hem=1.0)),
          ("coat", Outfit(coat=0.6)), ("loose", Outfit(legwear="loose", looseness=1.5)),
@@ -57,6 +60,9 @@ def main() -> None:
     rows.append([tile(b, 45.0) for b in sampled])
     plain = torch.from_numpy(np.stack([rows[0][0]] * N))
     rows.append(list(augment_silhouettes(plain, REAL_MASKS, seed=0).numpy()))
+    clothed = [body_model(sk, outfit=o) for o in clothed_outfits(3)]
+    row = [rows[0][0], rows[1][0]] + [tile(b, az) for az in (0.0, 45.0, 90.0) for b in clothed]
+    rows.append(row[:N] + [np.zeros_like(row[0])] * (N - len(row)))
 
     gap = 4
     H = args.size + 14
@@ -68,7 +74,8 @@ def main() -> None:
             if r == 0:
                 cv2.putText(img, NAMED[c][0], (x + 2, 10), cv2.FONT_HERSHEY_SIMPLEX, 0.33, 0, 1, cv2.LINE_AA)
         label = ["named outfits, side", "named outfits, front", "sampled bodies + outfits, side",
-                 "sampled, 45 deg", "augmentations (REAL_MASKS)"][r]
+                 "sampled, 45 deg", "augmentations (REAL_MASKS)",
+                 "plain side, front | clothed copies (ease 0.010, 0.015, 0.020): side, 45 deg, front"][r]
         if r > 0:
             cv2.putText(img, label, (2, r * (H + gap) + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.33, 0, 1, cv2.LINE_AA)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -103,8 +103,9 @@ def render_sets(config: TrainConfig, data: MotionData, *, progress: bool = True)
     """Render every training frame from ``config.views`` evenly spaced azimuths (starting at
     ``config.val_azimuth_deg``), the validation and test motions from ``config.val_azimuth_deg``.
 
-    With ``config.appearance_copies`` the training set also holds that many copies of every motion × view with
-    sampled bodies and outfits (and ``config.augment``), see :func:`torchsil.training.domain_gap.training_specs`;
+    With ``config.appearance_copies`` the training set also holds that many copies of every motion × view, with
+    sampled bodies and outfits or the body in everyday clothes (``config.appearance_kind``; and
+    ``config.augment``), see :func:`torchsil.training.domain_gap.training_specs`;
     validation and test stay plain capsule-body renders."""
     from torchsil.training.domain_gap import training_specs  # lazy: domain_gap imports this package's config
 
