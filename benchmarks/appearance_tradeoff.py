@@ -6,10 +6,15 @@ observation-only RVM at beta_z_scale 10, nu 3e3) with ``--real-masks``; from eac
 tracker's test error (eq. 5, degrees) and ``domain_gap``: the real set's median nearest-training-z distance
 over the synthetic test's (the gap), and the kernel activity on real masks. Mixes:
 
-* ``plain``: capsule bodies only (today's default);
-* ``plain+varied``: plus 1 copy with sampled body shapes and outfits (``--appearance-copies 1``);
+* ``plain``: capsule bodies only (``--appearance-copies 0``, the default before issue 15);
+* ``plain+clothed``: plus 1 copy of the body in everyday clothes (``--appearance-copies 1 --appearance-kind
+  clothed``, today's default); ``plain+2clothed``: 2 such copies (clothing ease 0.010 and 0.020);
+* ``plain+varied``: plus 1 copy with sampled body shapes and outfits (``--appearance-kind sampled``);
 * ``plain+varied+augment``: the same, the copy augmented with ``REAL_MASKS`` (``--augment real_masks``);
 * ``plain+2varied+augment``: 2 such copies (optional: slow).
+
+Besides the joint tracker's error it reads the shipped default's (offline multiple hypotheses, automatic
+start: ``test.tracking_modes.offline``).
 
 Real masks: the green-screen clip chroma-keyed as benchmarks/domain_gap.py does it, written once to an .npz
 (``--masks``; full-frame, the pipeline frames them). Run from the repository root (each run is bounded by
@@ -35,10 +40,14 @@ REDUCED = ["--views", "4", "--max-centres", "400", "--beta-x-scales", "0.1", "--
            "--obs-beta-z-scales", "10", "--obs-nus", "3e3"]
 #: mix name -> (run folder, extra train.py flags)
 MIXES = {
-    "plain": ("plain", []),
-    "plain+varied": ("varied1", ["--appearance-copies", "1"]),
-    "plain+varied+augment": ("varied1aug", ["--appearance-copies", "1", "--augment", "real_masks"]),
-    "plain+2varied+augment": ("varied2aug", ["--appearance-copies", "2", "--augment", "real_masks"]),
+    "plain": ("plain", ["--appearance-copies", "0"]),
+    "plain+clothed": ("clothed1", ["--appearance-copies", "1", "--appearance-kind", "clothed"]),
+    "plain+2clothed": ("clothed2", ["--appearance-copies", "2", "--appearance-kind", "clothed"]),
+    "plain+varied": ("varied1", ["--appearance-copies", "1", "--appearance-kind", "sampled"]),
+    "plain+varied+augment": ("varied1aug", ["--appearance-copies", "1", "--appearance-kind", "sampled",
+                                            "--augment", "real_masks"]),
+    "plain+2varied+augment": ("varied2aug", ["--appearance-copies", "2", "--appearance-kind", "sampled",
+                                             "--augment", "real_masks"]),
 }
 
 
@@ -80,6 +89,7 @@ def read_rows(runs: Path) -> list[dict]:
         real_name, real = next(iter(gap["real"].items()))
         syn = gap["synthetic_test"]
         rows.append(dict(mix=name, real=real_name, test_error=r["test"]["error_deg"]["joint"],
+                         offline_error=r["test"]["tracking_modes"]["offline"]["error_deg"],
                          obs_error=r["test"]["error_deg"]["observation_only"], syn_nn=syn["nn_distance"],
                          real_nn=real["nn_distance"], ratio=real["ratio"], train_frames=gap["training_frames"],
                          n_relevance=r["n_relevance"], syn_act=syn["joint_activity"], real_act=real["joint_activity"],
@@ -94,7 +104,9 @@ def plot(rows: list[dict], path: Path) -> None:
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
     ratio = [r["ratio"] for r in rows]
-    a.plot(ratio, [r["test_error"] for r in rows], "o-", label="joint tracker")
+    a.plot(ratio, [r["test_error"] for r in rows], "o", label="single-hypothesis joint tracker")
+    a.plot(ratio, [r["offline_error"] for r in rows], "s", label="offline multiple hypotheses (the default)")
+    a.legend(fontsize=8)
     for r in rows:
         a.annotate(r["mix"], (r["ratio"], r["test_error"]), textcoords="offset points", xytext=(4, 6), fontsize=8)
     a.set_xlabel("real / synthetic median nearest-training-z distance (the gap)")
@@ -130,7 +142,7 @@ def main() -> None:
     ap.add_argument("--runs", type=Path, default=Path("/tmp/gap_tradeoff"), help="one folder per mix inside")
     ap.add_argument("--masks", type=Path, default=Path("/tmp/gap_greenscreen_raw.npz"),
                     help="real masks .npz (written from the green-screen clip if missing)")
-    ap.add_argument("--mixes", nargs="+", default=["plain", "plain+varied", "plain+varied+augment"],
+    ap.add_argument("--mixes", nargs="+", default=["plain", "plain+clothed", "plain+varied"],
                     choices=list(MIXES))
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
     ap.add_argument("--plot-only", action="store_true", help="only read the runs' report.json files and plot")
@@ -145,12 +157,12 @@ def main() -> None:
     rows = read_rows(args.runs)
     if not rows:
         raise SystemExit(f"no report.json under {args.runs}/<mix folder>; run without --plot-only first")
-    print(f"{'mix':24s} {'frames':>6s} {'test err':>8s} {'obs err':>8s} {'syn nn':>7s} {'real nn':>7s} "
-          f"{'gap':>5s} {'act r/s':>7s} {'obs act r/s':>11s} {'RVs':>4s}")
+    print(f"{'mix':24s} {'frames':>6s} {'offline':>7s} {'test err':>8s} {'obs err':>8s} {'syn nn':>7s} "
+          f"{'real nn':>7s} {'gap':>5s} {'act r/s':>7s} {'obs act r/s':>11s} {'RVs':>4s}")
     for r in rows:
-        print(f"{r['mix']:24s} {r['train_frames']:6d} {r['test_error']:8.2f} {r['obs_error']:8.2f} {r['syn_nn']:7.4f} "
-              f"{r['real_nn']:7.4f} {r['ratio']:5.2f} {r['real_act'] / r['syn_act']:7.3f} "
-              f"{r['real_obs_act'] / r['syn_obs_act']:11.3f} {r['n_relevance']!s:>4s}")
+        print(f"{r['mix']:24s} {r['train_frames']:6d} {r['offline_error']:7.2f} {r['test_error']:8.2f} "
+              f"{r['obs_error']:8.2f} {r['syn_nn']:7.4f} {r['real_nn']:7.4f} {r['ratio']:5.2f} "
+              f"{r['real_act'] / r['syn_act']:7.3f} {r['real_obs_act'] / r['syn_obs_act']:11.3f} {r['n_relevance']!s:>4s}")
     plot(rows, args.out)
 
 

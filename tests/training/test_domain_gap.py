@@ -27,24 +27,27 @@ def test_nearest_distances_against_a_loop():
 def test_training_specs():
     m = load_motion("humanoid3d_walk", fps=30.0)
     views = [0.0, 90.0]
-    plain = G.training_specs(TrainConfig(), [m], views)
+    plain = G.training_specs(TrainConfig(appearance_copies=0), [m], views)
     assert [(s.azimuth_deg, s.body_shape, s.augment) for s in plain] == [(0.0, None, None), (90.0, None, None)]
-    two = G.training_specs(TrainConfig(appearance_copies=2, augment="real_masks"), [m], views)
+    two = G.training_specs(TrainConfig(appearance_copies=2, appearance_kind="sampled", augment="real_masks"),
+                           [m], views)
     assert two[:2] == plain and len(two) == 6
     assert all(s.body_shape is not None and s.outfit is not None and s.augment == REAL_MASKS for s in two[2:])
     assert len({s.body_shape for s in two[2:]}) == 4  # one person per sequence and copy
-    only = G.training_specs(TrainConfig(appearance_copies=1, keep_plain=False), [m], views)
+    only = G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="sampled", keep_plain=False),
+                            [m], views)
     assert [(s.body_shape, s.outfit) for s in only] == [(s.body_shape, s.outfit) for s in two[2:4]]
     assert all(s.augment is None for s in only)
-    assert G.training_specs(TrainConfig(appearance_copies=1, appearance_seed=1), [m], views) != \
-        G.training_specs(TrainConfig(appearance_copies=1), [m], views)
+    assert G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="sampled", appearance_seed=1),
+                            [m], views) != \
+        G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="sampled"), [m], views)
 
 
 def test_clothed_training_specs():
     m = load_motion("humanoid3d_walk", fps=30.0)
     views = [0.0, 90.0]
-    plain = G.training_specs(TrainConfig(), [m], views)
-    one = G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="clothed"), [m], views)
+    plain = G.training_specs(TrainConfig(appearance_copies=0), [m], views)
+    one = G.training_specs(TrainConfig(), [m], views)  # the default: one clothed copy
     assert one[:2] == plain and len(one) == 4
     assert all(s.body_shape is None and s.augment is None for s in one[2:])
     assert [(s.outfit.ease, s.outfit.shoes) for s in one[2:]] == [(0.015, G.CLOTHED_SHOES)] * 2
@@ -59,8 +62,9 @@ def test_clothed_training_specs():
 
 @pytest.mark.parametrize("changes, name", [
     (dict(appearance_copies=-1), "appearance_copies"), (dict(appearance_copies=1.5), "appearance_copies"),
-    (dict(augment="blur", appearance_copies=1), "augment"), (dict(augment="real_masks"), "augment"),
-    (dict(keep_plain=False), "keep_plain"), (dict(appearance_seed=-1), "appearance_seed"),
+    (dict(augment="blur", appearance_copies=1), "augment"),
+    (dict(augment="real_masks", appearance_copies=0), "augment"),
+    (dict(keep_plain=False, appearance_copies=0), "keep_plain"), (dict(appearance_seed=-1), "appearance_seed"),
     (dict(appearance_kind="naked", appearance_copies=1), "appearance_kind"),
     (dict(real_masks="x.npz"), "real_masks"), (dict(real_masks=("/nonexistent/masks.npz",)), "real_masks\\[0\\]"),
 ])
@@ -75,7 +79,8 @@ def test_exception(changes, name, tmp_path):
 
 def test_report_without_real_masks(tiny_training):
     gap = tiny_training.report["domain_gap"]
-    assert gap["real"] == {} and gap["appearance"]["appearance_copies"] == 0
+    assert gap["real"] == {} and gap["appearance"]["appearance_copies"] == 1  # the default: one clothed copy
+    assert gap["appearance"]["appearance_kind"] == "clothed"
     syn = gap["synthetic_test"]
     assert syn["nn_distance"] > 0 and syn["joint_activity"] > 0 and syn["observation_activity"] > 0
 
@@ -90,11 +95,15 @@ def _full_frame(masks: torch.Tensor, scale: int = 3) -> np.ndarray:
 
 
 def test_render_stage_with_appearance_copies(tiny_training):
-    cfg = tiny_training.config
+    cfg = dataclasses.replace(tiny_training.config, appearance_kind="sampled")
     data = D.load_data(cfg, progress=False)
-    plain = D.render_sets(cfg, data, progress=False)
+    plain = D.render_sets(dataclasses.replace(cfg, appearance_copies=0), data, progress=False)
     varied = D.render_sets(dataclasses.replace(cfg, appearance_copies=1, augment="real_masks"), data, progress=False)
     n = len(plain.train)
+    clothed = D.render_sets(tiny_training.config, data, progress=False)  # the default: one clothed copy
+    assert len(clothed.train) == 2 * n and torch.equal(clothed.train.masks[:n], plain.train.masks)
+    assert not (plain.train.masks & ~clothed.train.masks[n:]).any()  # clothes only add
+    assert clothed.train.masks[n:].sum() > 1.1 * plain.train.masks.sum()
     assert varied.train.num_sequences == 2 * plain.train.num_sequences and len(varied.train) == 2 * n
     assert torch.equal(varied.train.masks[:n], plain.train.masks)  # the plain renders are kept, first
     assert torch.equal(varied.train.x[n:], plain.train.x) and not torch.equal(varied.train.masks[n:], plain.train.masks)
