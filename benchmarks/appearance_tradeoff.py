@@ -162,7 +162,8 @@ def main() -> None:
     for r in rows:
         print(f"{r['mix']:24s} {r['train_frames']:6d} {r['offline_error']:7.2f} {r['test_error']:8.2f} "
               f"{r['obs_error']:8.2f} {r['syn_nn']:7.4f} {r['real_nn']:7.4f} {r['ratio']:5.2f} "
-              f"{r['real_act'] / r['syn_act']:7.3f} {r['real_obs_act'] / r['syn_obs_act']:11.3f} {r['n_relevance']!s:>4s}")
+              f"{r['real_act'] / r['syn_act']:7.3f} {r['real_obs_act'] / r['syn_obs_act']:11.3f} "
+              f"{r['n_relevance']!s:>4s}")
     plot(rows, args.out)
 
 
