@@ -308,35 +308,41 @@ def selection_split(config: TrainConfig, features: Features) -> SelectionData:
     own window, cut at ``val_window`` frames).
 
     The training sequences are motion-major (every view of motion 0, then of motion 1, ...), in the order of
-    ``config.train``, as :func:`~torchsil.training.data.render_sets` makes them. The joint fits take the
+    ``config.train``, as :func:`~torchsil.training.data.render_sets` makes them, repeated once per appearance
+    group (the plain renders, then each ``config.appearance_copies`` copy: issue 15); every group holds the same
+    frames out of the fits, and the held-out windows are tracked in the first group only (the plain renders,
+    unless ``keep_plain=False``), like the validation and test renders. The joint fits take the
     training sequences cut into the contiguous pieces outside the held-out frames (pieces under 3 frames give
     no dynamics pairs and are left out of ``fit_xs``, still counted in ``fit_rows``); a held-out stretch under 3
     frames is held out but not tracked (no frame after the two given ones).
 
     Raises:
-        ValueError: the training sequences are not ``views`` per motion of ``config.train``.
+        ValueError: the training sequences are not ``views`` per motion of ``config.train`` (times the
+            appearance groups).
     """
     check_config(config)
     f, V = features, config.views
     specs = [parse_spec(s) for s in config.train]
-    if len(f.xs_train) != len(specs) * V:
+    groups = config.appearance_copies + (1 if config.keep_plain else 0)
+    if len(f.xs_train) != groups * len(specs) * V:
         raise ValueError(f"'features' has {len(f.xs_train)} training sequences, not {V} views for each of the "
-                         f"{len(specs)} motions of config.train")
+                         f"{len(specs)} motions of config.train in each of {groups} appearance group(s)")
     n_val, w = len(f.x_val), config.val_window
     windows = [SelectionWindow(f"val[{s}:{min(s + w, n_val)}]", "val", f.z_val[s:s + w], f.x_val[s:s + w])
                for s in val_window_starts(n_val, config)]
     views = sorted({int(round(v)) for v in torch.linspace(0, V, config.holdout_views + 1)[:-1].tolist()})
     fit_xs, fit_zs, rows = [], [], []
-    for i, (src, repeats) in enumerate(specs):
-        T = len(f.xs_train[i * V])
+    for g, (i, (src, repeats)) in ((g, m) for g in range(groups) for m in enumerate(specs)):
+        first = (g * len(specs) + i) * V  # this motion's first sequence in appearance group g
+        T = len(f.xs_train[first])
         held = held_out_frames(T, repeats, config.holdout_fraction)
         kept = [(a, e) for a, e in _runs([not h for h in held]) if e - a >= 3]
         for v in range(V):
-            x, z = f.xs_train[i * V + v], f.zs_train[i * V + v]
+            x, z = f.xs_train[first + v], f.zs_train[first + v]
             fit_xs += [x[a:e] for a, e in kept]
             fit_zs += [z[a:e] for a, e in kept]
             rows.append(~torch.tensor(held, dtype=torch.bool, device=x.device))
-            if v in views:
+            if g == 0 and v in views:
                 az = round(360.0 * v / V + config.val_azimuth_deg, 1)
                 windows += [SelectionWindow(f"{src}@{az:g}deg[{c}:{d}]", "holdout", z[c:d], x[c:d])
                             for a, e in _runs(held) if e - a >= 3 for c, d in _chunks(a, e, w)]
