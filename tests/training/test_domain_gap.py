@@ -140,3 +140,24 @@ def test_docstring_examples():
     import doctest
 
     assert doctest.testmod(G).failed == 0
+
+
+def test_selection_split_with_appearance_copies(tiny_training):
+    """The held-out frames are the same in the plain and the clothed renders; windows come from the plain ones."""
+    from torchsil.training.selection import selection_split
+
+    cfg, tracker = tiny_training.config, tiny_training.tracker
+    data = D.load_data(cfg, progress=False)
+    fit = D.DescriptorFit(descriptor=tracker.descriptor, info={})
+    both = D.describe_silhouettes(cfg, D.render_sets(cfg, data, progress=False), fit)
+    plain_cfg = dataclasses.replace(cfg, appearance_copies=0)
+    plain = D.describe_silhouettes(plain_cfg, D.render_sets(plain_cfg, data, progress=False), fit)
+    a, b = selection_split(cfg, both), selection_split(plain_cfg, plain)
+    n = int(sum(len(x) for x in plain.xs_train))
+    assert len(a.fit_rows) == 2 * n and torch.equal(a.fit_rows[:n], b.fit_rows)
+    assert torch.equal(a.fit_rows[n:], b.fit_rows) and not bool(b.fit_rows.all())  # frames are held out
+    assert [w.name for w in a.windows] == [w.name for w in b.windows]
+    assert all(torch.equal(u.z, w.z) for u, w in zip(a.windows, b.windows))  # tracked on the plain renders
+    assert len(a.fit_xs) == 2 * len(b.fit_xs)
+    with pytest.raises(ValueError, match="appearance group"):
+        selection_split(cfg, plain)
