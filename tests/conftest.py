@@ -52,6 +52,7 @@ TINY_TRAIN_CONFIG = dict(
     views=2, n_points=100, codebook_k=24, max_centres=200, beta_x_scales=(0.1,), beta_z_scales=(30.0,),
     heading_weights=(10.0,), obs_beta_z_scales=(3.0,), nus=(3e4,), obs_nus=(3e3,), dampings=(0.0,),
     closed_loop_rounds=1, autoinit_stride=40,
+    appearance_copies=0,  # plain renders only (tests/training/test_domain_gap.py tests the clothed default)
 )
 
 

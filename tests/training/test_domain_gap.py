@@ -79,8 +79,7 @@ def test_exception(changes, name, tmp_path):
 
 def test_report_without_real_masks(tiny_training):
     gap = tiny_training.report["domain_gap"]
-    assert gap["real"] == {} and gap["appearance"]["appearance_copies"] == 1  # the default: one clothed copy
-    assert gap["appearance"]["appearance_kind"] == "clothed"
+    assert gap["real"] == {} and gap["appearance"]["appearance_copies"] == 0  # the tiny config: plain only
     syn = gap["synthetic_test"]
     assert syn["nn_distance"] > 0 and syn["joint_activity"] > 0 and syn["observation_activity"] > 0
 
@@ -100,7 +99,9 @@ def test_render_stage_with_appearance_copies(tiny_training):
     plain = D.render_sets(dataclasses.replace(cfg, appearance_copies=0), data, progress=False)
     varied = D.render_sets(dataclasses.replace(cfg, appearance_copies=1, augment="real_masks"), data, progress=False)
     n = len(plain.train)
-    clothed = D.render_sets(tiny_training.config, data, progress=False)  # the default: one clothed copy
+    default = TrainConfig()
+    clothed = D.render_sets(dataclasses.replace(cfg, appearance_copies=default.appearance_copies,
+                                                appearance_kind=default.appearance_kind), data, progress=False)
     assert len(clothed.train) == 2 * n and torch.equal(clothed.train.masks[:n], plain.train.masks)
     assert not (plain.train.masks & ~clothed.train.masks[n:]).any()  # clothes only add
     assert clothed.train.masks[n:].sum() > 1.1 * plain.train.masks.sum()
@@ -146,7 +147,8 @@ def test_selection_split_with_appearance_copies(tiny_training):
     """The held-out frames are the same in the plain and the clothed renders; windows come from the plain ones."""
     from torchsil.training.selection import selection_split
 
-    cfg, tracker = tiny_training.config, tiny_training.tracker
+    tracker = tiny_training.tracker
+    cfg = dataclasses.replace(tiny_training.config, appearance_copies=1, appearance_kind="clothed")  # the default
     data = D.load_data(cfg, progress=False)
     fit = D.DescriptorFit(descriptor=tracker.descriptor, info={})
     both = D.describe_silhouettes(cfg, D.render_sets(cfg, data, progress=False), fit)

@@ -29,7 +29,8 @@ def test_split_holds_out_the_end_of_every_cycle_in_every_view(chain):
                    and sum(held[t:t + 3]) == 3)  # held-out stretches of >= 3 frames (tiny: one per cycle)
         n_windows += runs * min(V, cfg.holdout_views)
         ref += [torch.tensor([not h for h in held])] * V
-    assert torch.equal(split.fit_rows, torch.cat(ref))
+    groups = cfg.appearance_copies + int(cfg.keep_plain)  # appearance groups: the same frames held out in each
+    assert torch.equal(split.fit_rows, torch.cat(ref * groups))
     assert 0 < int((~split.fit_rows).sum()) < len(split.fit_rows)
     hold = [w for w in split.windows if w.group == "holdout"]
     assert len(hold) == n_windows > 0
