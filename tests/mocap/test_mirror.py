@@ -67,3 +67,24 @@ def test_mirror_keeps_the_silhouette(walk):
             others[name] = _iou(base, _render(codec, body, y))
         assert full > 0.8, (heading, full)
         assert full > max(others.values()) + 0.1, (heading, full, others)
+
+
+def test_codec_keeps_both_sides_so_the_mirror_exists():
+    """A training set that moves one arm only (a wave) selects that arm's channels; the codec keeps their left/right
+    counterparts too (symmetric=True), so mirror_map is defined; without them it refuses by name."""
+    m = load_motion("walker/0walk_forward", fps=30.0)
+    names = m.skeleton.joint_names
+    li, ri = names.index("left_shoulder"), names.index("right_shoulder")
+    e = m.euler_deg.clone()
+    e[:, li] = e[0, li]  # the left arm held still: its channels vary by less than min_range_deg
+    e[:, ri, 0] = e[:, ri, 0] + 30.0 * torch.linspace(0, 1, m.num_frames, dtype=e.dtype)
+    one_sided = type(m)(m.skeleton, m.root_positions, e, m.frame_time, name="wave", loop=False)
+    lopsided = PoseCodec.from_motions([one_sided], symmetric=False)
+    assert not any(j == li for j, _ in lopsided.channels) and any(j == ri for j, _ in lopsided.channels)
+    with pytest.raises(ValueError, match="no mirror channel"):
+        mirror_map(lopsided)
+    codec = PoseCodec.from_motions([one_sided])
+    assert {c for j, c in codec.channels if j == li} == {c for j, c in codec.channels if j == ri}
+    perm, sign = mirror_map(codec)
+    x = codec.encode(one_sided).numpy()
+    np.testing.assert_array_equal(apply_mirror(apply_mirror(x, perm, sign), perm, sign), x)

@@ -29,19 +29,10 @@ import numpy as np
 import torch
 
 from torchsil.mocap.motion import Motion
-from torchsil.mocap.pose import PoseCodec
+from torchsil.mocap.pose import PoseCodec, other_side as _other_side
 
 __all__ = ["mirror_map", "lateral_axis", "mirror_motion"]
 
-def _other_side(name: str) -> str:
-    for a, b in (("left", "right"), ("Left", "Right"), ("LEFT", "RIGHT")):
-        if a in name:
-            return name.replace(a, b)
-        if b in name:
-            return name.replace(b, a)
-    if len(name) > 1 and name[0] in "lLrR" and (name[1].isupper() or name[1] == "_"):
-        return {"l": "r", "r": "l", "L": "R", "R": "L"}[name[0]] + name[1:]
-    return name
 
 
 def lateral_axis(codec: PoseCodec) -> int:

@@ -30,9 +30,27 @@ from torchsil.mocap.skeleton import Skeleton
 from torchsil.runtime.conventions import horizontal_axes
 from torchsil.runtime.pose import PoseDecoder
 
-__all__ = ["PoseCodec", "angle_error", "per_angle_error", "wrap_degrees", "DROPPED_JOINT_PATTERN"]
+__all__ = ["PoseCodec", "angle_error", "per_angle_error", "wrap_degrees", "DROPPED_JOINT_PATTERN", "other_side"]
 
 #: joints the default selection never keeps: fingers, thumbs, toes, hand/foot tips
+def other_side(name: str) -> str:
+    """The name of a joint's left/right counterpart (``LeftShoulder`` ↔ ``RightShoulder``, ``left_knee`` ↔
+    ``right_knee``, ``lHand`` ↔ ``rHand``); a name with no side is its own counterpart.
+
+    Example:
+        >>> other_side("LeftUpLeg"), other_side("r_elbow"), other_side("Spine")
+        ('RightUpLeg', 'l_elbow', 'Spine')
+    """
+    for a, b in (("left", "right"), ("Left", "Right"), ("LEFT", "RIGHT")):
+        if a in name:
+            return name.replace(a, b)
+        if b in name:
+            return name.replace(b, a)
+    if len(name) > 1 and name[0] in "lLrR" and (name[1].isupper() or name[1] == "_"):
+        return {"l": "r", "r": "l", "L": "R", "R": "L"}[name[0]] + name[1:]
+    return name
+
+
 DROPPED_JOINT_PATTERN = re.compile(r"finger|thumb|index|middle|ring|pinky|toe|_end|end_?site|hand_?tip", re.I)
 
 HEADING_SCALE = 180.0 / math.pi
@@ -65,7 +83,7 @@ class PoseCodec:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_motions(cls, motions: Sequence[Motion], *, joints: Sequence[str] | None = None,
-                     min_range_deg: float = 1.0) -> "PoseCodec":
+                     min_range_deg: float = 1.0, symmetric: bool = True) -> "PoseCodec":
         """Choose the pose channels from training motions.
 
         Args:
@@ -73,6 +91,10 @@ class PoseCodec:
             joints: joint names to keep (all their rotation channels that vary); default: every non-root
                 joint not matching :data:`DROPPED_JOINT_PATTERN`.
             min_range_deg: a channel whose range over the training motions is below this is dropped.
+            symmetric: also keep the left/right counterpart (:func:`other_side`, same axis) of every kept
+                channel, so that the front/back mirror (:func:`torchsil.mocap.mirror.mirror_map`) maps pose
+                vectors to pose vectors even when the training motions move one side only (a wave of the right
+                arm).
         """
         if not motions:
             raise ValueError("'motions' must hold at least one Motion, got an empty sequence instead")
@@ -99,6 +121,14 @@ class PoseCodec:
             for c in range(len(skel.rotation_orders[j])):
                 if float(hi[j, c] - lo[j, c]) >= min_range_deg:
                     channels.append((j, c))
+        if symmetric:
+            kept = set(channels)
+            for j, c in list(channels):
+                o = names.index(other_side(names[j])) if other_side(names[j]) in names else j
+                oc = skel.rotation_orders[o].find(skel.rotation_orders[j][c])
+                if oc >= 0 and (o, oc) not in kept and o in chosen:
+                    kept.add((o, oc))
+            channels = sorted(kept)
         defaults = angles.mean(0)
         return cls(skeleton=skel, channels=tuple(channels), defaults=defaults)
 

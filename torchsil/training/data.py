@@ -98,7 +98,8 @@ def load_data(config: TrainConfig, *, progress: bool = True) -> MotionData:
     """Load, resample and align the motions; choose the pose channels on the training motions.
 
     Raises:
-        ValueError: the validation or test motion is on another skeleton than the training motions.
+        ValueError: the validation or test motion is on another skeleton than the training motions, or a kept
+            channel has no left/right counterpart on the same axis (:func:`torchsil.mocap.mirror.mirror_map`).
     """
     check_config(config)
     train_motions = [load_motion(s, fps=config.fps) for s in tqdm(config.train, desc="load", disable=not progress)]
@@ -107,7 +108,9 @@ def load_data(config: TrainConfig, *, progress: bool = True) -> MotionData:
     first = train_motions[0].skeleton  # files may list one hierarchy in different joint orders
     train_motions = [align_to_skeleton(m, first) for m in train_motions]
     val_motion, test_motion = align_to_skeleton(val_motion, first), align_to_skeleton(test_motion, first)
-    codec = PoseCodec.from_motions(train_motions)
+    codec = PoseCodec.from_motions(train_motions)  # symmetric: both sides of every kept channel
+    from torchsil.mocap.mirror import mirror_map
+    mirror_map(codec)  # the multiple-hypothesis modes need the front/back mirror: fail here, not after the fits
     for name, m in (("val", val_motion), ("test", test_motion)):
         if m.skeleton.joint_names != codec.skeleton.joint_names:
             raise ValueError(f"the {name} motion '{m.name}' is on another skeleton than the training motions")
