@@ -180,7 +180,7 @@ def reference_reprojection_iou(tracker: Any, x_hat: Tensor, silhouettes: Any, *,
     from one camera); rendering that track back and comparing with the test renders gives the IoU a perfect
     front end would allow, the figure to read a video's ``reprojection_iou`` against. Call it as::
 
-        reference_reprojection_iou(tracker, evaluation.joint.x, renders.test.masks, camera=renders.camera)
+        reference_reprojection_iou(tracker, autoinit.full.x, renders.test.masks, camera=renders.camera)  # default mode
 
     Args:
         tracker: the trained Tracker (or its PoseCodec).

@@ -137,8 +137,9 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
                                          progress=progress)
 
     with timer.stage("reprojection IoU (reference)"):
-        shipped_x = evaluation.joint.x if evaluation.shipped is None else evaluation.shipped.x
-        reprojection = reference_reprojection_iou(tracker, shipped_x, renders.test.masks, camera=renders.camera)
+        # the track a user gets: the shipped tracker in its default mode from an automatic start (what a video's
+        # per-frame reprojection IoU is read against)
+        reprojection = reference_reprojection_iou(tracker, autoinit.full.x, renders.test.masks, camera=renders.camera)
 
     with timer.stage("domain gap"):
         gap = domain_gap_report(cfg, tracker, features, data.codec, renders.camera)
