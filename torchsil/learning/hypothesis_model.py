@@ -146,7 +146,8 @@ def fit_hypothesis_model(z_train: Tensor, x_train: Tensor, z_val: Tensor, x_val:
                             torch.from_numpy(sign), cal["var_z"], torch.from_numpy(cal["prec_x"]),
                             torch.from_numpy(cal["prec_d"]), mirror_candidates=copies)
     diagnostics = {"examples": int(len(zt)), "examples_total": int(N if copies else 2 * N),
-                   "mirrors": "copied (the example's descriptor)" if copies else "rendered", "var_z": float(cal["var_z"]),
+                   "mirrors": "copied (the example's descriptor)" if copies else "rendered",
+                   "var_z": float(cal["var_z"]),
                    "prec_x_mean": float(np.mean(cal["prec_x"])), "prec_d_mean": float(np.mean(cal["prec_d"])),
                    "oracle_error": float(cal["oracle_error"])}
     return model, diagnostics

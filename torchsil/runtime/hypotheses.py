@@ -465,7 +465,8 @@ class HypothesisTables:
         return np.asarray(self.perm, np.int64), np.asarray(self.sign, np.float64)
 
     def predict(self, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
-        """f(x_{t-1}, x_{t-2}) = (I + A)(2 x1 − x2) + B x1 on rows [B, m] in float64 (the :data:`Predict` contract)."""
+        """f(x_{t-1}, x_{t-2}) = (I + A)(2 x1 − x2) + B x1 on rows [B, m] in float64 (the :data:`Predict`
+        contract)."""
         x1 = np.asarray(x1, np.float64)
         return (2.0 * x1 - np.asarray(x2, np.float64)) @ self._IA_T + x1 @ self._B_T
 
@@ -497,7 +498,8 @@ class HypothesisTables:
                 "perm": np.asarray(self.perm, np.int64), "sign": np.asarray(self.sign, np.float32),
                 "var_z": np.asarray(self.var_z, np.float64), "prec_x": np.asarray(self.prec_x, np.float64),
                 "prec_d": np.asarray(self.prec_d, np.float64), "A": np.asarray(self.A, np.float64),
-                "B": np.asarray(self.B, np.float64), "mirror_candidates": np.asarray(bool(self.mirror_candidates))}
+                "B": np.asarray(self.B, np.float64),
+                "mirror_candidates": np.asarray(bool(self.mirror_candidates))}
 
     @classmethod
     def from_arrays(cls, arrays) -> "HypothesisTables":

@@ -52,11 +52,12 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from torchsil.runtime.checks import as_array, check_int, check_param
-from torchsil.runtime.hypotheses import beam_search, kde_unary, nearest_examples, squared_distances, viterbi_second_order
+from torchsil.runtime.hypotheses import (beam_search, kde_unary, nearest_examples, squared_distances,
+                                         viterbi_second_order)
 
 __all__ = ["SequenceResult", "Step", "run_sequence", "track_sequence", "candidate_starts", "track_score",
-           "ACTIVITY_EPS", "MODES", "DEFAULT_HYPOTHESES", "resolve_mode", "nearest_count", "track_offline", "track_online",
-           "track_modes", "path_activity"]
+           "ACTIVITY_EPS", "MODES", "DEFAULT_HYPOTHESES", "resolve_mode", "nearest_count", "track_offline",
+           "track_online", "track_modes", "path_activity"]
 
 #: Step(x_prev [B, m], x_prev2 [B, m], z [B, d], empty [B] bool) -> (x [B, m], activity [B, p])
 Step = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], "tuple[np.ndarray, np.ndarray]"]
