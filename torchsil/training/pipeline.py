@@ -19,15 +19,17 @@ progress bar; each runs alone (see tests/training):
 8. :func:`~torchsil.training.selection.refit_closed_loop`: rounds on the states the tracker itself visits
    (METHOD.md §8, closed-loop drift);
 9. :func:`~torchsil.training.selection.select_model`: joint vs observation-only vs the peers on the selection
-   data (all fitted without the held-out frames); the joint model is shipped only when it beats both;
+   data (all fitted without the held-out frames); the joint model is shipped only when it beats both; the offline
+   multiple-hypothesis mode (examples from the selection split only; with ``mirror_examples`` their rendered
+   mirrors, :func:`~torchsil.training.data.mirror_features`) is scored there too and becomes the tracker's
+   ``default_mode`` unless the single-hypothesis tracker beats it;
 10. :mod:`~torchsil.training.evaluation`: the test sequence against the dynamics-only, observation-only and
-   mean-pose baselines and the peers; automatic initialisation of the shipped tracker over start frames;
-   optionally the damping sweep (fig. 3); the shipped track rendered back and compared with the test renders
+   mean-pose baselines and the peers; then the hypothesis model
+   (:func:`~torchsil.training.selection.hypothesis_stage`: the training examples and the scores' noise scales) is
+   attached; automatic initialisation of the shipped tracker in its default mode over start frames; the
+   multiple-hypothesis modes from an automatic start (:func:`~torchsil.training.evaluation.evaluate_modes`);
+   optionally the damping sweep (fig. 3); the default-mode track rendered back and compared with the test renders
    (:func:`~torchsil.tracking.quality.reference_reprojection_iou`: the reference for a video's reprojection IoU);
-   then the hypothesis model (:func:`~torchsil.learning.hypothesis_model.fit_hypothesis_model`: the training
-   examples and the scores' noise scales) is attached and the multiple-hypothesis modes are measured from an
-   automatic start (:func:`~torchsil.training.evaluation.evaluate_modes`); the shipped tracker's default
-   ``mode="auto"`` is offline from then on;
 11. :mod:`~torchsil.training.report`: ``report.json``, ``model.pt`` and the plots.
 """
 from __future__ import annotations
