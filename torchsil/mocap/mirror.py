@@ -30,6 +30,7 @@ import torch
 
 from torchsil.mocap.motion import Motion
 from torchsil.mocap.pose import PoseCodec, other_side as _other_side
+from torchsil.runtime.hypotheses import apply_mirror
 
 __all__ = ["mirror_map", "lateral_axis", "mirror_motion"]
 
@@ -112,7 +113,7 @@ def mirror_motion(motion: Motion, codec: PoseCodec, camera_azimuth_deg: "float |
         raise TypeError(f"'motion' must be a Motion, got {type(motion).__name__} instead")
     perm, sign = mirror_map(codec)
     x = codec.encode(motion, camera_azimuth_deg)
-    xm = x[:, torch.from_numpy(perm).to(x.device)] * torch.from_numpy(sign).to(x)
+    xm = torch.from_numpy(apply_mirror(x.detach().cpu().numpy(), perm, sign)).to(x)  # the one mirror formula
     mm = codec.decode(xm, camera_azimuth_deg=camera_azimuth_deg, root_positions=motion.root_positions,
                       frame_time=motion.frame_time)
     return Motion(motion.skeleton, mm.root_positions.to(motion.root_positions), mm.euler_deg.to(motion.euler_deg),
