@@ -62,8 +62,9 @@ def luma_refined_alpha(frame: np.ndarray, band: int = 4, radius: int = 16, min_c
        sure part the erosion removed), the window of radius ``2·radius``, then ``4·radius``.
     3. Where both are present and the two sides are told apart by their luma,
        ``|μ_F − μ_B| ≥ min_contrast + spread · (σ_F + σ_B)``, the pixel's coverage follows the compositing
-       equation in luma, ``Y = α μ_F + (1 − α) μ_B``: ``α = clip((Y − μ_B) / (μ_F − μ_B), 0, 1)``. Elsewhere
-       (clothes as bright as the screen, no window with both sides) the colour key stands: ``α = 1 − B``.
+       equation in luma, ``Y = α μ_F + (1 − α) μ_B``: ``α = clip((Y − μ_B) / (μ_F − μ_B), 0, 1)``.
+       Elsewhere (clothes as bright as the screen, no window with both sides) the colour key stands:
+       ``α = 1 − B``.
        Sure pixels keep the colour key too.
 
     Nothing here looks at any segmenter's output: it is the frame's own luma against its own colour.
@@ -200,19 +201,62 @@ def textured_panorama(height: int, width: int, seed: int = 0) -> np.ndarray:
     return np.clip(bg, 0, 255).astype(np.uint8)
 
 
-def panning_composite(frames: np.ndarray, alpha: np.ndarray, pan_px: int = 9, seed: int = 0) -> np.ndarray:
+def screen_colour(frame: np.ndarray, alpha: np.ndarray, radius: int = 8) -> np.ndarray:
+    """The green screen's colour behind each pixel: the mean colour of the pure-screen pixels (``alpha == 0``)
+    in the ``(2r+1)²`` window about it (then ``4r``, then the whole frame's, where a window has none).
+
+    Shape: ``[H, W, 3]`` uint8, ``[H, W]`` → ``[H, W, 3]`` float64.
+    """
+    screen = alpha <= 0.0
+    out = np.zeros(frame.shape, np.float64)
+    done = np.zeros(alpha.shape, bool)
+    for r in (radius, 4 * radius):
+        n = _window_stats(alpha, screen, r)[0]
+        new = ~done & (n > 0)
+        for c in range(3):
+            out[..., c][new] = _window_stats(frame[..., c], screen, r)[1][new]
+        done |= new
+    if (~done).any():
+        out[~done] = frame[screen].mean(0) if screen.any() else 0.0
+    return out
+
+
+def paste(frame: np.ndarray, alpha: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """The keyed person of ``frame`` over ``background``, by the compositing equation.
+
+    The frame is ``I = α F + (1 − α) G`` (person ``F``, screen ``G``: :func:`screen_colour`); the composite is
+    ``α F + (1 − α) B = I + (1 − α) (B − G)``: an edge pixel keeps the person's share of its colour and trades
+    the screen's share for the new background's. ``α = 1``: the frame's pixel; ``α = 0``: the background's.
+
+    Shape: ``[H, W, 3]`` uint8, ``[H, W]`` float in [0, 1], ``[H, W, 3]`` → ``[H, W, 3]`` uint8.
+    """
+    a = alpha[..., None].astype(np.float64)
+    out = frame + (1.0 - a) * (np.asarray(background, np.float64) - screen_colour(frame, alpha))
+    out[alpha <= 0.0] = background[alpha <= 0.0]
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+
+def blend(frame: np.ndarray, alpha: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """The plain alpha blend ``α I + (1 − α) B`` (the composites before :func:`paste`: an edge pixel keeps part of
+    the screen's colour). Shape: as :func:`paste`."""
+    a = alpha[..., None]
+    return np.clip(a * frame + (1 - a) * background, 0, 255).astype(np.uint8)
+
+
+def panning_composite(frames: np.ndarray, alpha: np.ndarray, pan_px: int = 9, seed: int = 0, unmix: bool = True
+                      ) -> np.ndarray:
     """The keyed person over a background that pans ``pan_px`` pixels per frame (a camera following the walker).
 
-    The person is alpha-blended (soft key edges) onto a window of :func:`textured_panorama` that slides right by
-    ``pan_px`` per frame; the person's truth is unchanged (the clip's). Returns ``[T, H, W, 3]`` uint8.
+    The person is pasted with its soft key edges (:func:`paste`; ``unmix=False``: :func:`blend`, the composites
+    before) onto a window of :func:`textured_panorama` that slides right by ``pan_px`` per frame; the person's
+    truth is unchanged (the clip's). Returns ``[T, H, W, 3]`` uint8.
     """
     T, H, W = alpha.shape
     pano = textured_panorama(H, W + pan_px * T + 1, seed)
     out = np.empty_like(frames)
     for t in range(T):
         bg = pano[:, pan_px * t:pan_px * t + W].astype(np.float32)
-        a = alpha[t][..., None]
-        out[t] = np.clip(a * frames[t] + (1 - a) * bg, 0, 255).astype(np.uint8)
+        out[t] = paste(frames[t], alpha[t], bg) if unmix else blend(frames[t], alpha[t], bg)
     return out
 
 
@@ -223,13 +267,13 @@ def jpeg(frames: np.ndarray, quality: int = 75) -> np.ndarray:
 
 
 def shaking_composite(frames: np.ndarray, alpha: np.ndarray, seed: int = 1, pan_px: int = 6, shake_px: int = 15,
-                      dark: bool = False, blur: float = 0.0) -> np.ndarray:
+                      dark: bool = False, blur: float = 0.0, unmix: bool = True) -> np.ndarray:
     """The keyed person over a background that pans ``pan_px`` per frame and shakes (a hand-held camera).
 
     Each frame's background window of :func:`textured_panorama` moves right by ``pan_px`` plus a random
     ``[0, 20)`` px and jumps up or down by up to ``shake_px``. ``dark``: a low-contrast background (greyed, dark
-    blue-grey like the person's trousers); ``blur``: a Gaussian blur of the background (σ px, depth of field).
-    The person's truth is unchanged. Returns ``[T, H, W, 3]`` uint8.
+    blue-grey like the person's trousers); ``blur``: a Gaussian blur of the background (σ px, depth of field);
+    ``unmix``: as :func:`panning_composite`. The person's truth is unchanged. Returns ``[T, H, W, 3]`` uint8.
     """
     T, H, W = alpha.shape
     rng = np.random.default_rng(seed)
@@ -241,6 +285,6 @@ def shaking_composite(frames: np.ndarray, alpha: np.ndarray, seed: int = 1, pan_
     out = np.empty_like(frames)
     for t in range(T):
         dx, dy = pan_px * t + int(rng.integers(0, 20)), shake_px + int(rng.integers(-shake_px, shake_px + 1))
-        a = alpha[t][..., None]
-        out[t] = np.clip(a * frames[t] + (1 - a) * pano[dy:dy + H, dx:dx + W], 0, 255).astype(np.uint8)
+        window = pano[dy:dy + H, dx:dx + W]
+        out[t] = paste(frames[t], alpha[t], window) if unmix else blend(frames[t], alpha[t], window)
     return out

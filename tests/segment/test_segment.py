@@ -226,18 +226,19 @@ def test_exception_learned(learned, tmp_path):
 # ---------------------------------------------------------------------------------------------- features
 @needs_models
 def test_feature_greenscreen(clip, learned):
-    """Learned masks against the chroma-key truth of the real clip.
+    """Learned masks against the luma-refined chroma-key truth of the real clip (segment_helpers.py).
 
-    Measured (every 3rd frame, 640 × 360): learned IoU median 0.91, min 0.89 (MediaPipe's own pose pipeline:
-    0.914 / 0.903); on the green, the model's outline lies about one pixel outside the true one (docs/segment.md).
-    A static green screen is background subtraction's best case (median: 0.88 here), so no ranking is asserted."""
+    Measured (every 3rd frame, 640 × 360): learned IoU median 0.987, min 0.970. Against the colour key alone
+    (the truth before, whose edge sits 2–4 720p pixels inside the person: docs/segment.md) 0.91 / 0.89.
+    A static green screen is background subtraction's best case (median: 0.96 here), so no ranking is
+    asserted."""
     frames, _, truth = clip
     idx = np.arange(0, len(frames), EVERY)
     scores = iou(learned.segment(frames[idx]), truth[idx])
     median = iou(S.segment_frames(frames, "median"), truth)[idx]
     print(f"learned IoU median {np.median(scores):.3f} min {scores.min():.3f}; "
           f"median background IoU median {np.median(median):.3f}")
-    assert np.median(scores) >= 0.90 and scores.min() >= 0.87
+    assert np.median(scores) >= 0.95 and scores.min() >= 0.93
 
 
 @needs_models
@@ -314,12 +315,15 @@ def test_feature_refine(clip, learned):
 
 
 @needs_models
-def test_feature_low_contrast_detection(clip, learned):
-    """Over a dark background like the trousers (first frame of bench_segment.py's "mirrored, dark background"),
-    the selfie stage is sure of the head only (p > 0.5 boxes 33 × 38 px) and the pose model finds no person in a
-    crop around it: the lower threshold (coarse_low) boxes the body (as the zoomed pass would, after it)."""
-    frames, alpha, truth = clip
-    mirrored = shaking_composite(frames[:, :, ::-1].copy(), alpha[:, :, ::-1].copy(), seed=2, dark=True)[0]
+def test_feature_low_contrast_detection(shared_data, learned):
+    """Over a dark background like the trousers (first frame of the "mirrored, dark background" composite as
+    bench_segment.py made it before the luma-refined truth: colour key alone, plain alpha blend), the selfie
+    stage is sure of the head only (p > 0.5 boxes 33 × 38 px) and the pose model finds no person in a crop around
+    it: the lower threshold (coarse_low) boxes the body (as the zoomed pass would, after it). A marginal frame:
+    on today's composite (luma-refined key, :func:`segment_helpers.paste`) one threshold finds the person."""
+    frames, alpha, truth = load_clip(shared_data, key="chroma")
+    mirrored = shaking_composite(frames[:, :, ::-1].copy(), alpha[:, :, ::-1].copy(), seed=2, dark=True,
+                                 unmix=False)[0]
     found = learned.segment_frame(mirrored)
     single = S.LearnedSegmenter(coarse_low=0.5, zoom=False).segment_frame(mirrored)
     score = iou(found.mask[None], truth[:1, :, ::-1])[0]

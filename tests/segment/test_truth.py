@@ -113,8 +113,8 @@ def test_feature_low_contrast_keeps_colour_key():
 
 def test_feature_clip_outline_on_luma_edges(shared_data):
     """On the real clip the refined outline lies on the luma's edges: its mean luma gradient is over twice the
-    colour key's (measured: 286–313 against 82–105 on frames 0, 30, 60, 82), and it grows the key by 5–15 % (measured
-    7–11 %)."""
+    colour key's (measured: 286–313 against 82–105 on frames 0, 30, 60, 82), and it grows the key by 5–15 %
+    (measured 7–11 %)."""
     from torchsil.runtime.video import read_video
 
     from segment_helpers import CLIP
@@ -147,3 +147,29 @@ def test_exception():
     with pytest.raises(ValueError, match="'key' parameter"):
         person_alpha(frame, (4, 4), key="hsv")
     assert KEYS == ("luma", "chroma")
+
+
+def test_paste_compositing_equation():
+    """paste() against the compositing equation on a frame made by it: I = α F + (1 − α) G with a known person
+    colour F and screen G; the composite must be α F + (1 − α) B (to rounding), also where 0 < α < 1."""
+    from segment_helpers import paste, screen_colour
+
+    rng = np.random.default_rng(3)
+    H, W = 40, 60
+    alpha = np.zeros((H, W), np.float32)
+    alpha[10:30, 20:40] = 1.0
+    alpha[10:30, 19] = alpha[10:30, 40] = 0.6  # soft edge columns
+    alpha[9, 20:40] = alpha[30, 20:40] = 0.3
+    F = rng.uniform(10, 90, (H, W, 3))
+    G = np.broadcast_to(np.float64(SCREEN), (H, W, 3))
+    B = rng.uniform(0, 255, (H, W, 3))
+    a = alpha[..., None].astype(np.float64)
+    frame = np.round(a * F + (1 - a) * G).astype(np.uint8)
+    np.testing.assert_allclose(screen_colour(frame, alpha), G, atol=0.5)
+    got = paste(frame, alpha, B.astype(np.uint8)).astype(np.float64)
+    want = a * F + (1 - a) * B.astype(np.uint8)
+    assert np.abs(got - want).max() <= 1.5
+    np.testing.assert_array_equal(got[alpha == 0], B.astype(np.uint8)[alpha == 0])
+    np.testing.assert_array_equal(got[alpha == 1], frame[alpha == 1])
+    blend = a * frame + (1 - a) * B.astype(np.uint8)  # the plain blend keeps the screen's share of edge pixels
+    assert np.abs(blend - want)[(alpha > 0) & (alpha < 1)].max() > 20
