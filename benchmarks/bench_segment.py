@@ -11,9 +11,12 @@ candidate, no refinement), the baseline of the ratios, timed in the same run. Th
 stages (selfie model, pose model, the rest: crop and warps, sigmoid, guided filter, components).
 ``median`` / ``mog2`` process the clip as a whole (their figure includes the background estimate / MOG2 pass).
 
-IoU (every frame of the clip): against the chroma-key truth (tests/segment/segment_helpers.py), on the clip as
-filmed (static camera, green screen) and on composites of the keyed person over moving backgrounds (the truth is
-then exactly the pasted person): panning 9 px per frame; a shaking hand-held camera, JPEG-compressed; the same,
+IoU (every frame of the clip): against the chroma-key truth (tests/segment/segment_helpers.py: the colour key with
+the pixels near its edge decided by the full-resolution luma, ``--key luma``; ``--key chroma``: the colour key
+alone and a plain alpha blend for the composites, the figures before), on the clip as filmed (static camera, green
+screen; also against the colour key alone, for reference) and on composites of the keyed person over moving
+backgrounds (the person pasted by the compositing equation; the truth is then exactly the pasted person):
+panning 9 px per frame; a shaking hand-held camera, JPEG-compressed; the same,
 mirrored, over a dark low-contrast background; over a blurred background (depth of field), JPEG quality 60; the
 person at half size (a distant walker), shaking background, JPEG 75.
 The load average is printed: on a shared machine the absolute numbers move with it, CPU seconds and ratios less.
@@ -150,7 +153,7 @@ def pose_variants(frames: np.ndarray, alpha: np.ndarray, rounds: int = 6) -> Non
                   f"{100 * diff:.1f} %")
 
 
-def half_size(frames: np.ndarray, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def half_size(frames: np.ndarray, alpha: np.ndarray, unmix: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The keyed person at half size (130 px tall in 360), lower in the frame, over a shaking background, JPEG."""
     import cv2
 
@@ -158,7 +161,7 @@ def half_size(frames: np.ndarray, alpha: np.ndarray) -> tuple[np.ndarray, np.nda
     M = np.float32([[0.5, 0, W / 4], [0, 0.5, H / 4 + 60]])
     small = np.stack([cv2.warpAffine(f, M, (W, H), flags=cv2.INTER_AREA) for f in frames])
     a = np.stack([cv2.warpAffine(x, M, (W, H), flags=cv2.INTER_LINEAR) for x in alpha])
-    return jpeg(shaking_composite(small, a, seed=7)), a >= 0.5
+    return jpeg(shaking_composite(small, a, seed=7, unmix=unmix)), a >= 0.5
 
 
 def load_text() -> str:
@@ -172,11 +175,13 @@ def main() -> int:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="ONNX Runtime intra-op threads")
     ap.add_argument("--no-iou", action="store_true", help="speed only")
     ap.add_argument("--variants", action="store_true", help="also time pose-model variants (int8, options)")
+    ap.add_argument("--key", choices=("luma", "chroma"), default="luma",
+                    help="the truth: luma-refined chroma key (default), or the colour key alone (the figures before)")
     args = ap.parse_args()
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average {load_text()}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
     if SHARED.is_dir():
-        frames, alpha, truth = load_clip(SHARED)
+        frames, alpha, truth = load_clip(SHARED, key=args.key)
         source = "green-screen clip"
     else:
         frames, alpha, truth = np.stack([textured_panorama(360, 640, t) for t in range(args.frames)]), None, None
@@ -207,22 +212,27 @@ def main() -> int:
     if args.no_iou or truth is None:
         return 0
     print(f"IoU against the truth, all {len(frames)} frames (median / min / mean)")
+    unmix = args.key == "luma"
     mirrored = (frames[:, :, ::-1].copy(), alpha[:, :, ::-1].copy(), truth[:, :, ::-1].copy())
     clips = {
-        "static green screen": (frames, truth),
-        "panning 9 px/frame": (panning_composite(frames, alpha, pan_px=9), truth),
-        "shaking, JPEG 75": (jpeg(shaking_composite(frames, alpha, seed=1)), truth),
-        "mirrored, dark background": (shaking_composite(mirrored[0], mirrored[1], seed=2, dark=True), mirrored[2]),
-        "blurred background, JPEG 60": (jpeg(shaking_composite(frames, alpha, seed=3, blur=3.0), 60), truth),
-        "half-size person, JPEG 75": half_size(frames, alpha),
+        f"static green screen, {args.key} key": (frames, truth),
+        "panning 9 px/frame": (panning_composite(frames, alpha, pan_px=9, unmix=unmix), truth),
+        "shaking, JPEG 75": (jpeg(shaking_composite(frames, alpha, seed=1, unmix=unmix)), truth),
+        "mirrored, dark background": (shaking_composite(mirrored[0], mirrored[1], seed=2, dark=True, unmix=unmix),
+                                      mirrored[2]),
+        "blurred background, JPEG 60": (jpeg(shaking_composite(frames, alpha, seed=3, blur=3.0, unmix=unmix), 60),
+                                        truth),
+        "half-size person, JPEG 75": half_size(frames, alpha, unmix),
     }
+    if args.key == "luma":  # the same frames against the colour key alone (the truth before)
+        clips = {"static green screen, chroma key": (frames, load_clip(SHARED, key="chroma")[2]), **clips}
     backends = {"learned": S.LearnedSegmenter(), "learned, frame by frame": S.LearnedSegmenter(**PREVIOUS),
                 "learned, no refinement": S.LearnedSegmenter(refine=False), "median": S.make_segmenter("median"),
                 "mog2": S.make_segmenter("mog2")}
     for label, (video, tr) in clips.items():
         for name, seg in backends.items():
             sc = iou(seg.segment(video), tr)
-            print(f"  {label:<28s} {name:<24s} IoU {np.median(sc):.3f} / {sc.min():.3f} / {sc.mean():.3f}",
+            print(f"  {label:<33s} {name:<24s} IoU {np.median(sc):.3f} / {sc.min():.3f} / {sc.mean():.3f}",
                   flush=True)
     return 0
 
