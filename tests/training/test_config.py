@@ -83,7 +83,9 @@ def test_flags_on_a_subparser_keep_the_subcommand_flags_apart():
 
 
 @pytest.mark.parametrize("changes, name", [({"views": 0}, "views"), ({"dampings": (2.0,)}, "dampings"),
-                                           ({"train": ()}, "train"), ({"n_points": 3.5}, "n_points")])
+                                           ({"train": ()}, "train"), ({"n_points": 3.5}, "n_points"),
+                                           ({"view_sweep": 1.5}, "view_sweep"),
+                                           ({"view_sweep_period_s": 0.0}, "view_sweep_period_s")])
 def test_validate_names_the_field(changes, name):
     with pytest.raises((ValueError, TypeError), match=f"'{name}'"):
         TrainConfig(**changes).validate()

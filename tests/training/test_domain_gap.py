@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -27,37 +28,72 @@ def test_nearest_distances_against_a_loop():
 def test_training_specs():
     m = load_motion("humanoid3d_walk", fps=30.0)
     views = [0.0, 90.0]
-    plain = G.training_specs(TrainConfig(appearance_copies=0), [m], views)
+    plain = G.training_specs(TrainConfig(appearance_copies=0, view_sweep=0.0), [m], views)
     assert [(s.azimuth_deg, s.body_shape, s.augment) for s in plain] == [(0.0, None, None), (90.0, None, None)]
-    two = G.training_specs(TrainConfig(appearance_copies=2, appearance_kind="sampled", augment="real_masks"),
+    two = G.training_specs(TrainConfig(appearance_copies=2, appearance_kind="sampled", augment="real_masks", view_sweep=0.0),
                            [m], views)
     assert two[:2] == plain and len(two) == 6
     assert all(s.body_shape is not None and s.outfit is not None and s.augment == REAL_MASKS for s in two[2:])
     assert len({s.body_shape for s in two[2:]}) == 4  # one person per sequence and copy
-    only = G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="sampled", keep_plain=False),
+    only = G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="sampled", keep_plain=False, view_sweep=0.0),
                             [m], views)
     assert [(s.body_shape, s.outfit) for s in only] == [(s.body_shape, s.outfit) for s in two[2:4]]
     assert all(s.augment is None for s in only)
-    assert G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="sampled", appearance_seed=1),
+    assert G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="sampled", appearance_seed=1, view_sweep=0.0),
                             [m], views) != \
-        G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="sampled"), [m], views)
+        G.training_specs(TrainConfig(appearance_copies=1, appearance_kind="sampled", view_sweep=0.0), [m], views)
 
 
 def test_clothed_training_specs():
     m = load_motion("humanoid3d_walk", fps=30.0)
     views = [0.0, 90.0]
-    plain = G.training_specs(TrainConfig(appearance_copies=0), [m], views)
-    one = G.training_specs(TrainConfig(), [m], views)  # the default: one clothed copy
+    plain = G.training_specs(TrainConfig(appearance_copies=0, view_sweep=0.0), [m], views)
+    one = G.training_specs(TrainConfig(view_sweep=0.0), [m], views)  # the default: one clothed copy
     assert one[:2] == plain and len(one) == 4
     assert all(s.body_shape is None and s.augment is None for s in one[2:])
     assert [(s.outfit.ease, s.outfit.shoes) for s in one[2:]] == [(0.015, G.CLOTHED_SHOES)] * 2
-    three = G.training_specs(TrainConfig(appearance_copies=3, appearance_kind="clothed", augment="real_masks"),
+    three = G.training_specs(TrainConfig(appearance_copies=3, appearance_kind="clothed", augment="real_masks",
+                                         view_sweep=0.0),
                              [m], views)
     assert [s.outfit.ease for s in three[2:]] == [0.01, 0.01, 0.015, 0.015, 0.02, 0.02]  # one copy per thickness
     assert all(s.augment == REAL_MASKS for s in three[2:]) and len({s.augment_seed for s in three[2:]}) == 6
     assert [o.ease for o in G.clothed_outfits(2)] == list(G.CLOTHED_EASE) and G.clothed_outfits(0) == []
     with pytest.raises(ValueError, match="'n'"):
         G.clothed_outfits(-1)
+
+
+def test_view_sweep_against_a_loop():
+    m = load_motion("humanoid3d_walk", fps=30.0)
+    views = [0.0, 90.0, 180.0, 270.0]
+    fixed = G.training_specs(TrainConfig(view_sweep=0.0), [m], views)
+    cfg = TrainConfig(view_sweep=0.5, view_sweep_period_s=2.0)
+    swept = G.training_specs(cfg, [m], views)  # the default: the plain renders and one clothed copy
+    assert len(swept) == len(fixed) == 8
+    golden = math.pi * (3.0 - math.sqrt(5.0))
+    for j, (a, b) in enumerate(zip(fixed, swept)):
+        assert dataclasses.replace(b, azimuth_deg=a.azimuth_deg) == a  # only the azimuth changes
+        ref = [a.azimuth_deg + 0.5 * 45.0 * math.sin(2 * math.pi * t / (30.0 * 2.0) + j * golden)
+               for t in range(m.num_frames)]
+        np.testing.assert_allclose(b.azimuths().numpy(), ref, atol=1e-9)
+    # the sweep stays within half the spacing times view_sweep, and reaches it
+    dev = np.abs(np.concatenate([(b.azimuths() - a.azimuth_deg).numpy() for a, b in zip(fixed, swept)]))
+    assert dev.max() <= 22.5 + 1e-9 and dev.max() > 22.0
+    # one view: nothing between views to fill
+    assert G.training_specs(cfg, [m], [30.0]) == G.training_specs(TrainConfig(view_sweep=0.0), [m], [30.0])
+    with pytest.raises(ValueError, match="per-frame azimuth"):
+        G.sweep_views(swept, cfg, 4)
+
+
+def test_swept_azimuths_against_a_loop():
+    from torchsil.render.camera import swept_azimuths
+    ref = [10.0 + 7.0 * math.sin(2 * math.pi * t / (25.0 * 3.0) + 0.3) for t in range(100)]
+    np.testing.assert_allclose(swept_azimuths(10.0, 100, 25.0, 7.0, 3.0, 0.3).numpy(), ref, atol=1e-9)
+    assert swept_azimuths(10.0, 5, 25.0, 0.0, 3.0).tolist() == [10.0] * 5
+    for kw, name in ((dict(n_frames=0), "n_frames"), (dict(fps=0.0), "fps"), (dict(amplitude_deg=-1.0), "amplitude_deg"),
+                     (dict(period_s=0.0), "period_s")):
+        args = dict(base_deg=0.0, n_frames=5, fps=25.0, amplitude_deg=1.0, period_s=1.0) | kw
+        with pytest.raises(ValueError, match=f"'{name}'"):
+            swept_azimuths(**args)
 
 
 @pytest.mark.parametrize("changes, name", [
@@ -94,7 +130,7 @@ def _full_frame(masks: torch.Tensor, scale: int = 3) -> np.ndarray:
 
 
 def test_render_stage_with_appearance_copies(tiny_training):
-    cfg = dataclasses.replace(tiny_training.config, appearance_kind="sampled")
+    cfg = dataclasses.replace(tiny_training.config, appearance_kind="sampled", view_sweep=0.0)  # views comparable
     data = D.load_data(cfg, progress=False)
     plain = D.render_sets(dataclasses.replace(cfg, appearance_copies=0), data, progress=False)
     varied = D.render_sets(dataclasses.replace(cfg, appearance_copies=1, augment="real_masks"), data, progress=False)

@@ -26,7 +26,7 @@ from torch import Tensor
 from torchsil._checks import check_param, check_shape
 from torchsil.runtime.conventions import HORIZONTAL_FRAME
 
-__all__ = ["Camera", "camera_frame", "focal_length_px", "project", "horizontal_axes"]
+__all__ = ["Camera", "camera_frame", "focal_length_px", "project", "horizontal_axes", "swept_azimuths"]
 
 _AXES = HORIZONTAL_FRAME  # up -> (a, b, up) indices, right-handed and cyclic (torchsil.runtime.conventions)
 
@@ -162,3 +162,31 @@ def project(points: Tensor, target: Tensor, azimuth_deg: Tensor, camera: Camera,
     H, W = camera.image_size
     uv = torch.stack((W / 2 + f * x_c / depth, H / 2 - f * y_c / depth), dim=-1)  # [B, P, 2]
     return uv, depth
+
+
+def swept_azimuths(base_deg: float, n_frames: int, fps: float, amplitude_deg: float, period_s: float,
+                   phase_rad: float = 0.0) -> Tensor:
+    """A camera azimuth that sweeps smoothly about ``base_deg``: frame t at
+
+        az(t) = base_deg + amplitude_deg · sin(2π t / (fps · period_s) + phase_rad)        (degrees).
+
+    A fixed grid of training views only shows the body at the grid's headings (plus what the motions turn);
+    sweeping each sequence's camera by up to half the grid spacing covers the headings between the views without
+    more renders, and, being smooth, keeps the sequence a plausible motion (a slow turn of at most
+    2π · amplitude / period degrees per second) for the dynamics.
+
+    Returns:
+        Tensor[n_frames] float64 (degrees).
+
+    Example:
+        >>> swept_azimuths(90.0, 4, 1.0, 10.0, 4.0).tolist()
+        [90.0, 100.0, 90.0, 80.0]
+    """
+    check_param("n_frames", n_frames, kind=int, low=1)
+    check_param("fps", fps, kind=(int, float), low=0.0, low_open=True)
+    check_param("amplitude_deg", amplitude_deg, kind=(int, float), low=0.0)
+    check_param("period_s", period_s, kind=(int, float), low=0.0, low_open=True)
+    t = torch.arange(n_frames, dtype=torch.float64) / float(fps)
+    phase = 2.0 * math.pi * t / float(period_s) + float(phase_rad)
+    # round the sine so that the multiples of π/2 give exact values (the cache hash sees the bytes)
+    return float(base_deg) + float(amplitude_deg) * torch.round(torch.sin(phase) * 1e12) / 1e12

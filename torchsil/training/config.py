@@ -74,6 +74,11 @@ class TrainConfig:
     test: str = _opt(DEFAULT_TEST, "test motion (reported only)")
     fps: float = _opt(30.0, "every motion is resampled to this rate")
     views: int = _opt(8, "camera azimuths rendered per training frame, evenly spaced")
+    view_sweep: float = _opt(1.0, "sweep every training sequence's camera azimuth smoothly by up to this fraction "
+                             "of half the view spacing (a sinusoid of view_sweep_period_s, its phase set per "
+                             "sequence), so the training headings cover the circle between the views; 0: fixed "
+                             "views")
+    view_sweep_period_s: float = _opt(4.0, "period (seconds) of the view sweep")
     val_azimuth_deg: float = _opt(0.0, "camera azimuth (degrees) of the validation and test renders")
     image_size: int = _opt(128, "rendered silhouettes are image_size x image_size pixels")
     n_points: int = _opt(400, "outline points per silhouette (paper: 400-500)")
@@ -149,6 +154,8 @@ class TrainConfig:
             raise ValueError("'train' must name at least one motion, got none")
         check_param("fps", self.fps, low=1.0)
         check_param("views", self.views, kind=int, low=1)
+        check_param("view_sweep", self.view_sweep, kind=(int, float), low=0.0, high=1.0)
+        check_param("view_sweep_period_s", self.view_sweep_period_s, kind=(int, float), low=0.0, low_open=True)
         check_param("image_size", self.image_size, kind=int, low=32)
         check_param("n_points", self.n_points, kind=int, low=16)
         check_param("codebook_k", self.codebook_k, kind=int, low=2)

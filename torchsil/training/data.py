@@ -119,7 +119,9 @@ def load_data(config: TrainConfig, *, progress: bool = True) -> MotionData:
 
 def render_sets(config: TrainConfig, data: MotionData, *, progress: bool = True) -> Renders:
     """Render every training frame from ``config.views`` evenly spaced azimuths (starting at
-    ``config.val_azimuth_deg``), the validation and test motions from ``config.val_azimuth_deg``.
+    ``config.val_azimuth_deg``; each sequence's camera sweeping smoothly about its view by up to
+    ``config.view_sweep`` of half the spacing, :func:`torchsil.training.domain_gap.sweep_views`), the validation and
+    test motions from ``config.val_azimuth_deg``.
 
     With ``config.appearance_copies`` the training set also holds that many copies of every motion × view, with
     sampled bodies and outfits or the body in everyday clothes (``config.appearance_kind``; and

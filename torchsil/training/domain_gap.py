@@ -9,7 +9,10 @@ soft edges) fall further from every training descriptor than synthetic test rend
   seed ``appearance_seed + 1009·copy``); ``"clothed"``: copy c of N is the average body in everyday clothes in
   every sequence (:func:`clothed_outfits`: clothing ease from 0.010 to 0.020 statures a side over the copies,
   shoes 0.008), so each clothing thickness is seen in every pose and view. Both take the ``augment`` policy
-  (:data:`AUGMENT_POLICIES`). Validation and test stay plain renders.
+  (:data:`AUGMENT_POLICIES`). Every training sequence's camera then sweeps smoothly about its view
+  (:func:`sweep_views`, ``view_sweep``), so the headings between the grid's views are seen too (issue 10: a fixed
+  grid left the test error depending on how the grid fell against the test's headings). Validation and test stay
+  plain renders at a fixed azimuth.
 * :func:`domain_gap_report`: for the synthetic test renders and each ``real_masks`` set, the median over frames
   of the distance from a frame's z to the nearest training z (``nn_distance``), its ratio to the synthetic
   test's (``ratio``: the gap; 1 = real frames are as close to the training set as synthetic ones), and the
@@ -29,6 +32,7 @@ Example:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
@@ -110,7 +114,7 @@ def training_specs(config: TrainConfig, motions: Sequence[Motion], views: Sequen
         views: camera azimuths (degrees).
 
     Returns:
-        the specs, plain ones first; copy ``c`` is (``sampled``) :func:`~torchsil.render.dataset.vary_sequences`
+        the specs, plain ones first, each with its camera sweeping about its view (:func:`sweep_views`); copy ``c`` is (``sampled``) :func:`~torchsil.render.dataset.vary_sequences`
         of the plain specs with seed ``appearance_seed + 1009 c`` (one body and outfit per sequence) or
         (``clothed``) the plain specs wearing ``clothed_outfits(appearance_copies)[c]``, each sequence with its own
         augmentation seed drawn from ``appearance_seed + 1009 c``.
@@ -129,6 +133,36 @@ def training_specs(config: TrainConfig, motions: Sequence[Motion], views: Sequen
         else:
             out += vary_sequences([replace(s, outfit=clothes[c]) for s in plain], seed, shapes=False, outfits=False,
                                   augment=policy)
+    return sweep_views(out, config, len(views))
+
+
+#: the phase step of the view sweep from one training sequence to the next (the golden angle, radians): neighbouring
+#: sequences, and the appearance copies of one sequence, sweep out of step
+_SWEEP_PHASE_STEP = math.pi * (3.0 - math.sqrt(5.0))
+
+
+def sweep_views(specs: Sequence[SequenceSpec], config: TrainConfig, n_views: int) -> list[SequenceSpec]:
+    """The training sequences with their camera sweeping about their view (``config.view_sweep``): sequence j's
+    azimuth becomes :func:`torchsil.render.camera.swept_azimuths` with amplitude ``view_sweep · 180° / n_views``
+    (half the grid spacing at 1), period ``config.view_sweep_period_s`` at the motion's frame rate, and phase
+    ``j`` times the golden angle. Unchanged with ``view_sweep=0`` or a single view (no spacing to fill).
+
+    Raises:
+        ValueError: a sequence already has a per-frame azimuth.
+    """
+    if config.view_sweep == 0 or n_views < 2:
+        return list(specs)
+    from torchsil.render.camera import swept_azimuths  # lazy: the camera module pulls the render stack
+
+    amp = float(config.view_sweep) * 180.0 / n_views
+    out = []
+    for j, sp in enumerate(specs):
+        if torch.as_tensor(sp.azimuth_deg).ndim != 0:
+            raise ValueError(f"sequence {j} ('{sp.motion.name}') already has a per-frame azimuth; the view sweep "
+                             "needs a fixed view to sweep about")
+        az = swept_azimuths(float(sp.azimuth_deg), sp.motion.num_frames, sp.motion.fps, amp,
+                            config.view_sweep_period_s, j * _SWEEP_PHASE_STEP)
+        out.append(replace(sp, azimuth_deg=az))
     return out
 
 
