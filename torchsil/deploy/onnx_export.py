@@ -14,9 +14,13 @@
 * ``meta.json``: angle names, pose dimension, fps, the pose codec as plain JSON (skeleton, channels, defaults:
   enough to decode poses to Euler angles without torch), the tracker's run-time settings and the versions.
 
-The graphs come from ``torch.onnx.export(..., dynamo=True)`` at the pinned :data:`OPSET`, with a dynamic batch
-(``torch.export.Dim``) everywhere and a dynamic number of points for the descriptor; each is checked with
-``onnx.checker`` and carries ``metadata_props`` (torchsil version, model format, angle names, pose dim).
+The observation and descriptor graphs come from ``torch.onnx.export(..., dynamo=True)`` at the pinned
+:data:`OPSET`; the step graph is written node by node from the folded constants
+(:func:`torchsil.deploy.step_graph.step_graph`: 18 nodes for the default model where the traced
+:class:`TrackerStepGraph` has 40, and ONNX Runtime pays per node at batch 1; :func:`export_traced_step` writes the
+traced one, the reference the tests hold it against). Every graph has a dynamic batch axis (and a dynamic number
+of points for the descriptor), is checked with ``onnx.checker`` and carries ``metadata_props`` (torchsil version,
+model format, angle names, pose dim).
 
 The tracker's state is explicit (RobustVideoMatting style): a caller feeds the two previous poses in and gets
 the new pose out; the loop (initialisation, coasting, track-loss re-initialisation) lives in
@@ -41,11 +45,12 @@ from torchsil import __version__
 from torchsil._checks import check_param
 from torchsil.learning.kernels import fold_centres, folded_log_kernel
 from torchsil.learning.regressor import SparseKernelRegressor
+from torchsil.deploy.step_graph import fold_step, step_graph
 from torchsil.runtime.conventions import MODEL_FORMAT, MODEL_FORMAT_VERSION, ONNX_FORMAT, ONNX_FORMAT_VERSION
 from torchsil.tracking.model_io import read_model_file, load_model
 from torchsil.tracking.tracker import Tracker, on_heading_circle
 
-__all__ = ["export_onnx", "OPSET", "ONNX_FORMAT", "ONNX_FORMAT_VERSION", "STEP_FILE", "OBSERVATION_FILE",
+__all__ = ["export_onnx", "export_traced_step", "OPSET", "ONNX_FORMAT", "ONNX_FORMAT_VERSION", "STEP_FILE", "OBSERVATION_FILE",
            "DESCRIPTOR_FILE", "META_FILE", "TrackerStepGraph", "ObservationGraph", "codec_to_json"]
 
 OPSET = 18  # pinned ONNX opset of every exported graph
@@ -78,10 +83,11 @@ def _folded_kernel(reg: SparseKernelRegressor) -> tuple[Tensor, Tensor, Tensor, 
 
 
 class TrackerStepGraph(nn.Module):
-    """Export-only form of :meth:`Tracker.step` (paper eqs. 2-4), folded into a handful of matrix products.
+    """Export-only form of :meth:`Tracker.step` (paper eqs. 2-4), folded into a handful of matrix products: the
+    traced reference of ``tracker_step.onnx`` (:func:`export_traced_step`; the exported graph itself is written
+    node by node by :mod:`torchsil.deploy.step_graph`, half the nodes).
 
-    The same mathematics as ``Tracker.step(x_prev, x_prev2, z, empty)``, rearranged so the ONNX graph has
-    few nodes (ONNX Runtime spends microseconds per node at batch 1):
+    The same mathematics as ``Tracker.step(x_prev, x_prev2, z, empty)``, rearranged into few products:
 
     * eq. 2 by :class:`~torchsil.learning.dynamics.Dynamics` itself (the tracker's module, a submodule here);
     * eq. 4 as ``φ = exp(min(v'·G + c − (v' ∘ v') @ ω, 0))``, ``v' = [x̂, z] − μ``
@@ -192,6 +198,13 @@ def _export_graph(module: nn.Module, args: tuple, input_names: list[str], output
             dim = value.type.tensor_type.shape.dim[axis]
             if name is not None and not dim.HasField("dim_value"):
                 dim.dim_param = name
+    return _save_graph(proto, props, path)
+
+
+def _save_graph(proto, props: dict[str, str], path: Path):
+    """Add metadata to a graph, check it (``onnx.checker``, full check) and save it atomically."""
+    import onnx
+
     onnx.helper.set_model_props(proto, props)
     proto.producer_name, proto.producer_version = "torchsil", __version__
     onnx.checker.check_model(proto, full_check=True)
@@ -199,6 +212,34 @@ def _export_graph(module: nn.Module, args: tuple, input_names: list[str], output
     onnx.save(proto, str(tmp))
     os.replace(tmp, path)
     return proto
+
+
+def export_traced_step(tracker: Tracker, path: str | Path, *, example_batch: int = 2):
+    """:class:`TrackerStepGraph` traced by ``torch.onnx.export(dynamo=True)``: the reference form of
+    ``tracker_step.onnx`` (same inputs, outputs and dynamic batch; 40 nodes where
+    :func:`torchsil.deploy.step_graph.step_graph` writes 13-23), for tests and ``benchmarks/bench_onnx.py``.
+
+    Args:
+        tracker: the tracker (copied to the CPU; the caller's stays where it is).
+        path: the ``.onnx`` file to write.
+        example_batch: the batch size traced (the graph accepts any).
+
+    Returns:
+        the saved ``onnx.ModelProto``.
+    """
+    check_param("example_batch", example_batch, kind=int, low=1)
+    tracker = copy.deepcopy(tracker).cpu().eval()
+    dtype, m, d = tracker.regressor.x_k.dtype, tracker.pose_dim, tracker.regressor.obs_dim
+    g = torch.Generator().manual_seed(0)
+    B = example_batch
+    batch = torch.export.Dim("batch", min=1, max=MAX_BATCH)
+    with torch.no_grad():
+        args = (torch.randn(B, m, generator=g).to(dtype), torch.randn(B, m, generator=g).to(dtype),
+                torch.rand(B, d, generator=g).to(dtype), torch.zeros(B, dtype=torch.bool))
+        return _export_graph(TrackerStepGraph(tracker), args, ["x_prev", "x_prev2", "z", "empty"], ["x", "activity"],
+                             {"x_prev": {0: batch}, "x_prev2": {0: batch}, "z": {0: batch}, "empty": {0: batch}},
+                             {k: ["batch"] for k in ("x_prev", "x_prev2", "z", "empty", "x", "activity")},
+                             {"torchsil_version": __version__, "graph": "tracker_step_traced"}, Path(path))
 
 
 def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_config: dict | None = None,
@@ -210,7 +251,8 @@ def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_confi
         out_dir: the folder to write (created if needed; existing files of the same names are replaced).
         train_config: for a Tracker argument, the training config whose ``fps`` goes into meta.json (a model
             file brings its own).
-        example_batch: the batch size traced (the graphs accept any batch size).
+        example_batch: the batch size traced for the observation and descriptor graphs (the graphs accept any
+            batch size; the step graph is written node by node, :mod:`torchsil.deploy.step_graph`).
         example_points: the number of points traced by the descriptor (default: the tracker's ``n_points``;
             the graph accepts any number).
 
@@ -263,13 +305,10 @@ def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_confi
     B = example_batch
 
     with torch.no_grad():
-        step_args = (torch.randn(B, m, generator=g).to(dtype), torch.randn(B, m, generator=g).to(dtype),
-                     torch.rand(B, d, generator=g).to(dtype), torch.zeros(B, dtype=torch.bool))
-        _export_graph(TrackerStepGraph(tracker), step_args, ["x_prev", "x_prev2", "z", "empty"], ["x", "activity"],
-                      {"x_prev": {0: batch}, "x_prev2": {0: batch}, "z": {0: batch}, "empty": {0: batch}},
-                      {k: ["batch"] for k in ("x_prev", "x_prev2", "z", "empty", "x", "activity")},
-                      {**base_props, "graph": "tracker_step"}, out / STEP_FILE)
-        _export_graph(ObservationGraph(tracker), (step_args[2],), ["z"], ["x", "activity"], {"z": {0: batch}},
+        z_example = torch.rand(B, d, generator=g).to(dtype)
+        _save_graph(step_graph(fold_step(tracker), str(dtype).replace("torch.", ""), opset=OPSET),
+                    {**base_props, "graph": "tracker_step"}, out / STEP_FILE)
+        _export_graph(ObservationGraph(tracker), (z_example,), ["z"], ["x", "activity"], {"z": {0: batch}},
                       {k: ["batch"] for k in ("z", "x", "activity")},
                       {**base_props, "graph": "observation"}, out / OBSERVATION_FILE)
         # the descriptor runs in float32 whatever the tracker's dtype: ONNX Runtime's CPU Atan has no float64 kernel
