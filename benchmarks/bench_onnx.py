@@ -9,9 +9,14 @@ eqs. 3-4), each the best of ``--repeats`` runs of ``--steps`` calls, wall clock 
 * ``torch eager``: ``Tracker.step`` under ``torch.no_grad`` with ``torch.set_num_threads(1)``;
 * ``ORT session.run``: a feed dict through ``InferenceSession.run``;
 * ``ORT OnnxTracker.step``: the same with the runtime's argument checks;
-* ``ORT IOBinding``: preallocated, pointer-bound buffers (the loop inside ``OnnxTracker.track``);
-* ``ORT Identity graph``: a one-node graph of the same input size: the session's fixed cost per call;
-* ``ORT kernels``: the sum of the step graph's node times from ONNX Runtime's profiler (the rest is overhead).
+* ``ORT IOBinding``: preallocated, pointer-bound buffers (the loop inside ``OnnxTracker.track``), on the exported
+  ``tracker_step.onnx`` (written node by node, :mod:`torchsil.deploy.step_graph`) and, in the same run, on the
+  traced reference graph of the same step (:func:`torchsil.deploy.onnx_export.export_traced_step`, what
+  ``tracker_step.onnx`` was before: 40 nodes, 34 after ONNX Runtime's fusions, against 20 for the default model);
+* ``ORT Identity graph``: a one-node graph of the same input size, through ``run`` and through IOBinding: the
+  session's fixed cost per call;
+* ``ORT kernels``: the sum of the step graph's node times from ONNX Runtime's profiler (the rest is overhead;
+  profiling inflates both, so only their ratio means something).
 
 Pipeline: masks of the model's test sequence (rendered as in training) → ``track(masks, init)`` with the true
 first two poses, and with ``init="auto"``; frames per second including the outline sampling and the descriptor.
@@ -115,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, help="also write the numbers here")
     args = p.parse_args(argv)
 
-    from torchsil.deploy.onnx_export import export_onnx
+    from torchsil.deploy.onnx_export import export_onnx, export_traced_step
     from torchsil.tracking.model_io import load_model, read_model_file
     from torchsil.runtime.onnx_tracker import OnnxTracker, _BoundStep
 
@@ -142,7 +147,19 @@ def main(argv: list[str] | None = None) -> int:
     tx = [torch.from_numpy(a) for a in (x1, x2, z, e)]
     sess = trk.sessions["tracker_step"]
     bound = _BoundStep(sess, m, d, p_, trk.dtype)
+    traced_path = Path(tempfile.mkdtemp(prefix="torchsil_traced_")) / "tracker_step_traced.onnx"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        export_traced_step(tracker, traced_path)
+    traced = ort.InferenceSession(str(traced_path), session_options(), providers=["CPUExecutionProvider"])
+    bound_traced = _BoundStep(traced, m, d, p_, trk.dtype)
     ident = identity_session(m)
+    ident_out = np.zeros((1, m), np.float32)
+    ident_io = ident.io_binding()
+    ident_io.bind_input("a", "cpu", 0, x1.dtype, list(x1.shape), x1.ctypes.data)
+    ident_io.bind_output("b", "cpu", 0, ident_out.dtype, list(ident_out.shape), ident_out.ctypes.data)
+    nodes = {"tracker_step.onnx": len(onnx.load(str(onnx_dir / "tracker_step.onnx")).graph.node),
+             "traced reference": len(onnx.load(str(traced_path)).graph.node)}
 
     rows = {}
     with torch.no_grad():
@@ -150,8 +167,13 @@ def main(argv: list[str] | None = None) -> int:
     rows["ORT session.run"] = best_of(lambda: sess.run(["x", "activity"], feeds), args.steps, args.repeats)
     rows["ORT OnnxTracker.step"] = best_of(lambda: trk.step(x1, x2, z, e), args.steps, args.repeats)
     rows["ORT IOBinding (track loop)"] = best_of(lambda: bound(x1, x2, z, e), args.steps, args.repeats)
+    rows["ORT IOBinding, traced reference graph"] = best_of(lambda: bound_traced(x1, x2, z, e), args.steps,
+                                                            args.repeats)
     rows["ORT Identity graph (session cost)"] = best_of(lambda: ident.run(["b"], {"a": x1}), args.steps, args.repeats)
+    rows["ORT Identity graph, IOBinding"] = best_of(lambda: ident.run_with_iobinding(ident_io), args.steps,
+                                                    args.repeats)
     prof_step = profile_us(onnx_dir / "tracker_step.onnx", feeds, ["x", "activity"], args.steps)
+    prof_traced = profile_us(traced_path, feeds, ["x", "activity"], args.steps)
     from torchsil.runtime.outline import outline_points_array
 
     pts, val, _ = outline_points_array(masks[:20], trk.config.n_points)
@@ -187,16 +209,19 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---:|---:|---:|")
     for name, (wall, cpu) in rows.items():
         print(f"| {name} | {wall:.1f} | {cpu:.1f} | {eager / wall:.1f}× |")
-    for name, (run, nodes, top) in (("tracker_step", prof_step), ("descriptor", prof_desc)):
-        print(f"\nprofiler, {name}.onnx: model_run {run:.1f} µs, of which node kernels {nodes:.1f} µs "
-              f"({100 * nodes / run:.0f} %); top ops (µs/run): {top}")
+    print(f"\nnodes: {nodes}")
+    for name, (run, kernels, top) in (("tracker_step.onnx", prof_step), ("traced reference", prof_traced),
+                                      ("descriptor.onnx", prof_desc)):
+        print(f"\nprofiler, {name}: model_run {run:.1f} µs, of which node kernels {kernels:.1f} µs "
+              f"({100 * kernels / run:.0f} %); top ops (µs/run): {top}")
     print(f"\n| mask → pose, {len(masks)} frames | torch frames/s | ONNX frames/s |")
     print("|---|---:|---:|")
     for name, (ft, fo) in pipe.items():
         print(f"| track, {name} | {ft:.1f} | {fo:.1f} |")
     print(f"| describe only (outline + descriptor) | {len(masks) / t_desc_torch:.1f} | {len(masks) / t_desc_onnx:.1f} |")
     if args.json:
-        args.json.write_text(json.dumps({"step_us": rows, "profile_step": prof_step, "profile_descriptor": prof_desc,
+        args.json.write_text(json.dumps({"step_us": rows, "nodes": nodes, "profile_step": prof_step,
+                                         "profile_traced": prof_traced, "profile_descriptor": prof_desc,
                                          "pipeline_fps": pipe,
                                          "describe_fps": [len(masks) / t_desc_torch, len(masks) / t_desc_onnx]},
                                         indent=1))

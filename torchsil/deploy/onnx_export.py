@@ -16,7 +16,7 @@
 
 The observation and descriptor graphs come from ``torch.onnx.export(..., dynamo=True)`` at the pinned
 :data:`OPSET`; the step graph is written node by node from the folded constants
-(:func:`torchsil.deploy.step_graph.step_graph`: 18 nodes for the default model where the traced
+(:func:`torchsil.deploy.step_graph.step_graph`: 20 nodes for the default model where the traced
 :class:`TrackerStepGraph` has 40, and ONNX Runtime pays per node at batch 1; :func:`export_traced_step` writes the
 traced one, the reference the tests hold it against). Every graph has a dynamic batch axis (and a dynamic number
 of points for the descriptor), is checked with ``onnx.checker`` and carries ``metadata_props`` (torchsil version,
@@ -50,8 +50,8 @@ from torchsil.runtime.conventions import MODEL_FORMAT, MODEL_FORMAT_VERSION, ONN
 from torchsil.tracking.model_io import read_model_file, load_model
 from torchsil.tracking.tracker import Tracker, on_heading_circle
 
-__all__ = ["export_onnx", "export_traced_step", "OPSET", "ONNX_FORMAT", "ONNX_FORMAT_VERSION", "STEP_FILE", "OBSERVATION_FILE",
-           "DESCRIPTOR_FILE", "META_FILE", "TrackerStepGraph", "ObservationGraph", "codec_to_json"]
+__all__ = ["export_onnx", "export_traced_step", "OPSET", "ONNX_FORMAT", "ONNX_FORMAT_VERSION", "STEP_FILE",
+           "OBSERVATION_FILE", "DESCRIPTOR_FILE", "META_FILE", "TrackerStepGraph", "ObservationGraph", "codec_to_json"]
 
 OPSET = 18  # pinned ONNX opset of every exported graph
 STEP_FILE = "tracker_step.onnx"
@@ -184,8 +184,6 @@ def _export_graph(module: nn.Module, args: tuple, input_names: list[str], output
                   dynamic_shapes: dict, dim_names: dict[str, list[str | None]], props: dict[str, str],
                   path: Path):
     """Export one graph with dynamo, name its dynamic axes, add metadata, check it and save it."""
-    import onnx
-
     with warnings.catch_warnings():
         # torch's own notices while tracing: the axes are named below; a deprecation inside torch.export
         warnings.filterwarnings("ignore", message=r".*axis name.*will not be used", category=UserWarning)
@@ -217,7 +215,7 @@ def _save_graph(proto, props: dict[str, str], path: Path):
 def export_traced_step(tracker: Tracker, path: str | Path, *, example_batch: int = 2):
     """:class:`TrackerStepGraph` traced by ``torch.onnx.export(dynamo=True)``: the reference form of
     ``tracker_step.onnx`` (same inputs, outputs and dynamic batch; 40 nodes where
-    :func:`torchsil.deploy.step_graph.step_graph` writes 13-23), for tests and ``benchmarks/bench_onnx.py``.
+    :func:`torchsil.deploy.step_graph.step_graph` writes 13-27), for tests and ``benchmarks/bench_onnx.py``.
 
     Args:
         tracker: the tracker (copied to the CPU; the caller's stays where it is).
