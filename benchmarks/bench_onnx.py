@@ -4,7 +4,8 @@
     python benchmarks/bench_onnx.py --model runs/default/model.pt --onnx exports/default --frames 200
 
 Step latency (the tracker's per-frame work after the descriptor: dynamics, eq. 2, and the kernel correction,
-eqs. 3-4), each the best of ``--repeats`` runs of ``--steps`` calls, wall clock and the calling thread's CPU time:
+eqs. 3-4), each the best of ``--repeats`` runs of ``--steps`` calls (torch: a fifth as many), the runs of all rows
+interleaved, wall clock and the calling thread's CPU time:
 
 * ``torch eager``: ``Tracker.step`` under ``torch.no_grad`` with ``torch.set_num_threads(1)``;
 * ``ORT session.run``: a feed dict through ``InferenceSession.run``;
@@ -12,7 +13,7 @@ eqs. 3-4), each the best of ``--repeats`` runs of ``--steps`` calls, wall clock 
 * ``ORT IOBinding``: preallocated, pointer-bound buffers (the loop inside ``OnnxTracker.track``), on the exported
   ``tracker_step.onnx`` (written node by node, :mod:`torchsil.deploy.step_graph`) and, in the same run, on the
   traced reference graph of the same step (:func:`torchsil.deploy.onnx_export.export_traced_step`, what
-  ``tracker_step.onnx`` was before: 40 nodes, 34 after ONNX Runtime's fusions, against 20 for the default model);
+  ``tracker_step.onnx`` was before: 40 nodes, 34 after ONNX Runtime's fusions, against 18 for the default model);
 * ``ORT Identity graph``: a one-node graph of the same input size, through ``run`` and through IOBinding: the
   session's fixed cost per call;
 * ``ORT kernels``: the sum of the step graph's node times from ONNX Runtime's profiler (the rest is overhead;
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import platform
 import sys
 import tempfile
@@ -42,18 +44,24 @@ import torch
 from onnx import helper
 
 
-def best_of(fn, steps: int, repeats: int) -> tuple[float, float]:
-    """(wall µs, thread-CPU µs) per call: the best of ``repeats`` runs of ``steps`` calls, after a warm-up."""
-    for _ in range(min(steps, 200)):
-        fn()
-    wall, cpu = float("inf"), float("inf")
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.thread_time()
-        for _ in range(steps):
+def best_of(fns: dict, steps: dict, repeats: int) -> dict[str, tuple[float, float]]:
+    """{name: (wall µs, thread-CPU µs) per call}: for each callable the best of ``repeats`` runs of ``steps[name]``
+    calls after a warm-up, the runs interleaved (round r times every callable once) so that a change in the
+    machine's load falls on all rows alike."""
+    for name, fn in fns.items():
+        for _ in range(min(steps[name], 200)):
             fn()
-        wall = min(wall, (time.perf_counter() - t0) / steps)
-        cpu = min(cpu, (time.thread_time() - c0) / steps)
-    return wall * 1e6, cpu * 1e6
+    wall = dict.fromkeys(fns, float("inf"))
+    cpu = dict.fromkeys(fns, float("inf"))
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            n = steps[name]
+            t0, c0 = time.perf_counter(), time.thread_time()
+            for _ in range(n):
+                fn()
+            wall[name] = min(wall[name], (time.perf_counter() - t0) / n)
+            cpu[name] = min(cpu[name], (time.thread_time() - c0) / n)
+    return {name: (wall[name] * 1e6, cpu[name] * 1e6) for name in fns}
 
 
 def session_options(profile: bool = False) -> ort.SessionOptions:
@@ -161,17 +169,20 @@ def main(argv: list[str] | None = None) -> int:
     nodes = {"tracker_step.onnx": len(onnx.load(str(onnx_dir / "tracker_step.onnx")).graph.node),
              "traced reference": len(onnx.load(str(traced_path)).graph.node)}
 
-    rows = {}
+    fns = {
+        "torch eager Tracker.step": lambda: tracker.step(*tx),
+        "ORT session.run": lambda: sess.run(["x", "activity"], feeds),
+        "ORT OnnxTracker.step": lambda: trk.step(x1, x2, z, e),
+        "ORT IOBinding (track loop)": lambda: bound(x1, x2, z, e),
+        "ORT IOBinding, traced reference graph": lambda: bound_traced(x1, x2, z, e),
+        "ORT Identity graph (session cost)": lambda: ident.run(["b"], {"a": x1}),
+        "ORT Identity graph, IOBinding": lambda: ident.run_with_iobinding(ident_io),
+    }
+    steps = {name: max(args.steps // 5, 100) if name.startswith("torch") else args.steps for name in fns}
+    load = [os.getloadavg()[0]]
     with torch.no_grad():
-        rows["torch eager Tracker.step"] = best_of(lambda: tracker.step(*tx), max(args.steps // 5, 100), args.repeats)
-    rows["ORT session.run"] = best_of(lambda: sess.run(["x", "activity"], feeds), args.steps, args.repeats)
-    rows["ORT OnnxTracker.step"] = best_of(lambda: trk.step(x1, x2, z, e), args.steps, args.repeats)
-    rows["ORT IOBinding (track loop)"] = best_of(lambda: bound(x1, x2, z, e), args.steps, args.repeats)
-    rows["ORT IOBinding, traced reference graph"] = best_of(lambda: bound_traced(x1, x2, z, e), args.steps,
-                                                            args.repeats)
-    rows["ORT Identity graph (session cost)"] = best_of(lambda: ident.run(["b"], {"a": x1}), args.steps, args.repeats)
-    rows["ORT Identity graph, IOBinding"] = best_of(lambda: ident.run_with_iobinding(ident_io), args.steps,
-                                                    args.repeats)
+        rows = best_of(fns, steps, args.repeats)
+    load.append(os.getloadavg()[0])
     prof_step = profile_us(onnx_dir / "tracker_step.onnx", feeds, ["x", "activity"], args.steps)
     prof_traced = profile_us(traced_path, feeds, ["x", "activity"], args.steps)
     from torchsil.runtime.outline import outline_points_array
@@ -204,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     eager = rows["torch eager Tracker.step"][0]
     print(f"model {args.model}: m={m}, d={d}, p={p_} relevance vectors, p_obs={trk.meta['num_relevance_observation']}")
     print(f"machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-          f"onnxruntime {ort.__version__}, 1 thread\n")
+          f"onnxruntime {ort.__version__}, 1 thread; load average (1 min) {load[0]:.2f} before the step timings, "
+          f"{load[1]:.2f} after\n")
     print("| step, batch 1 | wall µs | CPU µs | eager / this (wall) |")
     print("|---|---:|---:|---:|")
     for name, (wall, cpu) in rows.items():
@@ -220,8 +232,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| track, {name} | {ft:.1f} | {fo:.1f} |")
     print(f"| describe only (outline + descriptor) | {len(masks) / t_desc_torch:.1f} | {len(masks) / t_desc_onnx:.1f} |")
     if args.json:
-        args.json.write_text(json.dumps({"step_us": rows, "nodes": nodes, "profile_step": prof_step,
-                                         "profile_traced": prof_traced, "profile_descriptor": prof_desc,
+        args.json.write_text(json.dumps({"step_us": rows, "load_average": load, "nodes": nodes,
+                                         "profile_step": prof_step, "profile_traced": prof_traced,
+                                         "profile_descriptor": prof_desc,
                                          "pipeline_fps": pipe,
                                          "describe_fps": [len(masks) / t_desc_torch, len(masks) / t_desc_onnx]},
                                         indent=1))

@@ -100,7 +100,7 @@ def test_step_graph_float64_is_tracker_step_to_rounding(tracker, observations, s
 
 
 def test_step_graph_node_count_and_contract(tracker):
-    """The default model's structure (β_x = 0, C = 0, normalised, heading circle) folds to 20 nodes, and every
+    """The default model's structure (β_x = 0, C = 0, normalised, heading circle) folds to 18 nodes, and every
     case keeps the contract: inputs x_prev, x_prev2, z, empty; outputs x, activity; one dynamic batch axis."""
     counts = {}
     for case in CASES:
@@ -112,14 +112,16 @@ def test_step_graph_node_count_and_contract(tracker):
         assert ins == [("x_prev", ["batch", m]), ("x_prev2", ["batch", m]), ("z", ["batch", d]), ("empty", ["batch"])]
         assert outs == [("x", ["batch", m]), ("activity", ["batch", p])]
         assert [o.version for o in proto.opset_import] == [OPSET]
-    assert counts["beta_x_zero-c_zero-normalise-heading"] == 20
-    assert counts["beta_x_zero-c_zero"] == 13 and counts["normalise-heading"] == 27
-    assert min(counts.values()) == 13 and max(counts.values()) == 27
+    assert counts["beta_x_zero-c_zero-normalise-heading"] == 18
+    assert counts["beta_x_zero-c_zero"] == 13 and counts["normalise-heading"] == 23
+    assert min(counts.values()) == 13 and max(counts.values()) == 23
 
 
 def test_heading_circle_at_its_edges(tracker, observations, scene):
-    """torch's pair · (r / max(‖pair‖, 1e-6)) at its edges: a zero pair stays 0, a pair shorter than 1e-6 is
-    shrunk to r·‖pair‖/1e-6 (not put on the circle), a longer one lands on the circle; the graph does the same."""
+    """The graph's r·LpNormalization(pair) against torch's pair·(r / max(‖pair‖, 1e-6)): a zero pair stays 0 in
+    both and a pair of length ≥ 1e-6 lands on the circle in both; a nonzero pair shorter than 1e-6 is the one
+    difference (torch shrinks it to r·‖pair‖/1e-6, the graph puts it on the circle), in length only: the direction,
+    and so the decoded heading, is the same (the module docstring)."""
     from torchsil.learning.dynamics import Dynamics
 
     t = _variant(tracker, beta_x_zero=False, c_zero=True, normalise=False, heading=True)
@@ -134,11 +136,11 @@ def test_heading_circle_at_its_edges(tracker, observations, scene):
     with torch.no_grad():
         x_t = t.step(*map(torch.from_numpy, (x_prev, x_prev2, z, empty)))[0].numpy()
     r = t.config.heading_radius
-    radius = np.hypot(*x[:, :2].T)
+    radius, radius_t = np.hypot(*x[:, :2].T), np.hypot(*x_t[:, :2].T)
     assert (x[0, :2] == 0).all() and (x_t[0, :2] == 0).all()  # zero pair: 0 in both
-    assert np.allclose(radius[[1, 3]], r, rtol=1e-5)
-    assert np.isclose(radius[2], r * 2e-7 / 1e-6, rtol=1e-5)  # shrunk, as torch
-    assert np.allclose(x[:, :2], x_t[:, :2], rtol=1e-5, atol=0.0)
+    assert np.allclose(x[[1, 3], :2], x_t[[1, 3], :2], rtol=1e-5) and np.allclose(radius[[1, 3]], r, rtol=1e-5)
+    assert np.isclose(radius[2], r, rtol=1e-5) and np.isclose(radius_t[2], r * 2e-7 / 1e-6, rtol=1e-5)
+    assert np.allclose(x[2, :2] / radius[2], x_t[2, :2] / radius_t[2], rtol=1e-6)  # the same direction
     assert np.abs(x[:, 2:] - x_t[:, 2:]).max() < 1e-4  # the rest of the pose agrees
 
 

@@ -16,7 +16,7 @@
 
 The observation and descriptor graphs come from ``torch.onnx.export(..., dynamo=True)`` at the pinned
 :data:`OPSET`; the step graph is written node by node from the folded constants
-(:func:`torchsil.deploy.step_graph.step_graph`: 20 nodes for the default model where the traced
+(:func:`torchsil.deploy.step_graph.step_graph`: 18 nodes for the default model where the traced
 :class:`TrackerStepGraph` has 40, and ONNX Runtime pays per node at batch 1; :func:`export_traced_step` writes the
 traced one, the reference the tests hold it against). Every graph has a dynamic batch axis (and a dynamic number
 of points for the descriptor), is checked with ``onnx.checker`` and carries ``metadata_props`` (torchsil version,
@@ -215,7 +215,7 @@ def _save_graph(proto, props: dict[str, str], path: Path):
 def export_traced_step(tracker: Tracker, path: str | Path, *, example_batch: int = 2):
     """:class:`TrackerStepGraph` traced by ``torch.onnx.export(dynamo=True)``: the reference form of
     ``tracker_step.onnx`` (same inputs, outputs and dynamic batch; 40 nodes where
-    :func:`torchsil.deploy.step_graph.step_graph` writes 13-27), for tests and ``benchmarks/bench_onnx.py``.
+    :func:`torchsil.deploy.step_graph.step_graph` writes 13-23), for tests and ``benchmarks/bench_onnx.py``.
 
     Args:
         tracker: the tracker (copied to the CPU; the caller's stays where it is).

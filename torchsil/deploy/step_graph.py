@@ -4,27 +4,34 @@ its constants allow.
 At batch 1 ONNX Runtime spends about 0.5-1 µs per node on dispatch, shape inference and output allocation, more
 than most of these nodes compute, so the step's cost is mostly its node count (plus ~4 µs per ``run`` for the
 session itself). :class:`~torchsil.deploy.onnx_export.TrackerStepGraph` traced by ``torch.onnx.export`` gives 34
-nodes after ONNX Runtime's own fusions (40 before); this module writes the same step as 13-27 nodes, 20 for the
+nodes after ONNX Runtime's own fusions (40 before); this module writes the same step as 13-23 nodes, 18 for the
 default model (``benchmarks/bench_onnx.py`` times both in one run):
 
 * every product is a ``Gemm`` (ONNX Runtime's ``MatMul`` costs ~1 µs more per call at batch 1);
 * eq. 2 as one product: ``x̂ = [x_prev, x_prev2] @ M``, ``M = [(2(I + A) + B)ᵀ ; −(I + A)ᵀ]`` (folded in float64);
-* eq. 4 as ``log φ = min(u'·G + c − (u' ∘ u') @ ω, 0)``, ``u' = u − μ`` (:func:`torchsil.learning.kernels.fold_centres`:
-  the same centred expansion as :func:`~torchsil.learning.kernels.folded_log_kernel`), where the kernel input u is
-  ``[x̂_c, z]`` — or only ``z`` when every β_x is 0 (K_x ≡ 1: the x̂ columns would add ``0 · ‖x̂ − x_k‖²``);
-* eq. 3 as ``x = basis @ Dᵀ + x̂_c @ Cᵀ + bias`` in one Gemm on ``[basis, x̂_c]``, or ``basis @ Dᵀ + bias`` when C = 0;
-  basis is φ, or ``softmax(log φ)`` for a normalised regressor (:func:`torchsil.learning.regressor.kernel_basis`);
+* eq. 4 as ``log φ = min(u'·G + c − (u' ∘ u') @ ω, 0)``, ``u' = u − μ``
+  (:func:`torchsil.learning.kernels.fold_centres`: the centred expansion of
+  :func:`~torchsil.learning.kernels.folded_log_kernel`), where the kernel input u is ``[x̂_c, z]``, or only ``z``
+  when every β_x is 0 (K_x ≡ 1: the x̂ columns would add ``0 · ‖x̂ − x_k‖²``);
+* eq. 3 as ``x = basis @ Dᵀ + x̂_c @ Cᵀ + bias``, one Gemm on ``[basis, x̂_c]``, or ``basis @ Dᵀ + bias`` when
+  C = 0; basis is φ, or ``softmax(log φ)`` for a normalised regressor
+  (:func:`torchsil.learning.regressor.kernel_basis`);
 * the heading circle (``TrackerConfig.heading_radius = r > 0``,
-  :func:`torchsil.tracking.tracker.on_heading_circle`) as ``pair · (r / max(‖pair‖, 1e-6))`` on x[:, :2], the
-  torch formula itself (``r · LpNormalization(pair)`` would be two nodes fewer, 1.9 µs of the default step, but
-  differs from torch for 0 < ‖pair‖ < 1e-6); x̂_c (x̂ on its circle) is built only when the kernel or C reads it;
+  :func:`torchsil.tracking.tracker.on_heading_circle`) as ``r · LpNormalization(x[:, :2])``. Torch's
+  ``pair · (r / max(‖pair‖, 1e-6))`` takes three nodes (norm, floor, quotient) where LpNormalization takes one:
+  written that way the default step measured 2-3 µs slower (22.1 against 20.1 µs, best of 12 interleaved rounds
+  through IOBinding). The two agree to rounding wherever ‖pair‖ ≥ 1e-6, and at pair = 0 (both give 0). A pair
+  shorter than 1e-6 but not 0 (10⁻⁸ of the circle) differs in length only: torch shrinks it to r·‖pair‖/1e-6,
+  the graph puts it on the circle; both keep its direction, so the decoded heading is the same
+  (``tests/runtime/test_step_graph.py`` checks the three cases). x̂_c (x̂ on its circle) is built only when the
+  kernel or C reads it;
 * the ``empty`` rows (they coast on x̂_c, activity 0) as ``where`` before the output's heading circle:
   ``x = circle(where(empty, x̂, x_regressed))``, which is ``where(empty, circle(x̂), circle(x_regressed))``.
 
 Dropping the x̂ columns (β_x = 0) and the C term (C = 0) is exact for finite inputs; the rest is the same algebra
 as ``Tracker.step`` in another order (float32 rounding apart: ``tests/runtime/test_step_graph.py`` holds the graph
-against ``Tracker.step``, a per-kernel float64 loop and the traced reference graph, in each of those cases).
-The default model (β_x = 0, C = 0, normalised, r > 0) gives 20 nodes.
+against ``Tracker.step``, a per-kernel float64 loop and the traced reference graph, in each of those cases, and in
+float64 to 1e-9). The default model (β_x = 0, C = 0, normalised, r > 0) gives 18 nodes.
 """
 from __future__ import annotations
 
@@ -36,9 +43,7 @@ import torch
 from torchsil.learning.kernels import fold_centres
 from torchsil.tracking.tracker import Tracker
 
-__all__ = ["FoldedStep", "fold_step", "step_graph", "HEADING_EPS"]
-
-HEADING_EPS = 1e-6  # the floor on the heading pair's norm, as torchsil.tracking.tracker.on_heading_circle
+__all__ = ["FoldedStep", "fold_step", "step_graph"]
 
 
 @dataclass(frozen=True)
@@ -165,20 +170,17 @@ def step_graph(folded: FoldedStep, dtype: np.dtype | str = np.float32, *, opset:
     inits.append(numpy_helper.from_array(np.array([1], np.int64), axis1))
 
     def circle(x: str, tag: str) -> list[str]:
-        """[pair · (r / max(‖pair‖, eps)), rest]: the parts of x on its heading circle (rest only when m > 2)."""
+        """[r · pair / ‖pair‖, rest]: the parts of x on its heading circle (rest only when m > 2)."""
         pair, rest = x, None
         if m > 2:
             pair, rest = node("Split", [x, "heading_split"], [f"{tag}_pair", f"{tag}_rest"], axis=1)
-        norm = node("ReduceL2", [pair, axis1], f"{tag}_norm", keepdims=1)  # [B, 1]
-        floor = node("Max", [norm, "heading_eps"], f"{tag}_norm_floor")
-        scale = node("Div", ["heading_radius", floor], f"{tag}_scale")
-        return [node("Mul", [pair, scale], f"{tag}_pair_c")] + ([rest] if rest is not None else [])
+        unit = node("LpNormalization", [pair], f"{tag}_pair_unit", axis=1, p=2)  # pair / ‖pair‖; 0 where 0
+        return [node("Mul", [unit, "heading_radius"], f"{tag}_pair_c")] + ([rest] if rest is not None else [])
 
     if r > 0:
         if m < 2:
             raise ValueError(f"a heading circle needs a pose of at least 2 coordinates, got m = {m}")
         const("heading_radius", r)
-        const("heading_eps", HEADING_EPS)
         if m > 2:
             inits.append(numpy_helper.from_array(np.array([2, m - 2], np.int64), "heading_split"))
     xx = node("Concat", ["x_prev", "x_prev2"], "x_prev_pair", axis=1)  # [B, 2m]
