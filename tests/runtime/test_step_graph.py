@@ -144,6 +144,29 @@ def test_heading_circle_at_its_edges(tracker, observations, scene):
     assert np.abs(x[:, 2:] - x_t[:, 2:]).max() < 1e-4  # the rest of the pose agrees
 
 
+def test_two_dimensional_pose_on_its_circle():
+    """m = 2 (the pose is the heading pair): no Split, the circle is the whole output; against numpy."""
+    from torchsil.deploy.step_graph import FoldedStep
+
+    g = np.random.default_rng(0)
+    m, d, p, r = 2, 3, 4, 2.0
+    z_k = g.random((p, d))
+    mu = z_k.mean(0)
+    beta = 1.5
+    folded = FoldedStep(M=np.vstack([2 * np.eye(m), -np.eye(m)]), mu=mu, G=2 * beta * (z_k - mu).T,
+                        c=-beta * ((z_k - mu) ** 2).sum(1), omega=np.full((d, 1), beta), H=g.normal(size=(p, m)),
+                        bias=g.normal(size=m), kernel_reads_x=False, uses_c=False, normalise=False, heading_radius=r)
+    proto = step_graph(folded, "float64", opset=OPSET)
+    onnx.checker.check_model(proto, full_check=True)
+    x_prev, x_prev2, z = g.normal(size=(3, m)), g.normal(size=(3, m)), g.random((3, d))
+    empty = np.array([False, True, False])
+    x, act = _run(_session(proto), x_prev, x_prev2, z, empty)
+    phi = np.exp(-beta * ((z[:, None] - z_k[None]) ** 2).sum(-1))
+    y = np.where(empty[:, None], 2 * x_prev - x_prev2, phi @ folded.H + folded.bias)
+    x_ref = y * (r / np.linalg.norm(y, axis=1, keepdims=True))
+    assert np.abs(x - x_ref).max() < 1e-12 and np.abs(act - np.where(empty[:, None], 0, phi)).max() < 1e-12
+
+
 def test_fold_step_errors(tracker):
     with pytest.raises(TypeError, match="'tracker' must be a torchsil Tracker"):
         fold_step(tracker.regressor)
@@ -153,3 +176,5 @@ def test_fold_step_errors(tracker):
         fold_step(t)
     with pytest.raises(ValueError, match="'dtype' must be float32 or float64"):
         step_graph(fold_step(tracker), "float16")
+    with pytest.raises(ValueError, match="'opset' must be an int >= 13"):
+        step_graph(fold_step(tracker), opset=11)

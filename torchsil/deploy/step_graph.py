@@ -138,7 +138,7 @@ def step_graph(folded: FoldedStep, dtype: np.dtype | str = np.float32, *, opset:
     Args:
         folded: the constants (:func:`fold_step`).
         dtype: float32 or float64, of the inputs, outputs and stored constants.
-        opset: the ONNX opset (the ops used exist unchanged from opset 13 on).
+        opset: the ONNX opset, ≥ 13 (the ops used exist unchanged from opset 13 on).
         batch: the name of the dynamic batch axis.
 
     Returns:
@@ -151,6 +151,9 @@ def step_graph(folded: FoldedStep, dtype: np.dtype | str = np.float32, *, opset:
     dtype = np.dtype(dtype)
     if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
         raise ValueError(f"'dtype' must be float32 or float64, got {dtype} instead")
+    if not isinstance(opset, int) or opset < 13:
+        raise ValueError(f"'opset' must be an int >= 13 (Split, Unsqueeze and Softmax as used here), got {opset!r} "
+                         "instead")
     elem = helper.np_dtype_to_tensor_dtype(dtype)
     m, d, p = folded.pose_dim, folded.obs_dim, folded.num_relevance
     r = folded.heading_radius
@@ -200,7 +203,10 @@ def step_graph(folded: FoldedStep, dtype: np.dtype | str = np.float32, *, opset:
     x_sel = node("Where", [keep, x_hat, x_reg], "x_selected" if r > 0 else "x")
     if r > 0:
         parts = circle(x_sel, "x")
-        node("Concat", parts, "x", axis=1) if len(parts) > 1 else node("Identity", parts, "x")
+        if len(parts) > 1:
+            node("Concat", parts, "x", axis=1)
+        else:  # m = 2: the pose is the pair
+            node("Identity", parts, "x")
     node("Where", [keep, "zero", phi], "activity")
 
     def value(name, elem_type, shape):
