@@ -4,14 +4,20 @@
     python benchmarks/bench_onnx.py --model runs/default/model.pt --onnx exports/default --frames 200
 
 Step latency (the tracker's per-frame work after the descriptor: dynamics, eq. 2, and the kernel correction,
-eqs. 3-4), each the best of ``--repeats`` runs of ``--steps`` calls, wall clock and the calling thread's CPU time:
+eqs. 3-4), each the best of ``--repeats`` runs of ``--steps`` calls (torch: a fifth as many), the runs of all rows
+interleaved, wall clock and the calling thread's CPU time:
 
 * ``torch eager``: ``Tracker.step`` under ``torch.no_grad`` with ``torch.set_num_threads(1)``;
 * ``ORT session.run``: a feed dict through ``InferenceSession.run``;
 * ``ORT OnnxTracker.step``: the same with the runtime's argument checks;
-* ``ORT IOBinding``: preallocated, pointer-bound buffers (the loop inside ``OnnxTracker.track``);
-* ``ORT Identity graph``: a one-node graph of the same input size: the session's fixed cost per call;
-* ``ORT kernels``: the sum of the step graph's node times from ONNX Runtime's profiler (the rest is overhead).
+* ``ORT IOBinding``: preallocated, pointer-bound buffers (the loop inside ``OnnxTracker.track``), on the exported
+  ``tracker_step.onnx`` (written node by node, :mod:`torchsil.deploy.step_graph`) and, in the same run, on the
+  traced reference graph of the same step (:func:`torchsil.deploy.onnx_export.export_traced_step`, what
+  ``tracker_step.onnx`` was before: 40 nodes, 34 after ONNX Runtime's fusions, against 18 for the default model);
+* ``ORT Identity graph``: a one-node graph of the same input size, through ``run`` and through IOBinding: the
+  session's fixed cost per call;
+* ``ORT kernels``: the sum of the step graph's node times from ONNX Runtime's profiler (the rest is overhead;
+  profiling inflates both, so only their ratio means something).
 
 Pipeline: masks of the model's test sequence (rendered as in training) → ``track(masks, init)`` with the true
 first two poses, and with ``init="auto"``; frames per second including the outline sampling and the descriptor.
@@ -21,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import platform
 import sys
 import tempfile
@@ -37,18 +44,24 @@ import torch
 from onnx import helper
 
 
-def best_of(fn, steps: int, repeats: int) -> tuple[float, float]:
-    """(wall µs, thread-CPU µs) per call: the best of ``repeats`` runs of ``steps`` calls, after a warm-up."""
-    for _ in range(min(steps, 200)):
-        fn()
-    wall, cpu = float("inf"), float("inf")
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.thread_time()
-        for _ in range(steps):
+def best_of(fns: dict, steps: dict, repeats: int) -> dict[str, tuple[float, float]]:
+    """{name: (wall µs, thread-CPU µs) per call}: for each callable the best of ``repeats`` runs of ``steps[name]``
+    calls after a warm-up, the runs interleaved (round r times every callable once) so that a change in the
+    machine's load falls on all rows alike."""
+    for name, fn in fns.items():
+        for _ in range(min(steps[name], 200)):
             fn()
-        wall = min(wall, (time.perf_counter() - t0) / steps)
-        cpu = min(cpu, (time.thread_time() - c0) / steps)
-    return wall * 1e6, cpu * 1e6
+    wall = dict.fromkeys(fns, float("inf"))
+    cpu = dict.fromkeys(fns, float("inf"))
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            n = steps[name]
+            t0, c0 = time.perf_counter(), time.thread_time()
+            for _ in range(n):
+                fn()
+            wall[name] = min(wall[name], (time.perf_counter() - t0) / n)
+            cpu[name] = min(cpu[name], (time.thread_time() - c0) / n)
+    return {name: (wall[name] * 1e6, cpu[name] * 1e6) for name in fns}
 
 
 def session_options(profile: bool = False) -> ort.SessionOptions:
@@ -115,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, help="also write the numbers here")
     args = p.parse_args(argv)
 
-    from torchsil.deploy.onnx_export import export_onnx
+    from torchsil.deploy.onnx_export import export_onnx, export_traced_step
     from torchsil.tracking.model_io import load_model, read_model_file
     from torchsil.runtime.onnx_tracker import OnnxTracker, _BoundStep
 
@@ -142,16 +155,36 @@ def main(argv: list[str] | None = None) -> int:
     tx = [torch.from_numpy(a) for a in (x1, x2, z, e)]
     sess = trk.sessions["tracker_step"]
     bound = _BoundStep(sess, m, d, p_, trk.dtype)
+    traced_path = Path(tempfile.mkdtemp(prefix="torchsil_traced_")) / "tracker_step_traced.onnx"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        export_traced_step(tracker, traced_path)
+    traced = ort.InferenceSession(str(traced_path), session_options(), providers=["CPUExecutionProvider"])
+    bound_traced = _BoundStep(traced, m, d, p_, trk.dtype)
     ident = identity_session(m)
+    ident_out = np.zeros((1, m), np.float32)
+    ident_io = ident.io_binding()
+    ident_io.bind_input("a", "cpu", 0, x1.dtype, list(x1.shape), x1.ctypes.data)
+    ident_io.bind_output("b", "cpu", 0, ident_out.dtype, list(ident_out.shape), ident_out.ctypes.data)
+    nodes = {"tracker_step.onnx": len(onnx.load(str(onnx_dir / "tracker_step.onnx")).graph.node),
+             "traced reference": len(onnx.load(str(traced_path)).graph.node)}
 
-    rows = {}
+    fns = {
+        "torch eager Tracker.step": lambda: tracker.step(*tx),
+        "ORT session.run": lambda: sess.run(["x", "activity"], feeds),
+        "ORT OnnxTracker.step": lambda: trk.step(x1, x2, z, e),
+        "ORT IOBinding (track loop)": lambda: bound(x1, x2, z, e),
+        "ORT IOBinding, traced reference graph": lambda: bound_traced(x1, x2, z, e),
+        "ORT Identity graph (session cost)": lambda: ident.run(["b"], {"a": x1}),
+        "ORT Identity graph, IOBinding": lambda: ident.run_with_iobinding(ident_io),
+    }
+    steps = {name: max(args.steps // 5, 100) if name.startswith("torch") else args.steps for name in fns}
+    load = [os.getloadavg()[0]]
     with torch.no_grad():
-        rows["torch eager Tracker.step"] = best_of(lambda: tracker.step(*tx), max(args.steps // 5, 100), args.repeats)
-    rows["ORT session.run"] = best_of(lambda: sess.run(["x", "activity"], feeds), args.steps, args.repeats)
-    rows["ORT OnnxTracker.step"] = best_of(lambda: trk.step(x1, x2, z, e), args.steps, args.repeats)
-    rows["ORT IOBinding (track loop)"] = best_of(lambda: bound(x1, x2, z, e), args.steps, args.repeats)
-    rows["ORT Identity graph (session cost)"] = best_of(lambda: ident.run(["b"], {"a": x1}), args.steps, args.repeats)
+        rows = best_of(fns, steps, args.repeats)
+    load.append(os.getloadavg()[0])
     prof_step = profile_us(onnx_dir / "tracker_step.onnx", feeds, ["x", "activity"], args.steps)
+    prof_traced = profile_us(traced_path, feeds, ["x", "activity"], args.steps)
     from torchsil.runtime.outline import outline_points_array
 
     pts, val, _ = outline_points_array(masks[:20], trk.config.n_points)
@@ -182,21 +215,26 @@ def main(argv: list[str] | None = None) -> int:
     eager = rows["torch eager Tracker.step"][0]
     print(f"model {args.model}: m={m}, d={d}, p={p_} relevance vectors, p_obs={trk.meta['num_relevance_observation']}")
     print(f"machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-          f"onnxruntime {ort.__version__}, 1 thread\n")
+          f"onnxruntime {ort.__version__}, 1 thread; load average (1 min) {load[0]:.2f} before the step timings, "
+          f"{load[1]:.2f} after\n")
     print("| step, batch 1 | wall µs | CPU µs | eager / this (wall) |")
     print("|---|---:|---:|---:|")
     for name, (wall, cpu) in rows.items():
         print(f"| {name} | {wall:.1f} | {cpu:.1f} | {eager / wall:.1f}× |")
-    for name, (run, nodes, top) in (("tracker_step", prof_step), ("descriptor", prof_desc)):
-        print(f"\nprofiler, {name}.onnx: model_run {run:.1f} µs, of which node kernels {nodes:.1f} µs "
-              f"({100 * nodes / run:.0f} %); top ops (µs/run): {top}")
+    print(f"\nnodes: {nodes}")
+    for name, (run, kernels, top) in (("tracker_step.onnx", prof_step), ("traced reference", prof_traced),
+                                      ("descriptor.onnx", prof_desc)):
+        print(f"\nprofiler, {name}: model_run {run:.1f} µs, of which node kernels {kernels:.1f} µs "
+              f"({100 * kernels / run:.0f} %); top ops (µs/run): {top}")
     print(f"\n| mask → pose, {len(masks)} frames | torch frames/s | ONNX frames/s |")
     print("|---|---:|---:|")
     for name, (ft, fo) in pipe.items():
         print(f"| track, {name} | {ft:.1f} | {fo:.1f} |")
     print(f"| describe only (outline + descriptor) | {len(masks) / t_desc_torch:.1f} | {len(masks) / t_desc_onnx:.1f} |")
     if args.json:
-        args.json.write_text(json.dumps({"step_us": rows, "profile_step": prof_step, "profile_descriptor": prof_desc,
+        args.json.write_text(json.dumps({"step_us": rows, "load_average": load, "nodes": nodes,
+                                         "profile_step": prof_step, "profile_traced": prof_traced,
+                                         "profile_descriptor": prof_desc,
                                          "pipeline_fps": pipe,
                                          "describe_fps": [len(masks) / t_desc_torch, len(masks) / t_desc_onnx]},
                                         indent=1))
