@@ -37,14 +37,14 @@ def _const_velocity_step(x1, x2, z, empty):
     return 2 * x1 - x2, np.ones((x1.shape[0], 1))
 
 
-def test_offline_recovers_the_known_path():
+def test_offline_recovers_the_known_path():  # the Viterbi path itself (refine=0; the refinement: test_refine.py)
     tables, z, x = _problem()
     empty = np.zeros(len(z), bool)
-    got, src = track_offline(tables, z, empty, np.zeros_like(x), x[:2], hypotheses=5)
+    got, src = track_offline(tables, z, empty, np.zeros_like(x), x[:2], hypotheses=5, refine=0)
     np.testing.assert_allclose(got, x, atol=1e-6)  # the true branch through the crossing, not its mirror
     assert (src[:2] == -3).all() and (src[2:] >= 0).all()
     # without initial poses: the true path or its mirror (the silhouettes cannot tell them apart), never a mixture
-    auto, _ = track_offline(tables, z, empty, np.zeros_like(x), None, hypotheses=5)
+    auto, _ = track_offline(tables, z, empty, np.zeros_like(x), None, hypotheses=5, refine=0)
     mirrored = x * tables.sign
     assert np.allclose(auto, x, atol=1e-6) or np.allclose(auto, mirrored, atol=1e-6)
 
@@ -62,7 +62,7 @@ def test_offline_coasts_on_empty_frames():
     empty = np.zeros(len(z), bool)
     empty[[10, 11, 12]] = True
     z[empty] = 0.0
-    got, src = track_offline(tables, z, empty, np.zeros_like(x), x[:2], hypotheses=5)
+    got, src = track_offline(tables, z, empty, np.zeros_like(x), x[:2], hypotheses=5, refine=0)
     assert (src[empty] == -2).all()
     np.testing.assert_allclose(got[10], tables.predict(got[9:10], got[8:9])[0])
     np.testing.assert_allclose(got[12], tables.predict(got[11:12], got[10:11])[0])

@@ -52,8 +52,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from torchsil.runtime.checks import as_array, check_int, check_param
-from torchsil.runtime.hypotheses import (beam_search, kde_unary, nearest_examples, squared_distances,
-                                         viterbi_second_order)
+from torchsil.runtime.hypotheses import (beam_search, kde_unary, nearest_examples, refine_path,
+                                         squared_distances, viterbi_second_order)
 
 __all__ = ["SequenceResult", "Step", "run_sequence", "track_sequence", "candidate_starts", "track_score",
            "ACTIVITY_EPS", "MODES", "DEFAULT_HYPOTHESES", "resolve_mode", "nearest_count", "track_offline",
@@ -225,6 +225,7 @@ def track_sequence(step: Step, z, empty, obs_x, init: str | np.ndarray = "auto",
 #: search expanded by the candidates and the tracker's step), "single" (the closed-loop tracker above)
 MODES = ("offline", "online", "single")
 DEFAULT_HYPOTHESES = 20  # offline: training examples nearest in z per frame (+ their mirrors); online: beam width
+OFFLINE_REFINE = 10      # offline: iterations of the continuous refinement of the Viterbi path (0: none)
 ONLINE_NEAREST = 20      # online: training examples nearest in z offered per frame (+ their mirrors)
 ONLINE_LAG = 10          # online: frames of output delay
 ONLINE_SEPARATION = 1.0  # online: a kept hypothesis is ≥ this RMS (pose units) from every better one; without it
@@ -276,7 +277,7 @@ def nearest_count(tables, k: int) -> int:
 
 
 def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAULT_HYPOTHESES,
-                  observation_candidate: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                  observation_candidate: bool = False, refine: int = OFFLINE_REFINE) -> tuple[np.ndarray, np.ndarray]:
     """The offline mode: per run of non-empty frames, the exact second-order Viterbi path
     (:func:`torchsil.runtime.hypotheses.viterbi_second_order`) over the K training examples nearest in z and
     their mirrors; empty frames coast on the dynamics from the path (or hold the next pose before any).
@@ -288,10 +289,13 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
         hypotheses: K ≥ 1: 2K candidates per frame (:func:`nearest_count`: the K nearest examples and their
             mirrors, or the 2K nearest when the examples include rendered mirrors).
         observation_candidate: also offer obs_x[t] as a candidate (scored by the KDE like any other pose).
+        refine: iterations of :func:`torchsil.runtime.hypotheses.refine_path` after the Viterbi path (the same
+            cost lowered off the candidates, between them; 0: the path of candidates itself).
 
     Returns:
         x ndarray[T, m] float64 and source ndarray[T] int (≥ 0 candidate index, −1 the observation-only
-        candidate, −2 coasted, −3 the given initial pose).
+        candidate, −2 coasted, −3 the given initial pose; with ``refine`` the pose is the refined one near that
+        candidate).
     """
     z, empty, obs_x, T = _checked(z, empty, obs_x)
     m = obs_x.shape[1]
@@ -311,21 +315,28 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
     x = np.zeros((T, m))
     src = np.full(T, -2, np.int64)
     for s, e in _segments(~seen):
-        Xs, U = [], []
+        Xs, U, support = [], [], []
         for t in range(s, e):
             if pin is not None and t < 2:
                 Xs.append(pin[t: t + 1])
                 U.append(np.zeros(1))
+                support.append((pin[t: t + 1], None))
                 continue
             X, Z = _frame_sets(tables, z, idx, t, obs_x, observation_candidate)
             Xk = X[: Z.shape[0]]
             Xs.append(X)
             U.append(kde_unary(z[t], X, Z, Xk, float(tables.var_z), tables.prec_x))
+            support.append((Xk, Z))
         path, _ = viterbi_second_order(U, lambda t: tables.transition_costs(Xs[t - 2], Xs[t - 1], Xs[t]))
         for i, k in enumerate(path.tolist()):
             t = s + i
             x[t] = Xs[i][k]
             src[t] = -3 if (pin is not None and t < 2) else (k if k < Xs[i].shape[0] - observation_candidate else -1)
+        if refine:
+            free = np.array([Zc is not None for _, Zc in support])
+            x[s:e] = refine_path(tables, z[s:e], x[s:e], [c for c, _ in support],
+                                 [Zc if Zc is not None else z[s + i: s + i + 1] for i, (_, Zc) in enumerate(support)],
+                                 free, iterations=refine)
     have = seen.copy()
     for t in range(T):  # empty frames: coast forwards on the dynamics from the path
         if not have[t] and t >= 1 and have[t - 1]:

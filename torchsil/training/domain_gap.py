@@ -114,7 +114,8 @@ def training_specs(config: TrainConfig, motions: Sequence[Motion], views: Sequen
         views: camera azimuths (degrees).
 
     Returns:
-        the specs, plain ones first, each with its camera sweeping about its view (:func:`sweep_views`); copy ``c`` is (``sampled``) :func:`~torchsil.render.dataset.vary_sequences`
+        the specs, plain ones first, each with its camera sweeping about its view (:func:`sweep_views`); copy
+        ``c`` is (``sampled``) :func:`~torchsil.render.dataset.vary_sequences`
         of the plain specs with seed ``appearance_seed + 1009 c`` (one body and outfit per sequence) or
         (``clothed``) the plain specs wearing ``clothed_outfits(appearance_copies)[c]``, each sequence with its own
         augmentation seed drawn from ``appearance_seed + 1009 c``.
