@@ -30,7 +30,7 @@ from torchsil.learning.hypothesis_model import fit_hypothesis_model
 from torchsil.mocap.pose import angle_error
 from torchsil.render.camera import Camera
 from torchsil.render.dataset import SequenceSpec, build_silhouette_set
-from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, track_offline
+from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, OFFLINE_REFINE, track_offline
 from torchsil.tracking.model_io import load_model
 from torchsil.training.config import TrainConfig
 from torchsil.training.data import describe, load_data
@@ -55,6 +55,7 @@ def main(argv=None) -> int:
     p.add_argument("--grids", nargs="+", default=["8", "8@22.5", "12", "12@15", "16"])
     p.add_argument("--sweep", nargs="+", type=float, default=[0.0, 1.0], help="view_sweep values to compare")
     p.add_argument("--hypotheses", type=int, default=DEFAULT_HYPOTHESES)
+    p.add_argument("--refine", type=int, default=OFFLINE_REFINE, help="iterations of the offline path's refinement")
     args = p.parse_args(argv)
     tracker = load_model(args.model)
     base = TrainConfig()
@@ -79,11 +80,12 @@ def main(argv=None) -> int:
         for name, z, s in (("val", z_val, val), ("test", z_test, test)):
             zn = z.double().numpy()
             x, _ = track_offline(tables, zn, np.zeros(len(zn), bool), np.zeros((len(zn), s.x.shape[1])),
-                                 hypotheses=args.hypotheses)
+                                 hypotheses=args.hypotheses, refine=args.refine)
             errs[name] = angle_error(torch.as_tensor(x), s.x.double())
         rows.append((grid, sweep, len(train), errs["val"], errs["test"], time.perf_counter() - t0))
         tqdm.write(f"  {grid:>8} sweep {sweep:g}: val {errs['val']:.2f} deg, test {errs['test']:.2f} deg")
-    print(f"\nOffline tracker (K = {args.hypotheses}, automatic start), descriptor and dynamics of {args.model}:")
+    print(f"\nOffline tracker (K = {args.hypotheses}, refine {args.refine}, automatic start), descriptor and dynamics "
+          f"of {args.model}:")
     print("| grid | view sweep | training silhouettes | validation (°) | test (°) |")
     print("|---|---|---|---|---|")
     for grid, sweep, n, ev, et, _ in rows:

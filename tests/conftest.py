@@ -53,6 +53,7 @@ TINY_TRAIN_CONFIG = dict(
     heading_weights=(10.0,), obs_beta_z_scales=(3.0,), nus=(3e4,), obs_nus=(3e3,), dampings=(0.0,),
     closed_loop_rounds=1, autoinit_stride=40,
     appearance_copies=0,  # plain renders only (tests/training/test_domain_gap.py tests the clothed default)
+    view_sweep=0.0,  # fixed views: with 2 the sweep would be ±90° (test_domain_gap.py tests the swept default)
 )
 
 
