@@ -75,7 +75,10 @@ def test_atomic_dir_swaps_whole(tmp_path):
 
 
 _CHILD = textwrap.dedent("""
-    import sys, time
+    import signal, sys, time
+    # a process started from a non-interactive shell's background job inherits SIGINT ignored (then Python never
+    # raises KeyboardInterrupt); the test is about what an interrupt does, so take it as a terminal would deliver it
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from torchsil.runtime.atomic import atomic_write, atomic_dir
     kind, target = sys.argv[1], sys.argv[2]
     if kind == "file":
