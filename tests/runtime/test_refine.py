@@ -128,3 +128,5 @@ def test_track_offline_refines_its_path_and_keeps_a_pinned_start():
     free = np.ones(len(z), bool)
     free[:2] = False
     assert path_cost(tables, z, refined, X, Z, free) <= path_cost(tables, z, plain, X, Z, free) + 1e-9
+    with pytest.raises(ValueError, match="'refine'"):
+        track_offline(tables, z, empty, np.zeros_like(x), x[:2], hypotheses=5, refine=-1)

@@ -22,7 +22,9 @@ Tracking modes (issue 10), :func:`track_modes`, the one entry point of both trac
   ambiguous side view, the front/back mirror of :mod:`torchsil.mocap.mirror`, and never comes back);
 * ``"offline"`` (:func:`track_offline`): the exact second-order Viterbi path over per-frame candidates, the K
   training examples nearest in z and their mirrors, with the KDE unary and the dynamics-residual transition of
-  :mod:`torchsil.runtime.hypotheses`; needs the whole sequence and no initial poses;
+  :mod:`torchsil.runtime.hypotheses`, then refined off the candidates on the same cost
+  (:func:`~torchsil.runtime.hypotheses.refine_path`, :data:`OFFLINE_REFINE` iterations); needs the whole sequence
+  and no initial poses;
 * ``"online"`` (:func:`track_online`): the fixed-lag beam search of K hypotheses, each expanded by the
   candidates and by the batched step (lag :data:`ONLINE_LAG` frames);
 * ``"auto"`` (the default): offline when the model carries its training examples
@@ -300,6 +302,7 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
     z, empty, obs_x, T = _checked(z, empty, obs_x)
     m = obs_x.shape[1]
     K = nearest_count(tables, check_int("hypotheses", hypotheses, 1))
+    refine = check_int("refine", refine, 0)
     pin = None
     if init is not None:
         pin, _ = as_array(init, "init", [2, m], dtype=np.float64)
