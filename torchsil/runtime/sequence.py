@@ -318,28 +318,28 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
     x = np.zeros((T, m))
     src = np.full(T, -2, np.int64)
     for s, e in _segments(~seen):
-        Xs, U, support = [], [], []
+        Xs, U, cand_x, cand_z = [], [], [], []  # cand_*: the KDE's support per frame (for the refinement)
         for t in range(s, e):
             if pin is not None and t < 2:
                 Xs.append(pin[t: t + 1])
                 U.append(np.zeros(1))
-                support.append((pin[t: t + 1], None))
+                cand_x.append(pin[t: t + 1])
+                cand_z.append(z[t: t + 1])  # unused: a pinned frame is held
                 continue
             X, Z = _frame_sets(tables, z, idx, t, obs_x, observation_candidate)
             Xk = X[: Z.shape[0]]
             Xs.append(X)
             U.append(kde_unary(z[t], X, Z, Xk, float(tables.var_z), tables.prec_x))
-            support.append((Xk, Z))
+            cand_x.append(Xk)
+            cand_z.append(Z)
         path, _ = viterbi_second_order(U, lambda t: tables.transition_costs(Xs[t - 2], Xs[t - 1], Xs[t]))
         for i, k in enumerate(path.tolist()):
             t = s + i
             x[t] = Xs[i][k]
             src[t] = -3 if (pin is not None and t < 2) else (k if k < Xs[i].shape[0] - observation_candidate else -1)
         if refine:
-            free = np.array([Zc is not None for _, Zc in support])
-            x[s:e] = refine_path(tables, z[s:e], x[s:e], [c for c, _ in support],
-                                 [Zc if Zc is not None else z[s + i: s + i + 1] for i, (_, Zc) in enumerate(support)],
-                                 free, iterations=refine)
+            free = np.arange(s, e) >= (2 if pin is not None else 0)
+            x[s:e] = refine_path(tables, z[s:e], x[s:e], cand_x, cand_z, free, iterations=refine)
     have = seen.copy()
     for t in range(T):  # empty frames: coast forwards on the dynamics from the path
         if not have[t] and t >= 1 and have[t - 1]:

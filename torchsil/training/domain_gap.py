@@ -43,6 +43,7 @@ from torch import Tensor
 
 from torchsil.mocap.motion import Motion
 from torchsil.render.augment import REAL_MASKS, AugmentPolicy
+from torchsil.render.camera import swept_azimuths
 from torchsil.render.dataset import SequenceSpec, vary_sequences
 from torchsil.render.variation import Outfit
 from torchsil.runtime.checks import check_param
@@ -153,8 +154,6 @@ def sweep_views(specs: Sequence[SequenceSpec], config: TrainConfig, n_views: int
     """
     if config.view_sweep == 0 or n_views < 2:
         return list(specs)
-    from torchsil.render.camera import swept_azimuths  # lazy: the camera module pulls the render stack
-
     amp = float(config.view_sweep) * 180.0 / n_views
     out = []
     for j, sp in enumerate(specs):
