@@ -195,3 +195,19 @@ def test_solver_fallbacks():
     indefinite = torch.tensor([[1.0, 0.0], [0.0, -1.0]], dtype=torch.float64)  # only least squares solves it
     x, how = _spd_solve(indefinite, b)
     assert how == "lstsq" and torch.allclose(indefinite @ x, b)
+
+
+def test_given_gram_matches_and_is_checked():
+    """A caller's Phi^T Phi gives the same fit as the one the bridge forms itself; a wrong one is refused."""
+    g = torch.Generator().manual_seed(7)
+    Phi = torch.randn(120, 30, generator=g, dtype=torch.float64)
+    Y = Phi[:, [2, 11]] @ torch.randn(2, 3, generator=g, dtype=torch.float64)
+    Y = Y + 0.05 * torch.randn(Y.shape, generator=g, dtype=torch.float64)
+    own = fit_bridge(Phi, Y, 0.05)
+    given = fit_bridge(Phi, Y, 0.05, gram=Phi.T @ Phi)
+    assert torch.equal(own.keep, given.keep) and own.n_iter == given.n_iter
+    torch.testing.assert_close(given.weights, own.weights, rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="'gram'"):
+        fit_bridge(Phi, Y, 0.05, gram=(Phi.T @ Phi)[:-1])
+    with pytest.raises(TypeError, match="'gram' must be float64"):
+        fit_bridge(Phi, Y, 0.05, gram=(Phi.T @ Phi).float())

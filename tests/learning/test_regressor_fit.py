@@ -229,3 +229,43 @@ def test_fit_regressor_rounds_reach_the_bridge_fixed_point_of_the_module_basis()
     assert float((pred - x).pow(2).mean().sqrt()) == pytest.approx(info["train_rms"], rel=1e-6)
     with pytest.raises(ValueError, match="'rounds'"):
         fit_regressor(x_hat, z, x, rounds=0, **kw)
+
+
+@pytest.mark.parametrize("normalise", [False, True])
+def test_shared_design_gives_the_same_fits(normalise):
+    """A cross-validation grid through one kernel_design (its log-activations, and round 0's Gram matrix kept
+    for the next fit of the same C form) gives exactly the fits that build everything themselves."""
+    from torchsil.learning.regressor_fit import kernel_design
+    xs, zs, dyn = _ambiguous_training()
+    xh, z, x = make_training_pairs(xs, zs, dyn, n_jitter=1)
+    bx = torch.full((3,), 0.01, dtype=torch.float64)
+    design = kernel_design(xh, z, x, beta_x=bx, beta_z=5.0, centres=150, seed=2)
+    assert design.log_phi.shape == (x.shape[0], 150) and not design.grams
+    for C, nu in [(0.0, 1.0), (0.0, 10.0), ("learned", 1.0), (0.5, 3.0), ("learned", 10.0)]:
+        kw = dict(beta_x=bx, beta_z=5.0, nu=nu, C=C, centres=150, seed=2, normalise=normalise, max_iter=20)
+        alone, info_a = fit_regressor(xh, z, x, **kw)
+        shared, info_s = fit_regressor(xh, z, x, design=design, **kw)
+        assert info_a["n_relevance"] == info_s["n_relevance"] and info_a["n_iter"] == info_s["n_iter"]
+        for name, buf in alone.named_buffers():
+            torch.testing.assert_close(dict(shared.named_buffers())[name], buf, rtol=1e-12, atol=1e-12, msg=name)
+    assert set(design.grams) == {(False, normalise), (True, normalise)}  # one Gram per C form
+
+
+def test_shared_design_is_checked_against_the_fit():
+    from torchsil.learning.regressor_fit import kernel_design
+    xs, zs, dyn = _ambiguous_training()
+    xh, z, x = make_training_pairs(xs, zs, dyn, n_jitter=1)
+    design = kernel_design(xh, z, x, beta_x=0.01, beta_z=5.0, centres=50, seed=0)
+    kw = dict(beta_x=0.01, beta_z=5.0, nu=1.0, C=0.0, centres=50, seed=0)
+    with pytest.raises(ValueError, match="other training pairs"):
+        fit_regressor(xh, z, x + 1.0, design=design, **kw)
+    with pytest.raises(ValueError, match="beta_x"):
+        fit_regressor(xh, z, x, design=design, **dict(kw, beta_x=0.02))
+    with pytest.raises(ValueError, match="beta_z=5.0, not 6.0"):
+        fit_regressor(xh, z, x, design=design, **dict(kw, beta_z=6.0))
+    with pytest.raises(ValueError, match="seed"):
+        fit_regressor(xh, z, x, design=design, **dict(kw, seed=1))
+    with pytest.raises(ValueError, match="observation_only"):
+        fit_regressor(xh, z, x, design=design, observation_only=True, **kw)
+    with pytest.raises(ValueError, match="'centres'"):
+        kernel_design(xh, z, x, beta_x=0.01, beta_z=5.0, centres=0)

@@ -28,7 +28,7 @@ def chain(tiny_training, tmp_path_factory) -> dict:
     r["problem"] = S.joint_problem(cfg, r["features"], r["dynamics"], r["observation"], r["data"].codec,
                                    *r["widths"], r["split"])
     r["search"] = S.search_joint(r["problem"], progress=False)
-    r["refits"] = S.refit_closed_loop(r["problem"], r["search"])
+    r["refits_run"] = S.refit_closed_loop(r["problem"], r["search"])  # the rounds, whatever is shipped
     r["obs_split"] = S.fit_observation_split(r["problem"], r["observation"])
     r["peers_split"] = B.fit_peer_models(cfg, r["features"], rows=r["split"].fit_rows)
     r["mirrors"] = D.mirror_features(cfg, r["data"], r["renders"], r["features"], progress=False) \
@@ -39,6 +39,8 @@ def chain(tiny_training, tmp_path_factory) -> dict:
                                                   r["dynamics"], rows=r["split"].fit_rows, mirrors=r["mirrors"])
     r["selection"] = S.select_model(r["problem"], r["search"], r["obs_split"], r["peers_split"].peers,
                                     r["hypothesis_split"])
+    skip = S.refit_skip_reason(r["selection"])  # as train(): the rounds only for a shipped joint model
+    r["refits"] = r["refits_run"] if skip is None else S.refit_closed_loop(r["problem"], r["search"], skip=skip)
     r["joint_tracker"] = r["problem"].with_activity_floor(r["refits"].activity_floor).make_tracker(
         r["refits"].regressor)
     r["tracker"] = S.shipped_tracker(r["problem"], r["selection"], r["joint_tracker"])

@@ -14,8 +14,8 @@ REPORT_KEYS = ["torchsil_version", "config", "data", "test", "val", "selection",
                "closed_loop_rounds", "descriptor",
                "damping_sweep", "machine", "domain_gap", "hypotheses", "timings_s"]
 STAGES = ["load motions", "render silhouettes", "fit descriptor", "describe silhouettes", "fit dynamics",
-          "fit observation-only RVM", "fit peers", "fit joint regressor (cross-validation)", "closed-loop refits",
-          "model selection", "evaluate",  # + "render mirrors" before "model selection" with mirror_examples
+          "fit observation-only RVM", "fit peers", "fit joint regressor (cross-validation)",
+          "model selection", "closed-loop refits", "evaluate",  # + "render mirrors" before "model selection"
           "fit hypothesis model", "automatic initialisation", "evaluate tracking modes", "reprojection IoU (reference)",
           "domain gap", "save", "total"]
 
@@ -33,6 +33,8 @@ def test_report_keys_and_files(tiny_training):
                                               "heading_weight", "beta_z_scale", "nu", "C", "dynamics_lam",
                                               "activity_floor"}
     assert [r["round"] for r in report["closed_loop_rounds"]] == [0, 1]
+    shipped = report["selection"]["shipped"]  # the rounds run only for a shipped joint model
+    assert ("skipped" in report["closed_loop_rounds"][1]) == (shipped != "joint"), shipped
     rows = report["cross_validation"]
     assert [r["model"] for r in rows] == ["observation_only", "joint"]  # 1-value grids: one trial each
     assert report["config"]["train"] == list(tiny_training.config.train)

@@ -62,7 +62,7 @@ def test_observation_model(chain):
 
 
 def test_joint_search_and_refits(chain):
-    cfg, problem, search, refits = chain["config"], chain["problem"], chain["search"], chain["refits"]
+    cfg, problem, search, refits = chain["config"], chain["problem"], chain["search"], chain["refits_run"]
     assert search.params == {"beta_x_scale": cfg.beta_x_scales[0], "heading_weight": cfg.heading_weights[0],
                              "beta_z_scale": cfg.beta_z_scales[0], "nu": cfg.nus[0], "C": cfg.dampings[0]}
     assert len(search.cv_rows) == 1  # one value per grid: every sweep revisits the same setting
@@ -77,7 +77,20 @@ def test_joint_search_and_refits(chain):
     assert bx.shape == (chain["data"].codec.dim,)
     torch.testing.assert_close(bx[:2], bx[2:3].expand(2) * search.params["heading_weight"])
     assert problem.make_tracker(search.regressor).config.activity_floor == 1e-6  # floor only after the refits
-    assert chain["joint_tracker"].config.activity_floor == refits.activity_floor
+    assert chain["joint_tracker"].config.activity_floor == chain["refits"].activity_floor
+
+
+def test_refits_skipped(chain):
+    """With ``skip`` no round runs: the search's regressor, a row that says why, the floor measured on it."""
+    problem, search = chain["problem"], chain["search"]
+    skipped = S.refit_closed_loop(problem, search, skip="the selection ships observation_only")
+    assert skipped.regressor is search.regressor and skipped.val_error == search.val_error
+    assert skipped.rows[1] == {"round": 1, "skipped": "the selection ships observation_only"}
+    act = problem.make_tracker(search.regressor).track_observations(
+        chain["features"].z_val, init=chain["features"].x_val[:2], reinit=False).total_activity
+    assert skipped.activity_floor == pytest.approx(float(torch.quantile(act.double(), 0.01)) * 1e-3)
+    with pytest.raises(TypeError, match="skip"):
+        S.refit_closed_loop(problem, search, skip=3)
     # the search scores fits on the selection split; the chosen setting is refitted on everything
     err, errs = problem.selection_error(search.cv_regressor)
     assert err == pytest.approx(search.selection_error) and errs == pytest.approx(search.window_errors)

@@ -139,7 +139,7 @@ def _penalised_lstsq(normal: _Normal, active: Tensor, lam: Tensor, form: str) ->
 
 def fit_bridge(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float = 1e-3, max_iter: int = 50,
                tol: float = 1e-4, prune_tol: float = 1e-4, always_keep: Tensor | None = None,
-               solver: str = "auto", progress: bool = False) -> BridgeResult:
+               solver: str = "auto", gram: Tensor | None = None, progress: bool = False) -> BridgeResult:
     """Group-sparse RVM regression ``Y ~ Phi W`` by the bridge continuation method (paper fig. 4).
 
     Args:
@@ -160,6 +160,9 @@ def fit_bridge(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float = 1e-3, max_it
         solver: "auto" (re-decided every iteration as columns leave: the direct ``[k, k]`` normal equations or
             the Woodbury ``[N, N]`` form, whichever needs fewer flops, counting the one-off ``N k^2`` of the Gram
             matrix; in effect Woodbury while ``k`` is well above ``N``), "direct" or "woodbury".
+        gram: ``Phi^T Phi`` (float64), when the caller has it: fits that share one design matrix and differ in
+            ``nu`` or ``Y`` (a cross-validation grid) then compute it once. Used as given (not checked against
+            ``Phi``, beyond its shape); ``None``: computed here when the direct form first needs it.
         progress: show a tqdm bar over the iterations.
 
     Returns:
@@ -207,6 +210,13 @@ def fit_bridge(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float = 1e-3, max_it
     floor = col_sq.mean() if bool((col_sq > 0).any()) else torch.ones((), dtype=F.dtype, device=device)
     lam0 = ridge * torch.where(col_sq > 0, col_sq, floor)  # [P]
     normal = _Normal(F, T)
+    if gram is not None:
+        check_shape(gram, "gram", [P, P])
+        if gram.dtype != torch.float64 or gram.device != device:
+            raise TypeError(f"'gram' must be float64 on {device}, got {gram.dtype} on {gram.device} instead")
+        all_cols = torch.arange(P, device=device)
+        normal.cols, normal.G, normal.FtT = all_cols, gram, F.T @ T
+        normal.last = (all_cols, normal.G, normal.FtT)
 
     t_sq = (T * T).sum()
 

@@ -3,6 +3,8 @@
 - :func:`make_training_pairs`: ((x_hat, z) -> x) examples: dynamics predictions from the true previous poses,
   Gaussian samples around every training state (local scatter + extra variance along the trajectory tangent),
   and optionally the tracker's own closed-loop predictions (METHOD.md §8, "closed-loop drift").
+- :func:`kernel_design`: the candidate centres and their log-activations on the training pairs, for one kernel
+  width: what every fit of a cross-validation grid over ν and C on those pairs shares (:class:`KernelDesign`);
 - :func:`fit_regressor`: the design matrix [phi(all candidates), x_hat, 1] and the bridge trainer (fig. 4),
   giving a :class:`~torchsil.learning.regressor.SparseKernelRegressor`.
 - :func:`kernel_widths_from_data`: starting kernel widths from nearest-neighbour distances (METHOD.md §8).
@@ -10,6 +12,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import torch
@@ -21,8 +24,8 @@ from torchsil.learning.dynamics import Dynamics
 from torchsil.learning.kernels import squared_distances
 from torchsil.learning.regressor import SparseKernelRegressor, kernel_basis, kernel_log_activity
 
-__all__ = ["make_training_pairs", "fit_regressor", "kernel_widths_from_data", "local_scatter_neighbours",
-           "trajectory_tangents"]
+__all__ = ["make_training_pairs", "KernelDesign", "kernel_design", "fit_regressor", "kernel_widths_from_data",
+           "local_scatter_neighbours", "trajectory_tangents"]
 
 
 def _check_seq_list(seqs, name: str, width: str | int) -> list[Tensor]:
@@ -237,11 +240,120 @@ def kernel_widths_from_data(x: Tensor, z: Tensor) -> tuple[float, float]:
     return betas[0], betas[1]
 
 
+def _check_pairs(x_hat: Tensor, z: Tensor, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Training pairs x_hat [N, m], z [N, d], x [N, m] (N >= 1, x floating), x_hat and z in x's dtype and device."""
+    dims = check_shape(x_hat, "x_hat", ["N", "m"])
+    check_shape(z, "z", [dims["N"], "d"])
+    check_shape(x, "x", [dims["N"], dims["m"]])
+    if dims["N"] < 1:
+        raise ValueError("'x_hat' must hold at least one training pair")
+    if not x.is_floating_point():
+        raise TypeError(f"'x' must be floating point, got {x.dtype} instead")
+    return x_hat.to(device=x.device, dtype=x.dtype), z.to(device=x.device, dtype=x.dtype), x
+
+
+def _beta_x_tensor(beta_x: float | Tensor, m: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """The x-kernel width as a [] or [m] tensor (finite, >= 0)."""
+    if isinstance(beta_x, Tensor):
+        bx = beta_x.to(device=device, dtype=dtype)
+        if bx.ndim == 1:
+            check_shape(bx, "beta_x", [m])
+        elif bx.ndim != 0:
+            raise ValueError(f"'beta_x' must be a float or a [{m}] tensor, got shape {list(bx.shape)} instead")
+        if bool((bx < 0).any()) or not bool(torch.isfinite(bx).all()):
+            raise ValueError("'beta_x' must be finite and >= 0")
+        return bx
+    check_param("beta_x", beta_x, kind=(int, float), low=0.0)
+    return torch.tensor(float(beta_x), dtype=dtype, device=device)
+
+
+@dataclass
+class KernelDesign:
+    """What every fit of :func:`fit_regressor` on one set of training pairs and one kernel width shares: the
+    candidate centres and their log-activations. Built by :func:`kernel_design`; pass it as ``design`` to fits
+    that differ only in ``nu``, ``C``, ``normalise`` or ``rounds`` (a cross-validation grid).
+
+    Attributes:
+        pairs: the (x_hat, z, x) it was built on (checked by identity, so a design cannot meet other pairs).
+        cand: [P] long, row indices of the candidate centres in the pairs. x_c [P, m], z_c [P, d]: the centres.
+        log_phi: [N, P] log-activations of every pair against every candidate.
+        beta_x: [] or [m]; beta_z, observation_only, centres, seed: the settings it was built with.
+        grams: round 0's ``Phi^T Phi`` (float64) per ``(learned C, normalise)``, filled by the first fit that
+            needs it (the design matrix of round 0 depends on nothing else).
+    """
+
+    pairs: tuple[Tensor, Tensor, Tensor]
+    cand: Tensor
+    x_c: Tensor
+    z_c: Tensor
+    log_phi: Tensor
+    beta_x: Tensor
+    beta_z: float
+    observation_only: bool
+    centres: str | int
+    seed: int
+    grams: dict = field(default_factory=dict)
+
+    def check_matches(self, x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: Tensor, beta_z: float,
+                      observation_only: bool, centres: str | int, seed: int) -> None:
+        """Raise ValueError when these pairs or settings are not the ones the design was built with."""
+        same_pairs = all(a is b or (a.shape == b.shape and bool(torch.equal(a, b)))
+                         for a, b in zip(self.pairs, (x_hat, z, x)))
+        if not same_pairs:
+            raise ValueError("'design' was built on other training pairs than these (x_hat, z, x)")
+        bx = beta_x.to(self.beta_x)
+        if bx.shape != self.beta_x.shape or not bool(torch.equal(bx, self.beta_x)):
+            raise ValueError("'design' was built with another beta_x")
+        mismatch = {k: (v, w) for k, v, w in (("beta_z", float(beta_z), self.beta_z),
+                                              ("observation_only", observation_only, self.observation_only),
+                                              ("centres", centres, self.centres), ("seed", seed, self.seed)) if v != w}
+        if mismatch:
+            k, (v, w) = next(iter(mismatch.items()))
+            raise ValueError(f"'design' was built with {k}={w!r}, not {v!r}")
+
+
+def kernel_design(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor, beta_z: float,
+                  observation_only: bool = False, centres: str | int = "training", seed: int = 0) -> KernelDesign:
+    """The candidate centres of :func:`fit_regressor` and their log-activations on the pairs (arguments as
+    there): the distinct training examples (x_i, z_i) (distinct z_i only when ``observation_only``), all of them
+    or a seeded random subset of ``centres`` of them.
+
+    Shape:
+        x_hat [N, m], z [N, d], x [N, m]; the design's log_phi [N, P].
+    """
+    x_hat, z, x = _check_pairs(x_hat, z, x)
+    n, m = x.shape
+    dtype, device = x.dtype, x.device
+    check_param("observation_only", observation_only, kind=bool)
+    bx = _beta_x_tensor(beta_x, m, dtype, device)
+    check_param("beta_z", beta_z, kind=(int, float), low=0.0)
+    if isinstance(centres, str):
+        check_param("centres", centres, choices=("training",))
+    else:
+        check_param("centres", centres, kind=int, low=1)
+    check_param("seed", seed, kind=int)
+    bz = torch.tensor(float(beta_z), dtype=dtype, device=device)
+    key = z if observation_only else torch.cat([x, z], 1)
+    _, inverse = torch.unique(key, dim=0, return_inverse=True)
+    first = torch.full((int(inverse.max()) + 1,), n, dtype=torch.long, device=device)
+    first = first.scatter_reduce(0, inverse, torch.arange(n, device=device), reduce="amin")  # [U]
+    cand = first.sort().values
+    if not isinstance(centres, str) and centres < cand.numel():
+        gen = torch.Generator(device="cpu").manual_seed(seed)
+        pick = torch.randperm(cand.numel(), generator=gen)[:centres].to(device)
+        cand = cand[pick.sort().values]
+    x_c, z_c = x[cand], z[cand]  # [P, m], [P, d]
+    log_phi = kernel_log_activity(x_hat, z, x_c, z_c, bx, bz, observation_only)  # [N, P]
+    return KernelDesign(pairs=(x_hat, z, x), cand=cand, x_c=x_c, z_c=z_c, log_phi=log_phi, beta_x=bx,
+                        beta_z=float(beta_z), observation_only=observation_only, centres=centres, seed=seed)
+
+
 def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor, beta_z: float, nu: float,
                   C: str | float = "learned", observation_only: bool = False, centres: str | int = "training",
                   seed: int = 0, ridge: float = 1e-3, max_iter: int = 50, tol: float = 1e-4,
                   prune_tol: float = 1e-4, normalise: bool = False, rounds: int = 1,
-                  progress: bool = False) -> tuple[SparseKernelRegressor, dict]:
+                  design: "KernelDesign | None" = None, progress: bool = False
+                  ) -> tuple[SparseKernelRegressor, dict]:
     """Fit ``x = C x_hat + D phi(x_hat, z) + bias`` (paper eqs. 3-4) with the bridge RVM trainer (fig. 4).
 
     Candidate basis centres are the distinct training examples (x_i, z_i) (the true state and its observation;
@@ -269,6 +381,10 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
             responsibility unclaimed there (the basis no longer sums to 1), while the module hands it to the
             neighbours; measured on the default data (``docs/rvm_benchmark.md``) the fixed point keeps 1-7 %
             fewer vectors at about the same selection error, after 2-3 rounds.
+        design: the :func:`kernel_design` of these pairs and kernel widths, when fits that differ only in ``nu``,
+            ``C``, ``normalise`` or ``rounds`` share it (it then also keeps round 0's Gram matrix for the next fit
+            of the same C form); checked against the arguments. ``None``: built here. The result is the same
+            either way.
 
     Returns:
         (module, info) with info keys ``n_candidates``, ``n_relevance``, ``history`` (bridge iterations of every
@@ -279,57 +395,28 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
     Shape:
         x_hat [N, m], z [N, d], x [N, m].
     """
-    dims = check_shape(x_hat, "x_hat", ["N", "m"])
-    check_shape(z, "z", [dims["N"], "d"])
-    check_shape(x, "x", [dims["N"], dims["m"]])
-    n, m = dims["N"], dims["m"]
-    if n < 1:
-        raise ValueError("'x_hat' must hold at least one training pair")
+    x_hat, z, x = _check_pairs(x_hat, z, x)
+    n, m = x.shape
     dtype, device = x.dtype, x.device
-    if not x.is_floating_point():
-        raise TypeError(f"'x' must be floating point, got {x.dtype} instead")
-    x_hat, z = x_hat.to(device=device, dtype=dtype), z.to(device=device, dtype=dtype)
     check_param("observation_only", observation_only, kind=bool)
-    if isinstance(beta_x, Tensor):
-        bx = beta_x.to(device=device, dtype=dtype)
-        if bx.ndim == 1:
-            check_shape(bx, "beta_x", [m])
-        elif bx.ndim != 0:
-            raise ValueError(f"'beta_x' must be a float or a [{m}] tensor, got shape {list(bx.shape)} instead")
-        if bool((bx < 0).any()) or not bool(torch.isfinite(bx).all()):
-            raise ValueError("'beta_x' must be finite and >= 0")
-    else:
-        check_param("beta_x", beta_x, kind=(int, float), low=0.0)
-        bx = torch.tensor(float(beta_x), dtype=dtype, device=device)
+    bx = _beta_x_tensor(beta_x, m, dtype, device)
     check_param("beta_z", beta_z, kind=(int, float), low=0.0)
+    bz = torch.tensor(float(beta_z), dtype=dtype, device=device)
     check_param("nu", nu, kind=(int, float), low=0.0)
     if isinstance(C, str):
         check_param("C", C, choices=("learned", "identity"))
     else:
         check_param("C", C, kind=(int, float), low=0.0, high=1.0)
-    if isinstance(centres, str):
-        check_param("centres", centres, choices=("training",))
-    else:
-        check_param("centres", centres, kind=int, low=1)
-    check_param("seed", seed, kind=int)
-    bz = torch.tensor(float(beta_z), dtype=dtype, device=device)
-
-    # candidate centres: distinct training examples
-    key = z if observation_only else torch.cat([x, z], 1)
-    _, inverse = torch.unique(key, dim=0, return_inverse=True)
-    first = torch.full((int(inverse.max()) + 1,), n, dtype=torch.long, device=device)
-    first = first.scatter_reduce(0, inverse, torch.arange(n, device=device), reduce="amin")  # [U]
-    cand = first.sort().values
-    if not isinstance(centres, str) and centres < cand.numel():
-        gen = torch.Generator(device="cpu").manual_seed(seed)
-        pick = torch.randperm(cand.numel(), generator=gen)[:centres].to(device)
-        cand = cand[pick.sort().values]
-    P = cand.numel()
-    x_c, z_c = x[cand], z[cand]  # [P, m], [P, d]
-
     check_param("normalise", normalise, kind=bool)
     check_param("rounds", rounds, kind=int, low=1)
-    log_phi = kernel_log_activity(x_hat, z, x_c, z_c, bx, bz, observation_only)  # [N, P]
+    shared = design is not None  # a caller's design: keep round 0's Gram matrix in it for the next fit
+    if not shared:
+        design = kernel_design(x_hat, z, x, beta_x=bx, beta_z=beta_z, observation_only=observation_only,
+                               centres=centres, seed=seed)
+    else:
+        design.check_matches(x_hat, z, x, beta_x=bx, beta_z=beta_z, observation_only=observation_only,
+                             centres=centres, seed=seed)
+    P, x_c, z_c, log_phi = design.cand.numel(), design.x_c, design.z_c, design.log_phi  # log_phi [N, P]
     ones = torch.ones(n, 1, dtype=dtype, device=device)
     learned = (not observation_only) and C == "learned"
     if observation_only:
@@ -350,8 +437,16 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
         k = alive.numel()
         always_keep = torch.zeros(Phi.shape[1], dtype=torch.bool, device=device)
         always_keep[k:] = True
+        gram = None
+        if shared and r == 0 and Phi.shape[1] <= n:  # round 0's design matrix: the kernel and C's form only
+            key = (learned, normalise)
+            if key not in design.grams:
+                F = Phi.double()
+                design.grams[key] = F.T @ F
+                del F
+            gram = design.grams[key]
         res = fit_bridge(Phi, target, float(nu), ridge=ridge, max_iter=max_iter, tol=tol, prune_tol=prune_tol,
-                         always_keep=always_keep, progress=progress)
+                         always_keep=always_keep, gram=gram, progress=progress)
         is_kernel = res.keep < k
         history += [dict(h, round=r) for h in res.history]
         n_iter += res.n_iter

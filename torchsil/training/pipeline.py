@@ -16,13 +16,14 @@ progress bar; each runs alone (see tests/training):
 7. :func:`~torchsil.training.selection.search_joint`: the joint regressor: training pairs from the dynamics and
    tangent-weighted jitter, hyperparameters by closed-loop tracking error on the selection data (validation
    windows + held-out stretches of the training motions, :func:`~torchsil.training.selection.selection_split`);
-8. :func:`~torchsil.training.selection.refit_closed_loop`: rounds on the states the tracker itself visits
-   (METHOD.md §8, closed-loop drift);
-9. :func:`~torchsil.training.selection.select_model`: joint vs observation-only vs the peers on the selection
+8. :func:`~torchsil.training.selection.select_model`: joint vs observation-only vs the peers on the selection
    data (all fitted without the held-out frames); the joint model is shipped only when it beats both; the offline
    multiple-hypothesis mode (examples from the selection split only; with ``mirror_examples`` their rendered
    mirrors, :func:`~torchsil.training.data.mirror_features`) is scored there too and becomes the tracker's
    ``default_mode`` unless the single-hypothesis tracker beats it;
+9. :func:`~torchsil.training.selection.refit_closed_loop`: rounds on the states the tracker itself visits
+   (METHOD.md §8, closed-loop drift), only when the joint model is shipped (the selection scores the search's
+   own fit, so the rounds cannot change what is shipped);
 10. :mod:`~torchsil.training.evaluation`: the test sequence against the dynamics-only, observation-only and
    mean-pose baselines and the peers; then the hypothesis model
    (:func:`~torchsil.training.selection.hypothesis_stage`: the training examples and the scores' noise scales) is
@@ -52,7 +53,8 @@ from torchsil.training.data import (describe_silhouettes, fit_training_descripto
 from torchsil.training.evaluation import evaluate, evaluate_modes, measure_autoinit, sweep_damping
 from torchsil.training.report import StageTimer, build_report, save_outputs, summary_table, write_json
 from torchsil.training.selection import (fit_dynamics_stage, fit_observation_model, fit_observation_split,
-                                         hypothesis_stage, joint_problem, reference_widths, refit_closed_loop, search_joint,
+                                         hypothesis_stage, joint_problem, reference_widths, refit_closed_loop,
+                                         refit_skip_reason, search_joint,
                                          select_model, selection_split, shipped_tracker)
 
 __all__ = ["TrainConfig", "train", "summary_table", "reference_widths", "add_config_arguments", "config_from_args",
@@ -100,8 +102,6 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     problem = joint_problem(cfg, features, dynamics, observation, data.codec, beta_x0, beta_z0, split)
     with timer.stage("fit joint regressor (cross-validation)"):
         search = search_joint(problem, progress=progress)
-    with timer.stage("closed-loop refits"):
-        refits = refit_closed_loop(problem, search)
     mirrors = None
     if cfg.mirror_examples:
         with timer.stage("render mirrors"):
@@ -113,6 +113,8 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
                                                rows=split.fit_rows, mirrors=mirrors)  # no held-out frame among them
         selection = select_model(problem, search, fit_observation_split(problem, observation), peers_split.peers,
                                  hypothesis_split)
+    with timer.stage("closed-loop refits"):  # they refine the joint model only, so only when it is shipped
+        refits = refit_closed_loop(problem, search, skip=refit_skip_reason(selection))
     joint_tracker = problem.with_activity_floor(refits.activity_floor).make_tracker(refits.regressor)
     tracker = shipped_tracker(problem, selection, joint_tracker)
     tqdm.write(f"[torchsil] {selection.verdict}")

@@ -9,7 +9,8 @@
 ``search_joint``         coordinate sweeps: (β_x, β_z) jointly, then the heading weight, C, and ν (the largest ν
                          within ``sparsity_tolerance`` of the best validation error) → :class:`JointSearch`
 ``refit_closed_loop``    rounds on the states the tracker itself visits on the training sequences, kept only when
-                         they track the validation sequence better; the track-loss floor → :class:`Refits`
+                         they track the validation sequence better (run only for a shipped joint model:
+                         ``refit_skip_reason``); the track-loss floor → :class:`Refits`
 ``select_model``         the shipped model: the joint regressor, or the observation-only one when the joint loses
                          to it or to the best peer on the selection data; and the tracker's default mode (offline
                          multiple hypotheses unless the single-hypothesis tracker beats it there) → :class:`Selection`
@@ -64,7 +65,7 @@ from tqdm.auto import tqdm
 from torchsil.learning.dynamics import DEFAULT_LAMBDAS, Dynamics, fit_dynamics
 from torchsil.learning.hypothesis_model import fit_hypothesis_model
 from torchsil.learning.regressor import SparseKernelRegressor
-from torchsil.learning.regressor_fit import fit_regressor, make_training_pairs
+from torchsil.learning.regressor_fit import KernelDesign, fit_regressor, kernel_design, make_training_pairs
 from torchsil._checks import check_param
 from torchsil.mocap.pose import PoseCodec, angle_error
 from torchsil.mocap.sources import parse_spec
@@ -75,8 +76,8 @@ from torchsil.training.data import Features
 __all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refits", "SelectionWindow",
            "SelectionData", "Selection", "fit_dynamics_stage", "reference_widths", "fit_observation_model",
            "selection_split", "held_out_frames", "val_window_starts", "joint_problem", "search_joint",
-           "refit_closed_loop", "select_model", "decide_shipped", "decide_default_mode", "mode_window_errors",
-           "hypothesis_stage",
+           "refit_closed_loop", "refit_skip_reason", "select_model", "decide_shipped", "decide_default_mode",
+           "mode_window_errors", "hypothesis_stage",
            "fit_observation_split", "as_joint_form",
            "shipped_tracker",
            "sparsest_within", "closed_loop_x_hat", "window_error", "selection_score"]
@@ -223,13 +224,16 @@ def fit_observation_model(config: TrainConfig, features: Features, beta_z0: floa
     dev = torch.device(config.device)
     x_train, z_train, x_val, z_val = features.x_train, features.z_train, features.x_val, features.z_val
     rows, trials = [], []
+    no_x_hat = x_train.new_zeros(x_train.shape)
     for bz in tqdm(config.obs_beta_z_scales, desc="cv obs-only", disable=not progress):
+        design = kernel_design(no_x_hat, z_train, x_train, beta_x=0.0, beta_z=beta_z0 * bz, observation_only=True,
+                               centres=config.max_centres, seed=config.seed)  # shared by the ν grid
         for nu in config.obs_nus:
             try:
-                reg, info = fit_regressor(x_train.new_zeros(x_train.shape), z_train, x_train, beta_x=0.0,
+                reg, info = fit_regressor(no_x_hat, z_train, x_train, beta_x=0.0,
                                           beta_z=beta_z0 * bz, nu=nu, C=0.0, observation_only=True,
                                           centres=config.max_centres, seed=config.seed,
-                                          normalise=config.normalised_kernels)
+                                          normalise=config.normalised_kernels, design=design)
                 reg = reg.to(dev)
                 err = angle_error(reg(x_val.new_zeros(x_val.shape), z_val)[0], x_val)
             except FloatingPointError:
@@ -416,17 +420,27 @@ class JointProblem:
         return _training_pairs(self.config, f.xs_train, f.zs_train, self.dynamics, self.tracker_config.heading_radius,
                                extra)
 
-    def fit(self, params: dict, extra: list[Tensor] | None = None, *, cv: bool = False
-            ) -> tuple[SparseKernelRegressor, dict]:
+    def design(self, params: dict) -> KernelDesign:
+        """The candidate centres and log-activations of the selection split's pairs at these kernel widths, shared
+        by the ``cv`` fits that differ only in ν or C (:func:`~torchsil.learning.regressor_fit.kernel_design`)."""
+        cfg = self.config
+        return kernel_design(*self.cv_pairs, beta_x=self.beta_x(params),
+                             beta_z=self.beta_z0 * params["beta_z_scale"], centres=cfg.max_centres, seed=cfg.seed)
+
+    def fit(self, params: dict, extra: list[Tensor] | None = None, *, cv: bool = False,
+            design: KernelDesign | None = None) -> tuple[SparseKernelRegressor, dict]:
         """Fit the joint regressor with these hyperparameters: on the base pairs, or with ``cv`` on the selection
-        split's pairs, or (``extra`` states given) on the base pairs plus those states' pairs."""
+        split's pairs (optionally through their :meth:`design` at these widths), or (``extra`` states given) on the
+        base pairs plus those states' pairs."""
         cfg = self.config
         if cv and extra is not None:
             raise ValueError("'extra' states are for refits on all training frames, not for 'cv' fits")
+        if design is not None and not cv:
+            raise ValueError("a 'design' is built on the selection split's pairs: pass it to 'cv' fits only")
         xh, zz, xx = self.cv_pairs if cv else self.base_pairs if extra is None else self.training_pairs(extra)
         reg, info = fit_regressor(xh, zz, xx, beta_x=self.beta_x(params), beta_z=self.beta_z0 * params["beta_z_scale"],
                                   nu=params["nu"], C=params["C"], centres=cfg.max_centres, seed=cfg.seed,
-                                  normalise=cfg.normalised_kernels)
+                                  normalise=cfg.normalised_kernels, design=design)
         info["n_pairs"] = int(xh.shape[0])
         return reg.to(torch.device(cfg.device)), info
 
@@ -492,6 +506,11 @@ def _trial_row(trial: dict, reg, err: float, windows: Sequence[SelectionWindow],
             "val_windows_error_deg": part("val"), "holdout_error_deg": part("holdout")}
 
 
+def _widths_key(params: dict) -> tuple:
+    """The hyperparameters a :class:`KernelDesign` depends on (the kernel widths)."""
+    return params["beta_x_scale"], params["heading_weight"], params["beta_z_scale"]
+
+
 def search_joint(problem: JointProblem, *, progress: bool = True) -> JointSearch:
     """Coordinate sweeps over the joint hyperparameters, each fitted on the selection split and scored by its
     selection error (:meth:`JointProblem.selection_error`: the validation windows and the held-out stretches); the
@@ -513,6 +532,7 @@ def search_joint(problem: JointProblem, *, progress: bool = True) -> JointSearch
               (("heading_weight",), [(v,) for v in cfg.heading_weights]), (("C",), [(v,) for v in cfg.dampings]),
               (("nu",), [(v,) for v in cfg.nus])]
     seen: dict = {}
+    designs: dict = {}  # kernel widths -> KernelDesign: the C and ν sweeps refit at the centre's widths
     rows: list[dict] = []
     bar = tqdm(total=sum(len(v) for _, v in sweeps), desc="cv joint", disable=not progress)
     for keys, values in sweeps:
@@ -521,8 +541,12 @@ def search_joint(problem: JointProblem, *, progress: bool = True) -> JointSearch
             trial = dict(params, **dict(zip(keys, v)))
             sig = json.dumps(trial, sort_keys=True, default=str)
             if sig not in seen:
+                widths = _widths_key(trial)
+                designs = {k: d for k, d in designs.items() if k in (widths, _widths_key(params))}  # bound memory
                 try:
-                    reg, info = problem.fit(trial, None, cv=True)
+                    if widths not in designs:
+                        designs[widths] = problem.design(trial)
+                    reg, info = problem.fit(trial, None, cv=True, design=designs[widths])
                     err, errs = problem.selection_error(reg)
                 except FloatingPointError:
                     reg, info, err, errs = None, {}, math.inf, [math.inf] * len(problem.selection.windows)
@@ -547,18 +571,29 @@ def search_joint(problem: JointProblem, *, progress: bool = True) -> JointSearch
                        cv_rows=rows, cv_regressor=cv_regressor, selection_error=best_err, window_errors=errs)
 
 
-def refit_closed_loop(problem: JointProblem, search: JointSearch) -> Refits:
+def refit_skip_reason(selection: "Selection") -> str | None:
+    """Why the closed-loop rounds are not run for this selection (``None``: they are, the joint model is shipped)."""
+    return None if selection.shipped == "joint" else f"the selection ships {selection.shipped}, not the joint model"
+
+
+def refit_closed_loop(problem: JointProblem, search: JointSearch, *, skip: str | None = None) -> Refits:
     """Up to ``config.closed_loop_rounds`` refits, each on the states the previous round's (kept) tracker visits
     on the training sequences (METHOD.md §8, closed-loop drift); a refit is kept only when it tracks the
     validation sequence better, and the rounds stop at the first refit that is not (a later round would start
-    from the states of a tracker the selection rejected; rows say ``kept``). On the default data round 1 is kept
-    and round 2 rejected, so nothing is skipped there; where round 1 is rejected, a fit and a tracking pass of
-    every training sequence are. Then the track-loss floor: 1e-3 × the 1 % quantile of the kept tracker's total
-    kernel activity on its own validation track."""
+    from the states of a tracker the selection rejected; rows say ``kept``). Then the track-loss floor: 1e-3 ×
+    the 1 % quantile of the kept tracker's total kernel activity on its own validation track.
+
+    ``skip``: run no round and say why in the rows (``{"round": 1, "skipped": skip}``). The pipeline skips them
+    when the selection does not ship the joint model (:func:`decide_shipped` scores the search's own fit, not
+    the refits, so the rounds cannot change what is shipped; they only refine the report's joint row): on the
+    default data that is a tracking pass of every training sequence and a fit, about 25 s, thrown away."""
     cfg, f = problem.config, problem.features
     regressor, info, best_err = search.regressor, search.info, search.val_error
     rows = [{"round": 0, "val_error_deg": round(best_err, 4), "n_relevance": regressor.num_relevance, "kept": True}]
-    for r in range(cfg.closed_loop_rounds):
+    if skip is not None:
+        check_param("skip", skip, kind=str)
+        rows.append({"round": 1, "skipped": skip})
+    for r in range(cfg.closed_loop_rounds if skip is None else 0):
         extra = [closed_loop_x_hat(problem.make_tracker(regressor), z, x) for z, x in zip(f.zs_train, f.xs_train)]
         cand, cand_info = problem.fit(search.params, extra)
         err = problem.validate(cand)
