@@ -7,5 +7,5 @@
 ``deepmimic``  the DeepMimic clips that ``pybullet_data`` ships, as :class:`Motion`
 ``sources``    motion specs (``path.bvh``, clip names, ``:xN`` loops) → :class:`Motion`
 ``pose``       :class:`PoseCodec` (Motion + camera azimuth ⇄ pose vectors x) and the error measure (paper eq. 5)
-``mirror``     the silhouette's front/back mirror as a linear map on pose vectors (θ → −θ + left/right swap)
+``mirror``     the silhouette's front/back mirror as a linear map on pose vectors (θ → −θ or 180° − θ, + left/right swap)
 """

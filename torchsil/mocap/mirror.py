@@ -3,21 +3,31 @@
 A silhouette is (up to perspective) unchanged when the body is reflected through the plane through the body
 perpendicular to the camera's viewing direction (the depth reflection). A reflection is not a rotation: the
 reflected body is the mirror image, with its left and right limbs exchanged. In the pose codec's terms
-(:mod:`torchsil.mocap.pose`, heading θ relative to the camera with θ = 0 when the body faces along the image
-plane, i.e. a side view):
+(:mod:`torchsil.mocap.pose`: heading θ relative to the camera; at θ = 0 the camera looks along the horizontal
+axis ``a`` of :mod:`torchsil.render.camera`, and the body is in its rest orientation):
 
-* the heading goes to θ → −θ, i.e. the pair (cos θ, sin θ) → (cos θ, −sin θ). (θ → θ + 180° is a rotation:
-  it flips the silhouette left-right in the image; θ → 180° − θ is the reflection through the other vertical
-  plane, a 90° different one.)
+* the heading: with S_view the reflection of the viewing axis and S_lat that of the body's lateral axis L at rest
+  (:func:`lateral_axis`, the axis its left and right hips are offset along), the reflected body is
+  ``R_up(−θ) · S_view · body`` and ``S_view · body = (S_view S_lat) · (S_lat · body)``. ``S_lat · body`` is the
+  body with its limbs exchanged (below); ``S_view S_lat`` is the identity when L is the viewing axis ``a`` (a
+  body that is seen side-on at θ = 0, as DeepMimic's humanoid, hips along z) and a 180° turn about the vertical
+  when L is the other horizontal axis ``b`` (a body seen from the front at θ = 0, as every BVH skeleton in
+  ``../shared/data``: CMU, SFU, GAMES-105, hips along x in a y-up world). So θ → −θ, the pair (cos θ, sin θ) →
+  (cos θ, −sin θ), for L = a, and θ → 180° − θ, the pair → (−cos θ, sin θ), for L = b. (θ → θ + 180° is a
+  rotation: it flips the silhouette left-right in the image; the two maps differ by it, and the wrong one casts
+  a silhouette about as unlike as an unrelated frame.)
 * every other rotation R (the root's tilt and each joint's local rotation, whose rest frames are aligned with
-  the world axes, as in BVH and DeepMimic files) goes to S R S with S the reflection of the body's lateral
-  axis: a rotation by φ about an axis a becomes a rotation by −φ about S·a, so the Euler channel about the
-  lateral axis keeps its value and the channels about the two other axes change sign;
+  the world axes, as in BVH and DeepMimic files) goes to S_lat R S_lat: a rotation by φ about an axis u becomes a
+  rotation by −φ about S_lat·u, so the Euler channel about the lateral axis keeps its value and the channels
+  about the two other axes change sign;
 * the channels of each ``left*`` joint trade places with those of the matching ``right*`` joint.
 
 Measured with the renderer (``tests/mocap/test_mirror.py``, walker/turn_left1 at headings 0°, 30°, …, 330°):
 the full map keeps a silhouette's IoU at 0.88-0.92 at every heading, against 0.35-0.70 for θ → −θ alone (no
-limb swap), for θ → 180° − θ, and for θ → θ + 180°, and 0.65 between two frames of the walk 0.1 s apart.
+limb swap), for θ → 180° − θ, and for θ → θ + 180°, and 0.65 between two frames of the walk 0.1 s apart. On the
+BVH captures of ``../shared/data`` (L = b) the map keeps 0.82-0.93 at headings 20°-250°; the θ → −θ heading
+that earlier releases used for every skeleton gave them 0.35-0.72 (``tests/mocap/test_mirror.py`` also checks
+a skeleton turned so that L = b, and a Z-up one).
 
 The map is plain index and sign data (numpy), so the torch-free runtime applies it with
 :func:`torchsil.runtime.hypotheses.apply_mirror`.
@@ -72,9 +82,12 @@ def mirror_map(codec: PoseCodec) -> tuple[np.ndarray, np.ndarray]:
     m = codec.dim
     perm = np.arange(m, dtype=np.int64)
     sign = np.ones(m, dtype=np.float64)
-    sign[1] = -1.0  # θ → −θ
     # the root's tilt is stored as the rotation-vector components on the horizontal axes (a, b) of pose._AXES
     a, b = {"y": ("z", "x"), "z": ("x", "y")}[sk.up]
+    if lat == a.upper():  # seen side-on at θ = 0: θ → −θ
+        sign[1] = -1.0
+    else:  # lat == b, seen from the front at θ = 0: θ → 180° − θ (module docstring)
+        sign[0] = -1.0
     sign[2] = 1.0 if a.upper() == lat else -1.0
     sign[3] = 1.0 if b.upper() == lat else -1.0
     col = {ch: 4 + i for i, ch in enumerate(codec.channels)}

@@ -26,8 +26,8 @@ the dynamics on candidate paths (again measured on validation: the residual of t
 candidates, which includes the candidates' quantisation, not only the dynamics' own one-step error).
 
 Why second order: the dynamics is second order, and the mirror branch differs from the true one mostly in the
-*direction* of heading change (θ → −θ turns a left turn into a right turn), which a first-order (position
-only) cost does not see at the crossing. The exact second-order Viterbi runs over pairs of candidates:
+*direction* of heading change (θ → −θ, or 180° − θ, turns a left turn into a right turn), which a first-order
+(position only) cost does not see at the crossing. The exact second-order Viterbi runs over pairs of candidates:
 K² states and K³ transitions per frame, ≈ 64 000 for K = 40 (20 nearest examples + their mirrors): cheap.
 
 Functions (each beside a brute-force reference in ``tests/runtime/test_hypotheses.py``):
