@@ -21,7 +21,9 @@ Suites:
 
 Per fold, :func:`torchsil.training.pipeline.train` runs with the default config except the motions; without
 ``--full`` the joint regressor's grids are fixed at the default run's chosen values (β_x 0.1, heading ×30, β_z 30,
-ν 6·10⁴, C 0; observation-only β_z 3, ν 2·10⁴) and there are no closed-loop refits, to keep a fold to minutes:
+ν 6·10⁴, C 0; observation-only β_z 3, ν by its own validation rule over the default ν grid: a fixed ν prunes a
+small training set far harder than the default one, since ν is in absolute squared degrees) and there are no
+closed-loop refits, to keep a fold to minutes:
 this changes the single-hypothesis "joint" row only (the default mode, offline, does not use the regressor's
 output). Each row: the tracker as shipped (its default mode, automatic start), the single-hypothesis joint tracker
 (true initial poses), observation-only, every peer, and the tracker over the best peer. Writes ``results.json``
@@ -43,7 +45,7 @@ WALKERS = {"walker/0walk_forward": 4, "walker/turn_left0": 12, "walker/turn_righ
            "walker/turn_right1": 7}
 HUMANOID = ("humanoid3d_walk:x4", "humanoid3d_run:x6")
 FAST = dict(beta_x_scales=(0.1,), heading_weights=(30.0,), beta_z_scales=(30.0,), nus=(6e4,), dampings=(0.0,),
-            obs_beta_z_scales=(3.0,), obs_nus=(2e4,), closed_loop_rounds=0, autoinit_stride=20)
+            obs_beta_z_scales=(3.0,), closed_loop_rounds=0, autoinit_stride=20)
 
 
 def loco_folds() -> list[dict]:
