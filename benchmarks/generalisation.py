@@ -17,7 +17,8 @@ Suites:
   training on a GAMES-105 walk, run and idle, validating on the walk turning at −60°/s and testing on the run
   turning at 90°/s (every heading, both turn directions seen only through the mirror). The test motions share
   poses with the training ones (there are too few captures per skeleton to hold a motion out), so these check
-  skeletons, conventions and heading, not pose generalisation.
+  skeletons, conventions and heading, not pose generalisation. The last fold repeats the CMU one from Z-up copies
+  of its files (:func:`write_zup_copy`, written under ``--out``), which must give the same figures.
 
 Per fold, :func:`torchsil.training.pipeline.train` runs with the default config except the motions; without
 ``--full`` the joint regressor's grids are fixed at the default run's chosen values (β_x 0.1, heading ×30, β_z 30,
@@ -35,6 +36,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm.auto import tqdm
@@ -58,11 +60,45 @@ def loco_folds() -> list[dict]:
     return folds
 
 
-def bvh_folds() -> list[dict]:
+#: Y-up → Z-up: world x → x, y → z, z → −y (90° about x); a channel about x, y, z becomes one about x, z, −y
+_Y_TO_Z = ((1.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0))
+_CHANNEL_TO_Z = {"X": ("X", 1.0), "Y": ("Z", 1.0), "Z": ("Y", -1.0)}
+
+
+def write_zup_copy(src: Path, dst: Path) -> Path:
+    """``src`` (a Y-up BVH) rewritten as a genuine Z-up capture of the same motion: offsets, end sites and root
+    positions turned by 90° about x, every rotation channel renamed to the world axis it now turns about (its
+    angle negated where that axis is −y). Every joint lands at R·p (R = :data:`_Y_TO_Z`), and each channel keeps
+    its value up to sign, so the pose error (eq. 5, on the channels) is the one the Y-up file gives."""
+    import torch
+
+    from torchsil.mocap.bvh import load_bvh, save_bvh
+    from torchsil.mocap.motion import Motion
+
+    m = load_bvh(src)
+    sk = m.skeleton
+    if sk.up != "y":
+        raise ValueError(f"{src} is not a Y-up capture (its up axis is {sk.up!r})")
+    R = torch.tensor(_Y_TO_Z, dtype=torch.float64)
+    euler = m.euler_deg.clone()
+    orders = []
+    for j, order in enumerate(sk.rotation_orders):
+        orders.append("".join(_CHANNEL_TO_Z[c][0] for c in order))
+        for i, c in enumerate(order):
+            euler[:, j, i] = _CHANNEL_TO_Z[c][1] * m.euler_deg[:, j, i]
+    zup = replace(sk, offsets=sk.offsets @ R.T, end_sites={k: R @ v for k, v in sk.end_sites.items()},
+                  rotation_orders=tuple(orders), up="z")
+    return save_bvh(Motion(zup, m.root_positions @ R.T, euler, m.frame_time, name=m.name), dst)
+
+
+def bvh_folds(out: Path) -> list[dict]:
     if not SHARED.is_dir():
         print(f"skipping the bvh suite: no {SHARED} (the shared real-capture folder is absent)")
         return []
     g, c = (lambda n: str(SHARED / f"games105_{n}.bvh")), (lambda n: str(SHARED / f"cmu_{n}.bvh"))
+    zdir = out / "zup"
+    zdir.mkdir(parents=True, exist_ok=True)
+    cz = lambda n: str(write_zup_copy(SHARED / f"cmu_{n}.bvh", zdir / f"cmu_{n}.bvh"))  # noqa: E731
     return [
         {"name": "GAMES-105 (20 joints, 100/60 fps, metres): test run turning", "train": (g("walk_forward"),
          g("run_forward"), g("idle")), "val": g("walk_forward") + ":turn-60", "test": g("run_forward") + ":turn90"},
@@ -71,6 +107,11 @@ def bvh_folds() -> list[dict]:
         {"name": "CMU (31 joints, 120 fps, T-pose frame): test walk turning", "train": (
             c("walk_trial_unidentified"), c("141_16_wave_hello")), "val": c("141_16_wave_hello") + ":turn-45",
          "test": c("walk_trial_unidentified") + ":turn90"},
+        # the same fold from Z-up copies of the files, seen from the same physical cameras (az 0 of a y-up world
+        # is az 270 of the z-up one): it must give the Y-up fold's figures (a held-out capture may be Z-up)
+        {"name": "CMU as Z-up files (channels renamed): test walk turning", "train": (
+            cz("walk_trial_unidentified"), cz("141_16_wave_hello")), "val": cz("141_16_wave_hello") + ":turn-45",
+         "test": cz("walk_trial_unidentified") + ":turn90", "config": {"val_azimuth_deg": 270.0}},
     ]
 
 
@@ -120,15 +161,15 @@ def main(argv=None) -> int:
     from torchsil.training.config import TrainConfig
     from torchsil.training.pipeline import train
 
-    folds = loco_folds() if args.suite == "loco" else bvh_folds()
+    out = Path(args.out)
+    folds = loco_folds() if args.suite == "loco" else bvh_folds(out)
     if args.folds:
         folds = [f for f in folds if any(s in f["name"] for s in args.folds)]
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for i, fold in enumerate(tqdm(folds, desc=f"{args.suite} folds")):
         cfg = TrainConfig(train=tuple(fold["train"]), val=fold["val"], test=fold["test"], out=str(out / f"fold{i}"),
-                          **({} if args.full else FAST))
+                          **({} if args.full else FAST), **fold.get("config", {}))
         t0 = time.perf_counter()
         _, report = train(cfg, progress=False)
         rows.append(row(fold["name"], report, time.perf_counter() - t0))
