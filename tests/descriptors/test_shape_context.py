@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -170,6 +171,24 @@ def test_kernel_equals_torch_ops_float32(stick_batch):
     v[0, 350:] = False
     assert torch.equal(shape_context(p, v, backend="c"), shape_context(p, v, backend="torch"))
     assert torch.equal(shape_context(p * 3.0, v, backend="c"), shape_context(p * 3.0, v, backend="torch"))
+
+
+@pytest.mark.skipif("c" not in BACKENDS, reason="no C compiler here: the torch ops are the only backend")
+@pytest.mark.parametrize("threads", [2, 3])
+def test_kernel_split_over_threads_counts_the_same(stick_batch, threads):
+    """A batch split over several threads (uneven pieces, a piece under the per-thread minimum) gives exactly the
+    one-thread counts, and the torch ops' histograms."""
+    p, v, _ = outline_points_batch(np.concatenate([stick_batch, stick_batch[:3]]), 400)  # 27: 13 + 14, 9 + 9 + 9
+    v[3, 200:] = False
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = shape_context(p, v, backend="c")
+        torch.set_num_threads(threads)
+        many = shape_context(p, v, backend="c")
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(many, one) and torch.equal(many, shape_context(p, v, backend="torch"))
 
 
 def test_kernel_builds_fresh_and_falls_back(tmp_path, monkeypatch):

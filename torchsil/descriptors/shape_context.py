@@ -41,7 +41,9 @@ Speed. On CPU (float32/float64) the counts come from a small C kernel compiled a
 compiler and loaded with ctypes (no torch headers, no download; ``kernel_backend()`` says whether it is in use,
 ``TORCHSIL_SC_KERNEL=torch`` turns it off): the points of a silhouette sorted by v, each pair i < j evaluated
 once and counted for both ends (the reverse vector's bin follows exactly), the loop over j stopped at the
-first point whose vertical distance alone puts it outside the region. Elsewhere (other devices and dtypes,
+first point whose vertical distance alone puts it outside the region; a batch is split over torch's intra-op
+thread count (``torch.get_num_threads()``), the silhouettes counted at once (ctypes releases the GIL). Elsewhere
+(other devices and dtypes,
 export, no compiler) all pairs (i, j) are evaluated in torch ops, in blocks of about 40 000 pairs so that the
 temporaries stay in cache, with one ``scatter_add`` per block; the same code without blocks is what
 ``torch.onnx.export`` traces. ``benchmarks/bench_descriptor.py`` measures both against a naive dense version.
@@ -56,6 +58,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 from torch import Tensor, nn
@@ -407,9 +410,25 @@ class _CKernel:
         tqc = tq.to(real).contiguous()
         out = torch.zeros(B, N, (n_radial + 1) * n_angular, dtype=torch.int32)  # ring R: outside, dropped
         fn = self._lib.sc_counts_f32 if real == torch.float32 else self._lib.sc_counts_f64
-        fn(pts.data_ptr(), w.data_ptr(), order.data_ptr(), Tc.data_ptr(), tqc.data_ptr(), base.data_ptr(), B, N, n_radial,
-           n_angular, tq.shape[1], tq.shape[0], first, _self_bin(n_angular), out.data_ptr())
+
+        def run(b0: int, b1: int) -> None:  # silhouettes [b0, b1): rows of contiguous [B, ...] tensors
+            fn(pts[b0].data_ptr(), w[b0].data_ptr(), order[b0].data_ptr(), Tc[b0].data_ptr(), tqc.data_ptr(),
+               base.data_ptr(), b1 - b0, N, n_radial, n_angular, tq.shape[1], tq.shape[0], first,
+               _self_bin(n_angular), out[b0].data_ptr())
+
+        # ctypes releases the GIL during the call, so torch's intra-op thread count of silhouettes run at once
+        # (each silhouette is counted alone: the split cannot change a count)
+        workers = min(torch.get_num_threads(), B // _MIN_SILHOUETTES_PER_THREAD)
+        if workers <= 1:
+            run(0, B)
+        else:
+            cuts = [round(B * i / workers) for i in range(workers + 1)]
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                list(pool.map(run, cuts[:-1], cuts[1:]))
         return out[..., :n_radial * n_angular]
+
+
+_MIN_SILHOUETTES_PER_THREAD = 8  # below this a thread's start costs more than its share of the counting
 
 
 def _tracing() -> bool:
