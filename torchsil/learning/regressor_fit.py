@@ -240,8 +240,10 @@ def kernel_widths_from_data(x: Tensor, z: Tensor) -> tuple[float, float]:
     return betas[0], betas[1]
 
 
-def _check_pairs(x_hat: Tensor, z: Tensor, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Training pairs x_hat [N, m], z [N, d], x [N, m] (N >= 1, x floating), x_hat and z in x's dtype and device."""
+def _check_kernel_inputs(x_hat: Tensor, z: Tensor, x: Tensor, beta_x: float | Tensor, beta_z: float,
+                         observation_only: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Training pairs x_hat [N, m], z [N, d], x [N, m] (N >= 1, x floating) and the kernel settings checked;
+    x_hat and z in x's dtype and device, and β_x as a tensor (:func:`_beta_x_tensor`)."""
     dims = check_shape(x_hat, "x_hat", ["N", "m"])
     check_shape(z, "z", [dims["N"], "d"])
     check_shape(x, "x", [dims["N"], dims["m"]])
@@ -249,7 +251,10 @@ def _check_pairs(x_hat: Tensor, z: Tensor, x: Tensor) -> tuple[Tensor, Tensor, T
         raise ValueError("'x_hat' must hold at least one training pair")
     if not x.is_floating_point():
         raise TypeError(f"'x' must be floating point, got {x.dtype} instead")
-    return x_hat.to(device=x.device, dtype=x.dtype), z.to(device=x.device, dtype=x.dtype), x
+    check_param("observation_only", observation_only, kind=bool)
+    bx = _beta_x_tensor(beta_x, dims["m"], x.dtype, x.device)
+    check_param("beta_z", beta_z, kind=(int, float), low=0.0)
+    return x_hat.to(device=x.device, dtype=x.dtype), z.to(device=x.device, dtype=x.dtype), x, bx
 
 
 def _beta_x_tensor(beta_x: float | Tensor, m: int, dtype: torch.dtype, device: torch.device) -> Tensor:
@@ -321,12 +326,9 @@ def kernel_design(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
     Shape:
         x_hat [N, m], z [N, d], x [N, m]; the design's log_phi [N, P].
     """
-    x_hat, z, x = _check_pairs(x_hat, z, x)
+    x_hat, z, x, bx = _check_kernel_inputs(x_hat, z, x, beta_x, beta_z, observation_only)
     n, m = x.shape
     dtype, device = x.dtype, x.device
-    check_param("observation_only", observation_only, kind=bool)
-    bx = _beta_x_tensor(beta_x, m, dtype, device)
-    check_param("beta_z", beta_z, kind=(int, float), low=0.0)
     if isinstance(centres, str):
         check_param("centres", centres, choices=("training",))
     else:
@@ -395,12 +397,9 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
     Shape:
         x_hat [N, m], z [N, d], x [N, m].
     """
-    x_hat, z, x = _check_pairs(x_hat, z, x)
+    x_hat, z, x, bx = _check_kernel_inputs(x_hat, z, x, beta_x, beta_z, observation_only)
     n, m = x.shape
     dtype, device = x.dtype, x.device
-    check_param("observation_only", observation_only, kind=bool)
-    bx = _beta_x_tensor(beta_x, m, dtype, device)
-    check_param("beta_z", beta_z, kind=(int, float), low=0.0)
     bz = torch.tensor(float(beta_z), dtype=dtype, device=device)
     check_param("nu", nu, kind=(int, float), low=0.0)
     if isinstance(C, str):
