@@ -279,7 +279,7 @@ class KernelDesign:
     that differ only in ``nu``, ``C``, ``normalise`` or ``rounds`` (a cross-validation grid).
 
     Attributes:
-        pairs: the (x_hat, z, x) it was built on (checked by identity, so a design cannot meet other pairs).
+        pairs: the (x_hat, z, x) it was built on (a fit checks it gets the same tensors, or equal ones).
         cand: [P] long, row indices of the candidate centres in the pairs. x_c [P, m], z_c [P, d]: the centres.
         log_phi: [N, P] log-activations of every pair against every candidate.
         beta_x: [] or [m]; beta_z, observation_only, centres, seed: the settings it was built with.
