@@ -39,7 +39,9 @@ def test_report_keys_and_files(tiny_training):
     assert [r["model"] for r in rows] == ["observation_only", "joint"]  # 1-value grids: one trial each
     assert report["config"]["train"] == list(tiny_training.config.train)
     assert 0.0 <= report["autoinit"]["success_rate"] <= 1.0 and report["autoinit"]["starts"]
-    assert "relevance vectors" in summary_table(report)
+    obs = report["observation_only"]
+    assert "relevance vectors (joint)" in summary_table(report)
+    assert f"observation-only: {obs['n_relevance']} of {obs['n_candidates']}" in summary_table(report)
     modes = report["test"]["tracking_modes"]  # measured from an automatic start, no initial poses
     assert list(modes) == ["offline", "online"] and all(v["error_deg"] > 0 for v in modes.values())
     assert report["hypotheses"]["examples"] > 0 and "offline" in summary_table(report)

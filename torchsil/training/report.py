@@ -212,9 +212,13 @@ def summary_table(report: dict) -> str:
     for k in peers:
         lines.append(f"| {'peer ' + k:<18} | {peers[k]:.2f} | {cell(ev, k, True)} | {cell(hd, k, True)} |")
     better = min(e["dynamics_only"], e["observation_only"])
-    lines += ["", f"joint / better baseline: {e['joint'] / better:.2f}x   relevance vectors: "
+    lines += ["", f"joint / better baseline: {e['joint'] / better:.2f}x   relevance vectors (joint): "
               f"{report['n_relevance']} of {report['n_candidates']} offered "
               f"({report['n_relevance'] / max(1, report['n_candidates']):.1%})"]
+    obs = report.get("observation_only")
+    if obs and obs.get("n_candidates"):
+        lines[-1] += (f"; observation-only: {obs['n_relevance']} of {obs['n_candidates']} "
+                      f"({obs['n_relevance'] / obs['n_candidates']:.1%}, nu {obs['nu']:g})")
     if peers:
         best = min(peers, key=peers.get)
         lines.append(f"joint / best peer ({best}): {e['joint'] / max(peers[best], 1e-9):.2f}x")
