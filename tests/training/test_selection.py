@@ -87,3 +87,33 @@ def test_a_losing_joint_model_is_not_shipped(chain):
     obs = problem.observation_regressor(f.x_test.new_zeros(f.x_test.shape), f.z_test)[0]
     assert angle_error(res.x[2:], obs[2:]) < 1e-3
     assert angle_error(res.x[2:], f.x_test[2:]) == pytest.approx(angle_error(obs[2:], f.x_test[2:]), abs=1e-3)
+
+
+def test_training_runs_cut_at_the_left_out_rows(chain):
+    import torch
+    f = chain["features"]
+    runs = S.training_runs(f)
+    assert len(runs) == len(f.xs_train) and all(a is b for a, b in zip(runs, f.xs_train))
+    n = sum(int(s.shape[0]) for s in f.xs_train)
+    rows = torch.ones(n, dtype=torch.bool)
+    first = int(f.xs_train[0].shape[0])
+    rows[3:5] = False  # a gap in the first sequence
+    rows[first - 1] = False  # its last frame
+    runs = S.training_runs(f, rows)
+    assert [int(r.shape[0]) for r in runs[:2]] == [3, first - 6]
+    assert torch.equal(runs[1], f.xs_train[0][5:first - 1])
+    assert sum(int(r.shape[0]) for r in runs) == int(rows.sum())
+    with pytest.raises(ValueError, match="'rows'"):
+        S.training_runs(f, rows[:-1])
+
+
+def test_the_hypothesis_stage_floors_pi_d_with_the_training_motion(chain):
+    """The stage passes the training sequences: π_d never exceeds the inverse of the dynamics' own residual
+    variance on them, and the copy penalty is one of the calibration's values."""
+    import numpy as np
+    from torchsil.runtime.hypotheses import COPY_PENALTIES, dynamics_residual_var
+    hm = chain["hypothesis_model"]
+    tables = hm.tables(chain["dynamics"].dynamics)
+    var = dynamics_residual_var([s.double().numpy() for s in chain["features"].xs_train], tables.predict)
+    assert np.all(hm.prec_d.numpy() <= 1.0 / var * (1 + 1e-9))
+    assert float(hm.copy_penalty) in COPY_PENALTIES

@@ -7,12 +7,16 @@ poses and a path through them is chosen by its posterior cost
     cost(x_0..x_{T-1}) = Σ_t U_t(x_t) + Σ_{t≥2} V(x_{t-2}, x_{t-1}, x_t)
 
 **Unary U_t(x) = −log p(z_t | x)** (up to a constant per frame). The observation model is a kernel density on
-the training pairs (z_n, x_n), augmented with their mirrors (z_n, M x_n) since a mirrored pose casts the same
-silhouette, restricted to the P examples nearest to z_t in descriptor distance (the rest carry negligible
+the training pairs (z_n, x_n), augmented with their mirrors (z_n, M x_n) since a mirrored pose casts nearly the
+same silhouette, restricted to the P examples nearest to z_t in descriptor distance (the rest carry negligible
 weight)::
 
-    p(x, z_t) ∝ Σ_n N(z_t; z_n, σ_z² I) · N(x; x_n, diag(1/π_x))
-    U_t(x) = −log Σ_n exp(−||z_t − z_n||² / (2σ_z²) − ½ Σ_i π_x,i (x_i − x_n,i)²)
+    p(x, z_t) ∝ Σ_n w_n N(z_t; z_n, σ_z² I) · N(x; x_n, diag(1/π_x))
+    U_t(x) = −log Σ_n exp(log w_n − ||z_t − z_n||² / (2σ_z²) − ½ Σ_i π_x,i (x_i − x_n,i)²)
+
+with w_n = 1 for an example and exp(−δ) for a copied mirror: the copy borrows a descriptor its pose casts only
+roughly, and where the examples also hold the mirrored poses' own renders it must not tie with them. δ (the copy
+penalty) is measured on the validation sequence too (:func:`calibrate_copy_penalty`).
 
 σ_z² is the per-dimension variance of the descriptor around the training example of the true pose, and π_x
 the inverse variance of the true pose around that example (the training set's quantisation); both are
@@ -42,6 +46,7 @@ Functions (each beside a brute-force reference in ``tests/runtime/test_hypothese
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -52,7 +57,8 @@ from torchsil.runtime.checks import as_array, check_int, check_param
 __all__ = ["nearest_examples", "apply_mirror", "frame_candidates", "kde_unary", "transition_costs",
            "transition_cost", "viterbi_second_order", "beam_search", "BeamResult", "Predict", "Step",
            "HypothesisTables", "squared_distances", "angle_rms", "calibrate_scores", "refine_path", "path_cost",
-           "smoother_blocks"]
+           "smoother_blocks", "copy_log_likelihood", "calibrate_copy_penalty", "COPY_PENALTIES",
+           "dynamics_residual_var"]
 
 #: the dynamics' prediction f(x_{t-1}, x_{t-2}): ndarray[B, m], ndarray[B, m] -> ndarray[B, m]
 Predict = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -125,13 +131,15 @@ def frame_candidates(idx, x_train, z_train, mirror: tuple | None = None) -> tupl
 
 
 # ---------------------------------------------------------------------- scores
-def kde_unary(z, x, z_support, x_support, var_z: float, prec_x) -> np.ndarray:
-    """U(x) = −log Σ_n exp(−||z − z_n||²/(2 var_z) − ½ Σ_i prec_x,i (x_i − x_n,i)²) (module docstring).
+def kde_unary(z, x, z_support, x_support, var_z: float, prec_x, log_weight=None) -> np.ndarray:
+    """U(x) = −log Σ_n exp(log w_n − ||z − z_n||²/(2 var_z) − ½ Σ_i prec_x,i (x_i − x_n,i)²) (module docstring).
 
     Args:
         z: ndarray[d], the frame's descriptor. x: ndarray[B, m], the poses to score.
         z_support: ndarray[P, d], x_support: ndarray[P, m]: the kernel centres (training pairs, mirrors included).
         var_z: σ_z² > 0. prec_x: ndarray[m] ≥ 0, the inverse variances π_x.
+        log_weight: optional ndarray[P] ≤ 0, the centres' prior log-weights log w_n (e.g. −δ for copied mirrors,
+            :meth:`HypothesisTables.candidate_log_weights`); None: all 0.
 
     Returns:
         ndarray[B], the costs (smaller = better explained).
@@ -145,6 +153,9 @@ def kde_unary(z, x, z_support, x_support, var_z: float, prec_x) -> np.ndarray:
     if b["P"] == 0:
         raise ValueError("'z_support' must hold at least one kernel centre, got none")
     ez = ((z_support - z) ** 2).sum(1) / (2.0 * var_z)  # [P]
+    if log_weight is not None:
+        log_weight, _ = as_array(log_weight, "log_weight", [b["P"]], dtype=np.float64)
+        ez = ez - log_weight
     wx = np.sqrt(prec_x)
     xs, xk = x * wx, x_support * wx
     ex = 0.5 * np.maximum((xs ** 2).sum(1)[:, None] - 2.0 * xs @ xk.T + (xk ** 2).sum(1)[None, :], 0.0)  # [B, P]
@@ -243,12 +254,15 @@ def viterbi_second_order(unary: Sequence, transition: Callable[[int], np.ndarray
 
 
 # ---------------------------------------------------------------------- offline: continuous refinement
-def path_cost(tables: "HypothesisTables", z, X, cand_x: Sequence, cand_z: Sequence, free) -> float:
+def path_cost(tables: "HypothesisTables", z, X, cand_x: Sequence, cand_z: Sequence, free,
+              cand_w: Sequence | None = None) -> float:
     """The offline posterior cost Σ_t U_t(x_t) + Σ_{t≥2} V(x_{t-2}, x_{t-1}, x_t) of poses ``X`` [T, m] (any
-    poses, not only candidates), with U_t the KDE on frame t's candidates ``cand_x[t]`` / ``cand_z[t]`` for the
-    ``free`` frames (bool [T]; the others are given and carry no unary)."""
+    poses, not only candidates), with U_t the KDE on frame t's candidates ``cand_x[t]`` / ``cand_z[t]`` (prior
+    log-weights ``cand_w[t]``, None: 0) for the ``free`` frames (bool [T]; the others are given and carry no
+    unary)."""
     X = np.asarray(X, np.float64)
-    u = sum(float(kde_unary(z[t], X[t: t + 1], cand_z[t], cand_x[t], float(tables.var_z), tables.prec_x)[0])
+    u = sum(float(kde_unary(z[t], X[t: t + 1], cand_z[t], cand_x[t], float(tables.var_z), tables.prec_x,
+                            None if cand_w is None else cand_w[t])[0])
             for t in np.flatnonzero(free))
     if X.shape[0] < 3:
         return u
@@ -257,7 +271,7 @@ def path_cost(tables: "HypothesisTables", z, X, cand_x: Sequence, cand_z: Sequen
 
 
 def refine_path(tables: "HypothesisTables", z, X0, cand_x: Sequence, cand_z: Sequence, free=None, *,
-                iterations: int = 10, heading_circle: bool = True) -> np.ndarray:
+                iterations: int = 10, heading_circle: bool = True, cand_w: Sequence | None = None) -> np.ndarray:
     """Lower the offline cost further by moving the Viterbi path's poses off the candidates, into the continuous
     pose space between them (a majorise-minimise iteration on the same posterior).
 
@@ -282,6 +296,7 @@ def refine_path(tables: "HypothesisTables", z, X0, cand_x: Sequence, cand_z: Seq
         free: ndarray[T] bool, the frames to move (default all); the others stay as given (pinned poses).
         iterations: MM iterations (0: X0 unchanged).
         heading_circle: put (x_0, x_1) back on the circle of X0's radius at the end.
+        cand_w: optional, per frame the candidates' prior log-weights ndarray[K_t] (as :func:`kde_unary`); None: 0.
 
     Returns:
         ndarray[T, m] float64.
@@ -294,6 +309,8 @@ def refine_path(tables: "HypothesisTables", z, X0, cand_x: Sequence, cand_z: Seq
     if len(cand_x) != T or len(cand_z) != T:
         raise ValueError(f"'cand_x' and 'cand_z' must hold one entry per frame ({T}), got {len(cand_x)} and "
                          f"{len(cand_z)}")
+    if cand_w is not None and len(cand_w) != T:
+        raise ValueError(f"'cand_w' must hold one entry per frame ({T}), got {len(cand_w)}")
     X = X0.copy()
     if iterations == 0 or not free.any():
         return X
@@ -314,6 +331,12 @@ def refine_path(tables: "HypothesisTables", z, X0, cand_x: Sequence, cand_z: Seq
             raise ValueError("'cand_x' and 'cand_z' must pair each candidate with its descriptor, got "
                              f"{C.shape[1]} poses and {Zc.shape[1]} descriptors")
         ez = ((Zc - z[ts][:, None, :]) ** 2).sum(2) / (2.0 * float(tables.var_z))  # [G, K]
+        if cand_w is not None:
+            W = np.stack([np.asarray(cand_w[t], np.float64) for t in ts])  # [G, K]
+            if W.shape != ez.shape:
+                raise ValueError(f"'cand_w' must hold one log-weight per candidate, got {W.shape[1]} for "
+                                 f"{ez.shape[1]} candidates")
+            ez = ez - W
         sets.append((np.asarray(ts), C, ez))
     for _ in range(iterations):
         mu = np.zeros((T, m))
@@ -621,6 +644,10 @@ class HypothesisTables:
             descriptor (True: the examples are rendered poses only). False: the examples already hold the
             mirrored poses with the descriptors of their own renders, so the nearest-example search finds either
             branch by what it looks like.
+        copy_penalty: δ ≥ 0, the prior log-odds against a copied mirror: its kernel in the KDE weighs exp(−δ)
+            against a rendered example's 1 (:meth:`candidate_log_weights`; :func:`calibrate_copy_penalty` measures
+            it). A copy borrows its example's descriptor, which the mirrored pose only roughly casts: where the
+            examples hold the mirrored poses' own renders, a copy should not tie with them.
     """
 
     z: np.ndarray
@@ -633,6 +660,7 @@ class HypothesisTables:
     A: np.ndarray
     B: np.ndarray
     mirror_candidates: bool = True
+    copy_penalty: float = 0.0
 
     def __post_init__(self):
         _, b = as_array(self.z, "z", ["N", "d"])
@@ -644,6 +672,7 @@ class HypothesisTables:
         as_array(self.A, "A", [b["m"], b["m"]], b)
         as_array(self.B, "B", [b["m"], b["m"]], b)
         check_param("var_z", float(self.var_z), low=0.0, low_open=True)
+        check_param("copy_penalty", float(self.copy_penalty), low=0.0, high=math.inf, high_open=True)
         # float64 working copies, made once: the modes index them at every frame (checked above, so the per-frame
         # paths below skip the argument checks of frame_candidates)
         object.__setattr__(self, "_x64", np.ascontiguousarray(self.x, np.float64))
@@ -684,6 +713,17 @@ class HypothesisTables:
         perm, sign = self.mirror
         return np.concatenate([X, X[:, perm] * sign]), np.concatenate([self._z64[idx], self._z64[idx]])
 
+    def candidate_log_weights(self, n_examples: int) -> np.ndarray:
+        """The KDE prior log-weights of :meth:`candidates` for ``n_examples`` examples (:func:`kde_unary`'s
+        ``log_weight``): 0 for the examples, −``copy_penalty`` for their copied mirrors (when ``mirror_candidates``).
+
+        Shape: -> ndarray[P or 2P] float64.
+        """
+        w = np.zeros(n_examples, np.float64)
+        if not self.mirror_candidates:
+            return w
+        return np.concatenate([w, np.full(n_examples, -float(self.copy_penalty))])
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The fields as arrays (for ``np.savez``; :meth:`from_arrays` reads them back)."""
         return {"z": np.asarray(self.z, np.float32), "x": np.asarray(self.x, np.float32),
@@ -691,7 +731,8 @@ class HypothesisTables:
                 "var_z": np.asarray(self.var_z, np.float64), "prec_x": np.asarray(self.prec_x, np.float64),
                 "prec_d": np.asarray(self.prec_d, np.float64), "A": np.asarray(self.A, np.float64),
                 "B": np.asarray(self.B, np.float64),
-                "mirror_candidates": np.asarray(bool(self.mirror_candidates))}
+                "mirror_candidates": np.asarray(bool(self.mirror_candidates)),
+                "copy_penalty": np.asarray(float(self.copy_penalty), np.float64)}
 
     @classmethod
     def from_arrays(cls, arrays) -> "HypothesisTables":
@@ -701,7 +742,8 @@ class HypothesisTables:
         return cls(z=np.asarray(arrays["z"]), x=np.asarray(arrays["x"]), perm=np.asarray(arrays["perm"], np.int64),
                    sign=np.asarray(arrays["sign"]), var_z=float(arrays["var_z"]), prec_x=np.asarray(arrays["prec_x"]),
                    prec_d=np.asarray(arrays["prec_d"]), A=np.asarray(arrays["A"]), B=np.asarray(arrays["B"]),
-                   mirror_candidates=bool(arrays["mirror_candidates"]) if "mirror_candidates" in arrays else True)
+                   mirror_candidates=bool(arrays["mirror_candidates"]) if "mirror_candidates" in arrays else True,
+                   copy_penalty=float(arrays["copy_penalty"]) if "copy_penalty" in arrays else 0.0)  # older: 0
 
 
 def squared_distances(z, z_train) -> np.ndarray:
@@ -722,20 +764,25 @@ def angle_rms(X, x_true) -> np.ndarray:
 
 
 def calibrate_scores(z_val, x_val, z_train, x_train, mirror, predict: Predict, nearest: int = 20,
-                     floor: float = 1e-2) -> dict:
+                     floor: float = 1e-2, dynamics_var=None) -> dict:
     """σ_z², π_x and π_d measured on a validation sequence along its oracle candidates (module docstring).
 
     The oracle candidate of a frame is the one (of its ``nearest`` training examples and their mirrors) nearest
     the true pose (:func:`angle_rms`); σ_z² is the mean per-dimension squared descriptor distance to it, π_x the
     inverse per-coordinate variance of the truth around it, π_d the inverse variance of the dynamics residual
-    along the oracle path (variances floored at ``floor``).
+    along the oracle path (variances floored at ``floor``, and the dynamics residual's at ``dynamics_var``).
 
     Args:
         z_val: ndarray[T, d], x_val: ndarray[T, m] (T ≥ 3); z_train: ndarray[N, d], x_train: ndarray[N, m].
         mirror: (perm, sign) or None. predict: the dynamics. nearest: P ≥ 1.
+        dynamics_var: optional ndarray[m] ≥ 0, a floor for the dynamics residual's variance: the dynamics' own
+            one-step residual on the true training sequences (:func:`dynamics_residual_var`). A validation walk
+            holds still what a training run moves (the arms, the turn rate); from it alone, π_d would forbid those
+            motions in any test that has them.
 
     Returns:
-        {"var_z": float, "prec_x": ndarray[m], "prec_d": ndarray[m], "oracle_error": mean angle RMS (deg)}.
+        {"var_z": float, "prec_x": ndarray[m], "prec_d": ndarray[m], "oracle_error": mean angle RMS (deg),
+        "dynamics_floored": the number of coordinates whose π_d ``dynamics_var`` lowered}.
     """
     z_val, b = as_array(z_val, "z_val", ["T", "d"], dtype=np.float64)
     x_val, b = as_array(x_val, "x_val", [b["T"], "m"], b, dtype=np.float64)
@@ -756,5 +803,103 @@ def calibrate_scores(z_val, x_val, z_train, x_train, mirror, predict: Predict, n
     var_z = float(((z_val - zo) ** 2).sum(1).mean() / b["d"])
     prec_x = 1.0 / np.maximum(((x_val - xo) ** 2).mean(0), floor)
     r = xo[2:] - np.asarray(predict(xo[1:-1], xo[:-2]), np.float64)
-    prec_d = 1.0 / np.maximum((r ** 2).mean(0), floor)
-    return {"var_z": max(var_z, 1e-12), "prec_x": prec_x, "prec_d": prec_d, "oracle_error": float(np.mean(err))}
+    var_d = np.maximum((r ** 2).mean(0), floor)
+    floored = 0
+    if dynamics_var is not None:
+        dynamics_var, _ = as_array(dynamics_var, "dynamics_var", [b["m"]], dtype=np.float64)
+        if not np.all(np.isfinite(dynamics_var)) or np.any(dynamics_var < 0):
+            raise ValueError("'dynamics_var' must be finite and >= 0")
+        floored = int((dynamics_var > var_d).sum())
+        var_d = np.maximum(var_d, dynamics_var)
+    prec_d = 1.0 / var_d
+    return {"var_z": max(var_z, 1e-12), "prec_x": prec_x, "prec_d": prec_d, "oracle_error": float(np.mean(err)),
+            "dynamics_floored": floored}
+
+
+#: the copy penalties δ (nats) :func:`calibrate_copy_penalty` chooses among: 0 (a copy counts as an example) to
+#: 20 (a copy's kernel weighs e⁻²⁰: it only carries a frame no example explains)
+COPY_PENALTIES = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 12.0, 20.0)
+
+
+def copy_log_likelihood(z_val, x_val, tables: "HypothesisTables", penalties=COPY_PENALTIES,
+                        nearest: int = 20) -> np.ndarray:
+    """The validation log-likelihood of the true poses under the candidate KDE, per copy penalty δ.
+
+    For each frame t, the candidates of the ``nearest`` training examples nearest to z_t (and their copied
+    mirrors, weighed exp(−δ)) give the conditional density of the pose (module docstring, without its constant)
+
+        log p_δ(x_t | z_t) = log Σ_n w_n exp(−½ Σ_i π_x,i (x_t,i − x_n,i)²) − log Σ_n w_n,
+        w_n = exp(−||z_t − z_n||²/(2σ_z²) − δ [n is a copy]),
+
+    summed over the frames. δ = 0 scores a copy like the example it mirrors; a large δ leaves the copies only
+    the frames that no example explains.
+
+    Args:
+        z_val: ndarray[T, d], x_val: ndarray[T, m], the validation sequence and its true poses.
+        tables: the hypothesis tables (their σ_z², π_x and mirror map; ``copy_penalty`` is ignored).
+        penalties: the δ ≥ 0 to score. nearest: examples per frame (clipped to the number of examples).
+
+    Returns:
+        ndarray[len(penalties)] float64.
+    """
+    z_val, b = as_array(z_val, "z_val", ["T", "d"], dtype=np.float64)
+    x_val, b = as_array(x_val, "x_val", [b["T"], "m"], b, dtype=np.float64)
+    as_array(tables.z, "tables.z", ["N", b["d"]])
+    pen = np.asarray(penalties, np.float64).reshape(-1)
+    if pen.size == 0 or not np.all(np.isfinite(pen)) or np.any(pen < 0):
+        raise ValueError(f"'penalties' must be finite values >= 0, got {penalties!r}")
+    P = min(check_int("nearest", nearest, 1), int(tables.z.shape[0]))
+    idx = nearest_examples(squared_distances(z_val, tables.z), P)
+    total = np.zeros(pen.size)
+    px = np.asarray(tables.prec_x, np.float64)
+    for t in range(b["T"]):
+        X, Z = tables.candidates(idx[t])
+        ez = ((Z - z_val[t]) ** 2).sum(1) / (2.0 * float(tables.var_z))  # [K]
+        ex = 0.5 * (((X - x_val[t]) ** 2) * px).sum(1)  # [K]
+        copy = np.zeros(X.shape[0])
+        if tables.mirror_candidates:
+            copy[P:] = 1.0
+        a = -ez[None, :] - pen[:, None] * copy[None, :]  # [G, K] log w_n
+        lo = a.max(1, keepdims=True)
+        norm = lo[:, 0] + np.log(np.exp(a - lo).sum(1))
+        b_ = a - ex[None, :]
+        hi = b_.max(1, keepdims=True)
+        total += hi[:, 0] + np.log(np.exp(b_ - hi).sum(1)) - norm
+    return total
+
+
+def calibrate_copy_penalty(z_val, x_val, tables: "HypothesisTables", penalties=COPY_PENALTIES,
+                           nearest: int = 20) -> dict:
+    """The copy penalty δ of ``penalties`` that maximises :func:`copy_log_likelihood` on a validation sequence
+    (the first of equal maxima, so the smallest).
+
+    The copied mirrors are the modes' answer to poses the training set shows only mirrored (a right turn from
+    left-turn examples); where the examples hold the mirrored poses themselves (a symmetric training set, seen
+    from many views) the copies are a second, wrong vote on the branch, which the truth then does not favour.
+    This measures which is the case on data with known poses, like σ_z² and π_x (:func:`calibrate_scores`).
+
+    Returns:
+        {"copy_penalty": δ, "log_likelihood": {δ: value}} (0 and an empty table without copied mirrors).
+    """
+    if not tables.mirror_candidates:
+        return {"copy_penalty": 0.0, "log_likelihood": {}}
+    ll = copy_log_likelihood(z_val, x_val, tables, penalties, nearest)
+    pen = [float(p) for p in np.asarray(penalties, np.float64).reshape(-1)]
+    return {"copy_penalty": pen[int(np.argmax(ll))], "log_likelihood": {p: float(v) for p, v in zip(pen, ll)}}
+
+
+def dynamics_residual_var(x_seqs: Sequence, predict: Predict) -> np.ndarray | None:
+    """The per-coordinate mean squared one-step residual x_t − f(x_{t-1}, x_{t-2}) of the dynamics along true pose
+    sequences (each ndarray[T_i, m]; those under 3 frames add nothing), or None when no sequence has 3 frames.
+
+    Shape: -> ndarray[m].
+    """
+    total, count = None, 0
+    for i, x in enumerate(x_seqs):
+        x, _ = as_array(x, f"x_seqs[{i}]", ["T", "m"], dtype=np.float64)
+        if x.shape[0] < 3:
+            continue
+        r = x[2:] - np.asarray(predict(x[1:-1], x[:-2]), np.float64)
+        total = (r * r).sum(0) if total is None else total + (r * r).sum(0)
+        count += r.shape[0]
+    return None if total is None else total / count

@@ -318,20 +318,23 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
     x = np.zeros((T, m))
     src = np.full(T, -2, np.int64)
     for s, e in _segments(~seen):
-        Xs, U, cand_x, cand_z = [], [], [], []  # cand_*: the KDE's support per frame (for the refinement)
+        Xs, U, cand_x, cand_z, cand_w = [], [], [], [], []  # cand_*: the KDE's support per frame (for refining)
+        weights = tables.candidate_log_weights(K)
         for t in range(s, e):
             if pin is not None and t < 2:
                 Xs.append(pin[t: t + 1])
                 U.append(np.zeros(1))
                 cand_x.append(pin[t: t + 1])
                 cand_z.append(z[t: t + 1])  # unused: a pinned frame is held
+                cand_w.append(np.zeros(1))
                 continue
             X, Z = _frame_sets(tables, z, idx, t, obs_x, observation_candidate)
             Xk = X[: Z.shape[0]]
             Xs.append(X)
-            U.append(kde_unary(z[t], X, Z, Xk, float(tables.var_z), tables.prec_x))
+            U.append(kde_unary(z[t], X, Z, Xk, float(tables.var_z), tables.prec_x, weights))
             cand_x.append(Xk)
             cand_z.append(Z)
+            cand_w.append(weights)
         path, _ = viterbi_second_order(U, lambda t: tables.transition_costs(Xs[t - 2], Xs[t - 1], Xs[t]))
         for i, k in enumerate(path.tolist()):
             t = s + i
@@ -339,7 +342,7 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
             src[t] = -3 if (pin is not None and t < 2) else (k if k < Xs[i].shape[0] - observation_candidate else -1)
         if refine:
             free = np.arange(s, e) >= (2 if pin is not None else 0)
-            x[s:e] = refine_path(tables, z[s:e], x[s:e], cand_x, cand_z, free, iterations=refine)
+            x[s:e] = refine_path(tables, z[s:e], x[s:e], cand_x, cand_z, free, iterations=refine, cand_w=cand_w)
     have = seen.copy()
     for t in range(T):  # empty frames: coast forwards on the dynamics from the path
         if not have[t] and t >= 1 and have[t - 1]:
@@ -384,8 +387,10 @@ def track_online(tables, step: Step, z, empty, obs_x, init=None, *, hypotheses: 
 
     if init is not None:
         init, _ = as_array(init, "init", [2, m], dtype=np.float64)
+    weights = tables.candidate_log_weights(P)
     res = beam_search(T, lambda t: frame(t)[0],
-                      lambda t, x: kde_unary(z[t], x, frame(t)[1], frame(t)[0], float(tables.var_z), tables.prec_x),
+                      lambda t, x: kde_unary(z[t], x, frame(t)[1], frame(t)[0], float(tables.var_z), tables.prec_x,
+                                             weights),
                       tables.predict, np.asarray(tables.prec_d, np.float64), beam=K, lag=lag, step=typed_step,
                       z=np.asarray(z, np.float64), empty=empty, init=init, min_separation=min_separation)
     return res.x, res.source

@@ -77,7 +77,7 @@ __all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refi
            "SelectionData", "Selection", "fit_dynamics_stage", "reference_widths", "fit_observation_model",
            "selection_split", "held_out_frames", "val_window_starts", "joint_problem", "search_joint",
            "refit_closed_loop", "refit_skip_reason", "select_model", "decide_shipped", "decide_default_mode",
-           "mode_window_errors", "hypothesis_stage",
+           "mode_window_errors", "hypothesis_stage", "training_runs",
            "fit_observation_split", "as_joint_form",
            "shipped_tracker",
            "sparsest_within", "closed_loop_x_hat", "window_error", "selection_score"]
@@ -676,7 +676,34 @@ def hypothesis_stage(config: TrainConfig, features: Features, empty: Tensor, cod
         mirrored = (mirrors.z[keep], mirrors.x[keep])
     return fit_hypothesis_model(features.z_train[keep], features.x_train[keep], features.z_val, features.x_val, codec,
                                 dynamics.dynamics, max_examples=config.hypothesis_examples or None, seed=config.seed,
-                                mirrored=mirrored)
+                                mirrored=mirrored, x_train_seqs=training_runs(features, rows))
+
+
+def training_runs(features: Features, rows: Tensor | None = None) -> list[Tensor]:
+    """The true pose sequences of the training set (``features.xs_train``), cut where ``rows`` (Tensor[N] bool
+    over the training rows, in sequence order) leaves frames out: every maximal run of consecutive kept frames
+    (all frames when ``rows`` is None). Frames without a silhouette stay: their poses are still true."""
+    if rows is None:
+        return list(features.xs_train)
+    keep = rows.detach().cpu().bool()
+    if keep.numel() != sum(int(s.shape[0]) for s in features.xs_train):
+        raise ValueError(f"'rows' must hold one flag per training row ({sum(int(s.shape[0]) for s in features.xs_train)}), "
+                         f"got {keep.numel()}")
+    runs, start = [], 0
+    for seq in features.xs_train:
+        flags = keep[start: start + seq.shape[0]]
+        start += seq.shape[0]
+        t = 0
+        while t < seq.shape[0]:
+            if not bool(flags[t]):
+                t += 1
+                continue
+            e = t
+            while e < seq.shape[0] and bool(flags[e]):
+                e += 1
+            runs.append(seq[t:e])
+            t = e
+    return runs
 
 
 def mode_window_errors(tracker: Tracker, windows: Sequence[SelectionWindow], mode: str, hypotheses: int
