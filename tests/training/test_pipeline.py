@@ -45,6 +45,9 @@ def test_report_keys_and_files(tiny_training):
     modes = report["test"]["tracking_modes"]  # measured from an automatic start, no initial poses
     assert list(modes) == ["offline", "online"] and all(v["error_deg"] > 0 for v in modes.values())
     assert report["hypotheses"]["examples"] > 0 and "offline" in summary_table(report)
+    hyp = report["hypotheses"]  # the copy penalty and its validation likelihoods, the pi_d floor
+    assert max(hyp["copy_log_likelihood"].values()) == hyp["copy_log_likelihood"][f"{hyp['copy_penalty']:g}"]
+    assert f"copied mirrors weighed exp(-{hyp['copy_penalty']:g})" in summary_table(report)
     ref = report["test"]["reprojection_iou"]  # the shipped track rendered back against the test renders
     assert set(ref) >= {"median", "p10", "frac_below", "frames"} and 0.0 < ref["median"] <= 1.0
 

@@ -228,6 +228,12 @@ def summary_table(report: dict) -> str:
                      f"{report.get('hypotheses', {}).get('candidates', '?')}): " + ", ".join(
                          f"{k} {v['error_deg']:.2f} deg (heading RMS {v['heading_rms_deg']:.2f})"
                          for k, v in modes.items()))
+        hyp = report.get("hypotheses", {})
+        if "copy_penalty" in hyp:
+            lines.append(f"hypothesis model: {hyp.get('examples', '?')} examples, copied mirrors weighed "
+                         f"exp(-{hyp['copy_penalty']:g}) (validation likelihood), "
+                         f"{hyp.get('prec_d_floored_by_training', 0)} dynamics precisions lowered to the training "
+                         "motion's residual")
         if peers:
             best = min(peers, key=peers.get)
             lines.append(f"offline / best peer ({best}): {modes['offline']['error_deg'] / max(peers[best], 1e-9):.2f}x")
