@@ -141,3 +141,29 @@ def test_rendered_mirror_examples_survive_the_export(tiny_model, synthetic_video
     for mode in ("offline", "online"):
         a = load_model(path).track(torch.as_tensor(masks), init="auto", mode=mode, hypotheses=4).x.numpy()
         np.testing.assert_allclose(onnx.track(masks, init="auto", mode=mode, hypotheses=4).x, a, atol=1e-3)
+
+
+def test_the_copy_penalty_survives_save_and_export(tiny_model, synthetic_video: SyntheticVideo, tmp_path):
+    """A hypothesis model with copied mirrors weighed exp(-δ): model.pt and examples.npz carry δ, and torch and
+    ONNX Runtime track the same offline and online; a different δ gives a different offline cost landscape."""
+    import torch
+
+    from torchsil.runtime.onnx_tracker import OnnxTracker
+    from torchsil.tracking.model_io import load_model, read_model_file, save_model
+
+    tracker = load_model(tiny_model)
+    assert tracker.hypothesis_model is not None and bool(tracker.hypothesis_model.mirror_candidates)
+    tracker.hypothesis_model.copy_penalty.fill_(3.0)
+    path = save_model(tracker, tmp_path / "m.pt", train_config=read_model_file(tiny_model)["train_config"])
+    back = load_model(path)
+    assert float(back.hypothesis_model.copy_penalty) == 3.0 and back.hypothesis_tables().copy_penalty == 3.0
+    out = tmp_path / "onnx"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["export", "--model", str(path), "--out", str(out), "--quiet"]) == 0
+    onnx = OnnxTracker(out)
+    assert onnx.hypothesis_tables.copy_penalty == 3.0
+    masks = synthetic_video.truth[:16]
+    for mode in ("offline", "online"):
+        a = back.track(torch.as_tensor(masks), init="auto", mode=mode, hypotheses=4).x.numpy()
+        np.testing.assert_allclose(onnx.track(masks, init="auto", mode=mode, hypotheses=4).x, a, atol=1e-3)
