@@ -117,3 +117,29 @@ def test_the_hypothesis_stage_floors_pi_d_with_the_training_motion(chain):
     var = dynamics_residual_var([s.double().numpy() for s in chain["features"].xs_train], tables.predict)
     assert np.all(hm.prec_d.numpy() <= 1.0 / var * (1 + 1e-9))
     assert float(hm.copy_penalty) in COPY_PENALTIES
+
+
+def test_the_copy_penalty_is_checked_on_the_selection_data(chain):
+    """choose_copy_penalty keeps the validation likelihood's δ only when its offline selection score beats δ = 0,
+    leaves the winner in the model, and returns the winner's window errors."""
+    import dataclasses
+
+    from torchsil.learning.hypothesis_model import HypothesisModel
+
+    problem, search = chain["problem"], chain["search"]
+    windows = problem.selection.windows
+    split_model = chain["hypothesis_split"]
+    model = HypothesisModel.from_state_dict(split_model.state_dict())
+    model.copy_penalty.fill_(5.0)
+    tracker = problem.make_tracker(search.cv_regressor)
+    tracker.hypothesis_model = model
+    choice, errors = S.choose_copy_penalty(tracker, windows, 4)
+    assert choice["validation_likelihood"] == 5.0 and set(choice["scores"]) == {"5", "0"}
+    assert choice["chosen"] in (5.0, 0.0) and float(model.copy_penalty) == choice["chosen"]
+    best = min(choice["scores"].values())
+    assert choice["scores"][f"{choice['chosen']:g}"] == best
+    assert S.selection_score(windows, errors) == pytest.approx(best, abs=1e-4)
+    model.copy_penalty.fill_(0.0)  # nothing to check: the likelihood's own δ = 0
+    assert S.choose_copy_penalty(tracker, windows, 4)[0] == {}
+    made = dataclasses.asdict(chain["selection"])["copy_penalty"]  # what select_model recorded
+    assert made == {} or set(made) == {"validation_likelihood", "scores", "chosen"}

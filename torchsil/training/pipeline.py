@@ -20,7 +20,9 @@ progress bar; each runs alone (see tests/training):
    data (all fitted without the held-out frames); the joint model is shipped only when it beats both; the offline
    multiple-hypothesis mode (examples from the selection split only; with ``mirror_examples`` their rendered
    mirrors, :func:`~torchsil.training.data.mirror_features`) is scored there too and becomes the tracker's
-   ``default_mode`` unless the single-hypothesis tracker beats it;
+   ``default_mode`` unless the single-hypothesis tracker beats it; the copied mirrors' penalty that the
+   validation likelihood chose is kept only if it tracks the selection data better than none
+   (:func:`~torchsil.training.selection.choose_copy_penalty`);
 9. :func:`~torchsil.training.selection.refit_closed_loop`: rounds on the states the tracker itself visits
    (METHOD.md §8, closed-loop drift), only when the joint model is shipped (the selection scores the search's
    own fit, so the rounds cannot change what is shipped);
@@ -127,6 +129,10 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     with timer.stage("fit hypothesis model"):
         hypothesis_model, hypothesis_info = hypothesis_stage(cfg, features, renders.train.empty, data.codec, dynamics,
                                                              mirrors=mirrors)
+        if selection.copy_penalty:  # the selection data overruled or confirmed the validation likelihood's δ
+            hypothesis_model.copy_penalty.fill_(selection.copy_penalty["chosen"])
+            hypothesis_info = {**hypothesis_info, "copy_penalty_likelihood": hypothesis_info["copy_penalty"],
+                               "copy_penalty": selection.copy_penalty["chosen"]}
         tracker.hypothesis_model = hypothesis_model
         tracker.config = replace(tracker.config, default_mode=selection.default_mode)
     with timer.stage("automatic initialisation"):  # of the shipped tracker in its default mode

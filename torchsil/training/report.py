@@ -118,7 +118,8 @@ def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, fea
                                                                     for k, v in search.params.items()},
                             "errors_deg": selection.errors, "window_errors_deg": selection.window_errors,
                             "shipped": selection.shipped, "verdict": selection.verdict,
-                            "default_mode": selection.default_mode, "mode_verdict": selection.mode_verdict}
+                            "default_mode": selection.default_mode, "mode_verdict": selection.mode_verdict,
+                            "copy_penalty": selection.copy_penalty}
     beta_x0, beta_z0 = widths
     regressor = refits.regressor
     return {
@@ -230,8 +231,12 @@ def summary_table(report: dict) -> str:
                          for k, v in modes.items()))
         hyp = report.get("hypotheses", {})
         if "copy_penalty" in hyp:
+            choice = (report.get("selection") or {}).get("copy_penalty") or {}
+            why = "validation likelihood" if not choice else (
+                f"validation likelihood {choice['validation_likelihood']:g}, selection scores "
+                + ", ".join(f"{k}: {v:.2f} deg" for k, v in choice["scores"].items()))
             lines.append(f"hypothesis model: {hyp.get('examples', '?')} examples, copied mirrors weighed "
-                         f"exp(-{hyp['copy_penalty']:g}) (validation likelihood), "
+                         f"exp(-{hyp['copy_penalty']:g}) ({why}), "
                          f"{hyp.get('prec_d_floored_by_training', 0)} dynamics precisions lowered to the training "
                          "motion's residual")
         if peers:

@@ -77,7 +77,7 @@ __all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refi
            "SelectionData", "Selection", "fit_dynamics_stage", "reference_widths", "fit_observation_model",
            "selection_split", "held_out_frames", "val_window_starts", "joint_problem", "search_joint",
            "refit_closed_loop", "refit_skip_reason", "select_model", "decide_shipped", "decide_default_mode",
-           "mode_window_errors", "hypothesis_stage", "training_runs",
+           "mode_window_errors", "hypothesis_stage", "training_runs", "choose_copy_penalty",
            "fit_observation_split", "as_joint_form",
            "shipped_tracker",
            "sparsest_within", "closed_loop_x_hat", "window_error", "selection_score"]
@@ -165,6 +165,7 @@ class Selection:
     verdict: str
     default_mode: str = "single"
     mode_verdict: str = ""
+    copy_penalty: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -768,10 +769,11 @@ def select_model(problem: JointProblem, search: JointSearch, observation_split: 
     """
     windows = problem.selection.windows
     window_errors = {"joint": list(search.window_errors), "observation_only": problem.window_errors(observation_split)}
+    copy_choice = {}
     if hypothesis_split is not None:
         tracker = problem.make_tracker(search.cv_regressor)
         tracker.hypothesis_model = hypothesis_split
-        window_errors["offline"] = mode_window_errors(tracker, windows, "offline", problem.config.hypotheses)
+        copy_choice, window_errors["offline"] = choose_copy_penalty(tracker, windows, problem.config.hypotheses)
     for name, peer in (peers_split or {}).items():
         window_errors[name] = [window_error(peer.predict(w.z), w) for w in windows]
     errors = {k: round(selection_score(windows, v), 4) for k, v in window_errors.items()}
@@ -779,7 +781,39 @@ def select_model(problem: JointProblem, search: JointSearch, observation_split: 
     default_mode, mode_verdict = decide_default_mode(errors, shipped)
     return Selection(method=problem.selection.method, windows=problem.selection.describe(), errors=errors,
                      window_errors={k: [round(e, 4) for e in v] for k, v in window_errors.items()},
-                     shipped=shipped, verdict=verdict, default_mode=default_mode, mode_verdict=mode_verdict)
+                     shipped=shipped, verdict=verdict, default_mode=default_mode, mode_verdict=mode_verdict,
+                     copy_penalty=copy_choice)
+
+
+def choose_copy_penalty(tracker: Tracker, windows: Sequence[SelectionWindow], hypotheses: int
+                        ) -> tuple[dict, list[float]]:
+    """The copied mirrors' penalty δ of the tracker's hypothesis model, checked on the selection data: the offline
+    mode's window errors (:func:`mode_window_errors`) at the validation likelihood's δ
+    (:func:`torchsil.runtime.hypotheses.calibrate_copy_penalty`) and at δ = 0; the lower selection score wins and is
+    left in the model (δ = 0 on a tie).
+
+    Why both: a copy is a wrong vote where the examples hold the mirrored pose's own render, which the validation
+    likelihood sees, but it is also the only example of a pose the training set shows only mirrored (the other
+    phase of a gait cycle, the other turn), which the held-out stretches of the training motions see: on the default
+    data the validation chose δ = 2, under which the held-out run stretches went from 0.3° to 13° (the legs
+    swapped), so the selection keeps δ = 0 there.
+
+    Returns:
+        ({"validation_likelihood": δ, "scores": {δ: selection score}, "chosen": δ} (empty without copied mirrors,
+        or when the likelihood chose 0), the chosen δ's window errors).
+    """
+    model = tracker.hypothesis_model
+    errors = mode_window_errors(tracker, windows, "offline", hypotheses)
+    delta = float(model.copy_penalty)
+    if not bool(model.mirror_candidates) or delta == 0.0:
+        return {}, errors
+    model.copy_penalty.fill_(0.0)
+    errors0 = mode_window_errors(tracker, windows, "offline", hypotheses)
+    s_delta, s_zero = selection_score(windows, errors), selection_score(windows, errors0)
+    chosen = delta if s_delta < s_zero else 0.0
+    model.copy_penalty.fill_(chosen)
+    return ({"validation_likelihood": delta, "scores": {f"{delta:g}": round(s_delta, 4), "0": round(s_zero, 4)},
+             "chosen": chosen}, errors if chosen else errors0)
 
 
 def as_joint_form(regressor: SparseKernelRegressor) -> SparseKernelRegressor:
