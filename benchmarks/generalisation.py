@@ -4,6 +4,7 @@ peers it must beat.
     OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite loco --out /work/runs/loco
     OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite bvh --out /work/runs/bvh
     OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite loco --full   # the default CV grids
+    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite bvh --views 24 --folds GAMES CMU
 
 Suites:
 
@@ -157,7 +158,12 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="runs/generalisation")
     p.add_argument("--full", action="store_true", help="the default CV grids and closed-loop refits in every fold")
     p.add_argument("--folds", nargs="*", default=None, help="run only the folds whose name contains one of these")
+    p.add_argument("--views", type=int, default=None,
+                   help="training views in every fold (default: the pipeline's, 8); e.g. 24 renders every heading of "
+                        "the straight BVH motions, so that every test pose is among the examples")
     args = p.parse_args(argv)
+    if args.views is not None and args.views < 1:
+        p.error(f"--views must be >= 1, got {args.views}")
     from torchsil.training.config import TrainConfig
     from torchsil.training.pipeline import train
 
@@ -169,7 +175,8 @@ def main(argv=None) -> int:
     rows = []
     for i, fold in enumerate(tqdm(folds, desc=f"{args.suite} folds")):
         cfg = TrainConfig(train=tuple(fold["train"]), val=fold["val"], test=fold["test"], out=str(out / f"fold{i}"),
-                          **({} if args.full else FAST), **fold.get("config", {}))
+                          **({} if args.full else FAST), **fold.get("config", {}),
+                          **({} if args.views is None else {"views": args.views}))
         t0 = time.perf_counter()
         _, report = train(cfg, progress=False)
         rows.append(row(fold["name"], report, time.perf_counter() - t0))
