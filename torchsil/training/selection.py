@@ -795,8 +795,8 @@ def choose_copy_penalty(tracker: Tracker, windows: Sequence[SelectionWindow], hy
     Why both: a copy is a wrong vote where the examples hold the mirrored pose's own render, which the validation
     likelihood sees, but it is also the only example of a pose the training set shows only mirrored (the other
     phase of a gait cycle, the other turn), which the held-out stretches of the training motions see: on the default
-    data the validation chose δ = 2, under which the held-out run stretches went from 0.3° to 13° (the legs
-    swapped), so the selection keeps δ = 0 there.
+    data the validation chose δ = 1 for the selection split's model, under which the held-out run stretches went
+    from 0.3° to 13° (the legs swapped), so the selection keeps δ = 0 there.
 
     Returns:
         ({"validation_likelihood": δ, "scores": {δ: selection score}, "chosen": δ} (empty without copied mirrors,
