@@ -139,7 +139,9 @@ def test_the_copy_penalty_is_checked_on_the_selection_data(chain):
     best = min(choice["scores"].values())
     assert choice["scores"][f"{choice['chosen']:g}"] == best
     assert S.selection_score(windows, errors) == pytest.approx(best, abs=1e-4)
-    model.copy_penalty.fill_(0.0)  # nothing to check: the likelihood's own δ = 0
+    model.copy_penalty.fill_(0.0)  # nothing to check: the likelihood's own δ = 0, which is what ships
+    assert S.choose_copy_penalty(tracker, windows, 4)[0] == {"validation_likelihood": 0.0, "scores": {}, "chosen": 0.0}
+    model.mirror_candidates.fill_(False)  # no copies: no penalty to choose
     assert S.choose_copy_penalty(tracker, windows, 4)[0] == {}
     made = dataclasses.asdict(chain["selection"])["copy_penalty"]  # what select_model recorded
     assert made == {} or set(made) == {"validation_likelihood", "scores", "chosen"}

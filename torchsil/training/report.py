@@ -232,7 +232,7 @@ def summary_table(report: dict) -> str:
         hyp = report.get("hypotheses", {})
         if "copy_penalty" in hyp:
             choice = (report.get("selection") or {}).get("copy_penalty") or {}
-            why = "validation likelihood" if not choice else (
+            why = "validation likelihood" if not choice.get("scores") else (
                 f"validation likelihood {choice['validation_likelihood']:g}, selection scores "
                 + ", ".join(f"{k}: {v:.2f} deg" for k, v in choice["scores"].items()))
             lines.append(f"hypothesis model: {hyp.get('examples', '?')} examples, copied mirrors weighed "

@@ -799,14 +799,18 @@ def choose_copy_penalty(tracker: Tracker, windows: Sequence[SelectionWindow], hy
     from 0.3° to 13° (the legs swapped), so the selection keeps δ = 0 there.
 
     Returns:
-        ({"validation_likelihood": δ, "scores": {δ: selection score}, "chosen": δ} (empty without copied mirrors,
-        or when the likelihood chose 0), the chosen δ's window errors).
+        ({"validation_likelihood": δ, "scores": {δ: selection score}, "chosen": δ} (``scores`` empty when the
+        likelihood chose 0: nothing to check; the whole dict empty without copied mirrors), the chosen δ's window
+        errors). The pipeline gives the shipped hypothesis model ``chosen``, so a δ the selection never saw is
+        never shipped.
     """
     model = tracker.hypothesis_model
     errors = mode_window_errors(tracker, windows, "offline", hypotheses)
     delta = float(model.copy_penalty)
-    if not bool(model.mirror_candidates) or delta == 0.0:
+    if not bool(model.mirror_candidates):
         return {}, errors
+    if delta == 0.0:
+        return {"validation_likelihood": 0.0, "scores": {}, "chosen": 0.0}, errors
     model.copy_penalty.fill_(0.0)
     errors0 = mode_window_errors(tracker, windows, "offline", hypotheses)
     s_delta, s_zero = selection_score(windows, errors), selection_score(windows, errors0)
