@@ -690,21 +690,8 @@ def training_runs(features: Features, rows: Tensor | None = None) -> list[Tensor
     if keep.numel() != sum(int(s.shape[0]) for s in features.xs_train):
         raise ValueError(f"'rows' must hold one flag per training row ({sum(int(s.shape[0]) for s in features.xs_train)}), "
                          f"got {keep.numel()}")
-    runs, start = [], 0
-    for seq in features.xs_train:
-        flags = keep[start: start + seq.shape[0]]
-        start += seq.shape[0]
-        t = 0
-        while t < seq.shape[0]:
-            if not bool(flags[t]):
-                t += 1
-                continue
-            e = t
-            while e < seq.shape[0] and bool(flags[e]):
-                e += 1
-            runs.append(seq[t:e])
-            t = e
-    return runs
+    flags = keep.split([int(s.shape[0]) for s in features.xs_train])
+    return [seq[a:e] for seq, f in zip(features.xs_train, flags) for a, e in _runs(f.tolist())]
 
 
 def mode_window_errors(tracker: Tracker, windows: Sequence[SelectionWindow], mode: str, hypotheses: int
