@@ -9,13 +9,15 @@ import torch
 from torchsil.learning.regressor import SparseKernelRegressor, kernel_activity
 
 
-def _module(p=6, m=4, d=5, per_dim=False, observation_only=False, seed=0, dtype=torch.float64, device="cpu"):
+def _module(p=6, m=4, d=5, per_dim=False, observation_only=False, seed=0, dtype=torch.float64, device="cpu",
+            linear_z=False):
     g = torch.Generator().manual_seed(seed)
     r = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)  # noqa: E731
     beta_x = (0.05 + torch.rand(m, generator=g, dtype=torch.float64)) if per_dim else torch.tensor(0.3)
     mod = SparseKernelRegressor(r(p, m), torch.rand(p, d, generator=g, dtype=torch.float64), r(m, p),
                                 torch.eye(m, dtype=torch.float64) * 0.9 + 0.05 * r(m, m), r(m), beta_x,
-                                torch.tensor(2.0), observation_only=observation_only)
+                                torch.tensor(2.0), observation_only=observation_only,
+                                L=r(m, d) if linear_z else None)
     return mod.to(device=device, dtype=dtype)
 
 
@@ -34,14 +36,17 @@ def _reference(mod: SparseKernelRegressor, x_hat: torch.Tensor, z: torch.Tensor)
             act[b, k] = kx * kz
         for i in range(m):
             c = 0.0 if mod.observation_only else sum(float(mod.C[i, j]) * float(x_hat[b, j]) for j in range(m))
-            out[b, i] = c + sum(float(mod.D[i, k]) * float(act[b, k]) for k in range(p)) + float(mod.bias[i])
+            lz = sum(float(mod.L[i, j]) * float(z[b, j]) for j in range(z.shape[1]))
+            out[b, i] = c + sum(float(mod.D[i, k]) * float(act[b, k]) for k in range(p)) + lz + float(mod.bias[i])
     return out, act
 
 
+@pytest.mark.parametrize("linear_z", [False, True])
 @pytest.mark.parametrize("per_dim", [False, True])
 @pytest.mark.parametrize("observation_only", [False, True])
-def test_matches_per_basis_loop(per_dim, observation_only):
-    mod = _module(per_dim=per_dim, observation_only=observation_only)
+def test_matches_per_basis_loop(per_dim, observation_only, linear_z):
+    mod = _module(per_dim=per_dim, observation_only=observation_only, linear_z=linear_z)
+    assert mod.uses_linear_z == linear_z
     g = torch.Generator().manual_seed(1)
     x_hat = mod.x_k[[0, 3, 5]] + 0.5 * torch.randn(3, 4, generator=g, dtype=torch.float64)
     z = mod.z_k[[0, 3, 5]] + 0.1 * torch.randn(3, 5, generator=g, dtype=torch.float64)
@@ -57,7 +62,7 @@ def test_smoke(device, dtype):
     x, act = mod(torch.randn(7, 4, device=device, dtype=dtype), torch.rand(7, 5, device=device, dtype=dtype))
     assert x.shape == (7, 4) and act.shape == (7, 6) and x.dtype == dtype and act.device.type == device.type
     assert mod.num_relevance == 6
-    assert set(dict(mod.named_buffers())) == {"x_k", "z_k", "D", "C", "bias", "beta_x", "beta_z"}
+    assert set(dict(mod.named_buffers())) == {"x_k", "z_k", "D", "C", "bias", "beta_x", "beta_z", "L"}
 
 
 def test_observation_only_ignores_x_hat():
@@ -80,12 +85,23 @@ def test_no_relevance_vectors():
     torch.testing.assert_close(x, 0.5 * x_hat + 1)
 
 
-def test_state_dict_round_trip():
-    mod = _module(per_dim=True, observation_only=True)
+@pytest.mark.parametrize("linear_z", [False, True])
+def test_state_dict_round_trip(linear_z):
+    mod = _module(per_dim=True, observation_only=True, linear_z=linear_z)
     state = mod.state_dict()
     assert state["_extra_state"] == {"observation_only": True, "normalise": False}
     back = SparseKernelRegressor.from_state_dict(state)
-    assert back.observation_only and back.num_relevance == mod.num_relevance
+    assert back.observation_only and back.num_relevance == mod.num_relevance and back.uses_linear_z == linear_z
+    x_hat, z = torch.randn(4, 4, dtype=torch.float64), torch.rand(4, 5, dtype=torch.float64)
+    torch.testing.assert_close(back(x_hat, z)[0], mod(x_hat, z)[0])
+
+
+def test_state_saved_before_the_linear_term_reads_as_zeros():
+    """A state_dict written before the module had ``L`` (older model.pt files) loads, with L = 0."""
+    mod = _module()
+    state = {k: v for k, v in mod.state_dict().items() if k != "L"}
+    back = SparseKernelRegressor.from_state_dict(state)
+    assert not back.uses_linear_z and bool((back.L == 0).all()) and back.L.shape == (4, 5)
     x_hat, z = torch.randn(4, 4, dtype=torch.float64), torch.rand(4, 5, dtype=torch.float64)
     torch.testing.assert_close(back(x_hat, z)[0], mod(x_hat, z)[0])
 
@@ -97,6 +113,9 @@ def test_exception():
     with pytest.raises(ValueError, match="'beta_x'"):
         SparseKernelRegressor(torch.zeros(2, 3), torch.zeros(2, 4), torch.zeros(3, 2), torch.eye(3), torch.zeros(3),
                               torch.ones(2), 1.0)
+    with pytest.raises(ValueError, match="'L'"):
+        SparseKernelRegressor(torch.zeros(2, 3), torch.zeros(2, 4), torch.zeros(3, 2), torch.eye(3), torch.zeros(3),
+                              1.0, 1.0, L=torch.zeros(4, 3))
     mod = _module()
     with pytest.raises(ValueError, match="'z'"):
         mod(torch.zeros(2, 4, dtype=torch.float64), torch.zeros(3, 5, dtype=torch.float64))

@@ -241,14 +241,18 @@ def test_shared_design_gives_the_same_fits(normalise):
     bx = torch.full((3,), 0.01, dtype=torch.float64)
     design = kernel_design(xh, z, x, beta_x=bx, beta_z=5.0, centres=150, seed=2)
     assert design.log_phi.shape == (x.shape[0], 150) and not design.grams
-    for C, nu in [(0.0, 1.0), (0.0, 10.0), ("learned", 1.0), (0.5, 3.0), ("learned", 10.0)]:
-        kw = dict(beta_x=bx, beta_z=5.0, nu=nu, C=C, centres=150, seed=2, normalise=normalise, max_iter=20)
+    for C, nu, lin in [(0.0, 1.0, False), (0.0, 10.0, False), ("learned", 1.0, False), (0.5, 3.0, False),
+                       ("learned", 10.0, False), (0.0, 3.0, True), ("learned", 3.0, True)]:
+        kw = dict(beta_x=bx, beta_z=5.0, nu=nu, C=C, centres=150, seed=2, normalise=normalise, max_iter=20,
+                  linear_z=lin)
         alone, info_a = fit_regressor(xh, z, x, **kw)
         shared, info_s = fit_regressor(xh, z, x, design=design, **kw)
         assert info_a["n_relevance"] == info_s["n_relevance"] and info_a["n_iter"] == info_s["n_iter"]
         for name, buf in alone.named_buffers():
             torch.testing.assert_close(dict(shared.named_buffers())[name], buf, rtol=1e-12, atol=1e-12, msg=name)
-    assert set(design.grams) == {(False, normalise), (True, normalise)}  # one Gram per C form
+    # one Gram per C form and linear term
+    assert set(design.grams) == {(False, normalise, False), (True, normalise, False), (False, normalise, True),
+                                 (True, normalise, True)}
 
 
 def test_shared_design_is_checked_against_the_fit():
@@ -269,3 +273,51 @@ def test_shared_design_is_checked_against_the_fit():
         fit_regressor(xh, z, x, design=design, observation_only=True, **kw)
     with pytest.raises(ValueError, match="'centres'"):
         kernel_design(xh, z, x, beta_x=0.01, beta_z=5.0, centres=0)
+
+
+def _linear_plus_bump(n=400, m=3, d=6, seed=4):
+    """x = A z + b + a narrow bump: a map that is mostly linear in z, with a local part only kernels can carry."""
+    g = torch.Generator().manual_seed(seed)
+    z = torch.rand(n, d, generator=g, dtype=torch.float64)
+    A = 10 * torch.randn(m, d, generator=g, dtype=torch.float64)
+    bump = torch.exp(-20 * ((z[:, :2] - 0.5) ** 2).sum(1, keepdim=True))  # [n, 1]
+    x = z @ A.T + 2.0 + 3 * bump * torch.ones(1, m, dtype=torch.float64)
+    return z, x, A
+
+
+@pytest.mark.parametrize("normalise", [False, True])
+def test_linear_z_matches_a_dense_least_squares_on_the_kept_set(normalise):
+    """The module's [kernels, L z, bias] are the ridge solution on [basis of the kept centres, z - mean z, 1]
+    (solved densely here, one normal-equation system), and L z is evaluated by forward."""
+    from torchsil.learning.regressor import kernel_basis, kernel_log_activity
+    z, x, _ = _linear_plus_bump()
+    ridge = 1e-3
+    x_hat = torch.zeros_like(x)
+    reg, info = fit_regressor(x_hat, z, x, beta_x=0.0, beta_z=5.0, nu=3.0, C=0.0, observation_only=True,
+                              centres=120, normalise=normalise, linear_z=True, ridge=ridge)
+    assert reg.uses_linear_z and info["linear_z"] and 0 < reg.num_relevance < 120
+    log_phi = kernel_log_activity(None, z, None, reg.z_k, None, reg.beta_z, True)
+    F = torch.cat([kernel_basis(log_phi, normalise), z - z.mean(0), torch.ones(len(z), 1, dtype=z.dtype)], 1)
+    pred, _ = reg(x_hat, z)
+    assert float((pred - x).pow(2).mean().sqrt()) == pytest.approx(info["train_rms"], rel=1e-9)
+    if normalise:  # the refit on the kept set is exactly this dense solve
+        G = F.T @ F
+        W = torch.linalg.solve(G + ridge * torch.diag(G.diagonal()), F.T @ x)
+        torch.testing.assert_close(pred, F @ W, rtol=1e-9, atol=1e-9)
+    else:  # the bridge's own weights: at least as good a fit as the dense ridge on the same columns allows, +5 %
+        W = torch.linalg.lstsq(F, x).solution
+        assert info["train_rms"] <= 1.05 * float((F @ W - x).pow(2).mean().sqrt()) + 1e-3
+
+
+def test_linear_z_keeps_fewer_kernels_on_a_mostly_linear_map():
+    """Where the map is linear in z but for a local bump, the linear term takes the linear part: the bridge keeps
+    fewer kernels for a better fit, and L is close to the true slope."""
+    z, x, A = _linear_plus_bump()
+    x_hat = torch.zeros_like(x)
+    kw = dict(beta_x=0.0, beta_z=5.0, nu=3.0, C=0.0, observation_only=True, centres=200, normalise=True)
+    plain, info_p = fit_regressor(x_hat, z, x, **kw)
+    lin, info_l = fit_regressor(x_hat, z, x, linear_z=True, **kw)
+    assert not plain.uses_linear_z and bool((plain.L == 0).all())
+    assert lin.num_relevance < plain.num_relevance
+    assert info_l["train_rms"] < info_p["train_rms"]
+    assert float((lin.L - A).norm() / A.norm()) < 0.2

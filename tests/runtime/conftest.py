@@ -53,9 +53,10 @@ def build_tracker(train, codec, *, config: TrackerConfig, seed: int = 0) -> Trac
     W = _ridge(torch.cat([phi, ones], 1), x - 0.5 * x_hat, 1e-3)
     reg = SparseKernelRegressor(x_k, z_k, W[:-1].T.float(), 0.5 * torch.eye(m), W[-1].float(), beta_x, beta_z)
     phi_obs = kernel_activity(x, z, x_k, z_k, torch.tensor(0.0), torch.tensor(beta_z), observation_only=True)
-    W_obs = _ridge(torch.cat([phi_obs, ones], 1), x, 1e-3)
-    obs = SparseKernelRegressor(x_k, z_k, W_obs[:-1].T.float(), torch.zeros(m, m), W_obs[-1].float(), 0.0, beta_z,
-                                observation_only=True)
+    p, d = x_k.shape[0], z.shape[1]
+    W_obs = _ridge(torch.cat([phi_obs, z, ones], 1), x, 1e-3)  # with the linear observation term, as trained
+    obs = SparseKernelRegressor(x_k, z_k, W_obs[:p].T.float(), torch.zeros(m, m), W_obs[-1].float(), 0.0, beta_z,
+                                observation_only=True, L=W_obs[p:p + d].T.float())
     return Tracker(desc, dyn, reg, obs, codec=codec, config=config).eval()
 
 

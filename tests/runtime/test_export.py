@@ -80,7 +80,7 @@ def _step_reference(tracker, x_prev, x_prev2, z, empty) -> tuple[np.ndarray, np.
     """Paper eqs. 2-4 one frame and one basis function at a time, in float64 (the slow, obviously right loop)."""
     A, B = tracker.dynamics.A.double().numpy(), tracker.dynamics.B.double().numpy()
     reg = tracker.regressor
-    x_k, z_k, D, C = (t.double().numpy() for t in (reg.x_k, reg.z_k, reg.D, reg.C))
+    x_k, z_k, D, C, L = (t.double().numpy() for t in (reg.x_k, reg.z_k, reg.D, reg.C, reg.L))
     bias = reg.bias.double().numpy()
     beta_x = np.broadcast_to(reg.beta_x.double().numpy(), (x_k.shape[1],))
     beta_z = float(reg.beta_z)
@@ -91,7 +91,7 @@ def _step_reference(tracker, x_prev, x_prev2, z, empty) -> tuple[np.ndarray, np.
         phi = np.zeros(len(x_k))
         for k in range(len(x_k)):  # eq. 4
             phi[k] = np.exp(-np.sum(beta_x * (x_hat - x_k[k]) ** 2)) * np.exp(-beta_z * np.sum((z[b] - z_k[k]) ** 2))
-        x = C @ x_hat + D @ phi + bias  # eq. 3
+        x = C @ x_hat + D @ phi + L @ z[b].astype(np.float64) + bias  # eq. 3 (+ the linear observation term)
         if empty[b]:
             x, phi = x_hat, np.zeros_like(phi)
         xs.append(x)
@@ -129,6 +129,7 @@ def test_step_graph_matches_tracker_step_and_loop(onnx_tracker, tracker, observa
 
 @pytest.mark.parametrize("batch", [1, 7])
 def test_observation_graph_matches_observe(onnx_tracker, tracker, observations, batch):
+    assert tracker.observation_regressor.uses_linear_z  # the graph's [φ, z] @ [Dᵀ ; Lᵀ] is exercised
     z = observations[0].numpy()[3:3 + batch]
     x, act = onnx_tracker.observe(z)
     with torch.no_grad():

@@ -1,7 +1,7 @@
 """The node-by-node step graph (torchsil.deploy.step_graph) against Tracker.step, a per-kernel float64 loop of paper
 eqs. 2-4 and the traced reference graph (TrackerStepGraph), in every case its folding distinguishes: the kernel
-reads x̂ or only z (β_x = 0), C ≠ 0 or C = 0, φ or the normalised basis, with or without the heading circle; in
-float32 and float64."""
+reads x̂ or only z (β_x = 0), C ≠ 0 or C = 0, φ or the normalised basis, with or without the heading circle, with
+or without the linear observation term L z; in float32 and float64."""
 from __future__ import annotations
 
 import copy
@@ -19,10 +19,15 @@ from torchsil.deploy.onnx_export import OPSET, export_traced_step
 from torchsil.deploy.step_graph import fold_step, step_graph
 
 
-def _variant(tracker, *, beta_x_zero: bool, c_zero: bool, normalise: bool, heading: bool, dtype=torch.float32):
-    """The session tracker with some terms switched off (β_x = 0, C = 0), normalised, on its heading circle."""
+def _variant(tracker, *, beta_x_zero: bool, c_zero: bool, normalise: bool, heading: bool, linear_z: bool = False,
+             dtype=torch.float32):
+    """The session tracker with some terms switched off (β_x = 0, C = 0), normalised, on its heading circle, with
+    a linear observation term L z (random, as large as the kernel part's spread)."""
     t = copy.deepcopy(tracker).to(dtype)
     reg = t.regressor
+    if linear_z:
+        g = torch.Generator().manual_seed(11)
+        reg.L.copy_(torch.randn(reg.L.shape, generator=g, dtype=torch.float64).to(dtype) * float(reg.D.std()))
     if beta_x_zero:
         reg.beta_x.zero_()
     if c_zero:
@@ -45,6 +50,9 @@ def _run(sess, x_prev, x_prev2, z, empty):
 
 CASES = [dict(beta_x_zero=b, c_zero=c, normalise=n, heading=h)
          for b in (False, True) for c in (False, True) for n in (False, True) for h in (False, True)]
+# the linear observation term beside: the default model's structure, the full one (the loop applies) and C ≠ 0
+CASES += [dict(beta_x_zero=b, c_zero=c, normalise=n, heading=h, linear_z=True)
+          for b, c, n, h in ((True, True, True, True), (False, False, False, False), (True, False, True, False))]
 
 
 def _case_id(case: dict) -> str:
@@ -56,6 +64,7 @@ def test_step_graph_matches_tracker_step_loop_and_traced_graph(tracker, observat
     t = _variant(tracker, **case)
     folded = fold_step(t)
     assert folded.kernel_reads_x == (not case["beta_x_zero"]) and folded.uses_c == (not case["c_zero"])
+    assert folded.uses_linear_z == case.get("linear_z", False)
     proto = step_graph(folded, "float32", opset=OPSET)
     onnx.checker.check_model(proto, full_check=True)
     with warnings.catch_warnings():
@@ -86,7 +95,8 @@ def test_step_graph_matches_tracker_step_loop_and_traced_graph(tracker, observat
 
 def test_step_graph_float64_is_tracker_step_to_rounding(tracker, observations, scene):
     """In float64 the graph and Tracker.step agree to ~1e-12: the float32 differences are rounding, not logic."""
-    for case in (CASES[0], CASES[-1], dict(beta_x_zero=True, c_zero=True, normalise=True, heading=True)):
+    for case in (CASES[0], CASES[15], dict(beta_x_zero=True, c_zero=True, normalise=True, heading=True),
+                 dict(beta_x_zero=False, c_zero=False, normalise=True, heading=True, linear_z=True)):
         t = _variant(tracker, dtype=torch.float64, **case)
         proto = step_graph(fold_step(t), "float64", opset=OPSET)
         onnx.checker.check_model(proto, full_check=True)
@@ -100,8 +110,8 @@ def test_step_graph_float64_is_tracker_step_to_rounding(tracker, observations, s
 
 
 def test_step_graph_node_count_and_contract(tracker):
-    """The default model's structure (β_x = 0, C = 0, normalised, heading circle) folds to 18 nodes, and every
-    case keeps the contract: inputs x_prev, x_prev2, z, empty; outputs x, activity; one dynamic batch axis."""
+    """The default model's structure (β_x = 0, C = 0, normalised, heading circle, linear observation term) folds to
+    19 nodes (18 without the linear term, 13-23 over the cases), and every case keeps the contract: inputs x_prev, x_prev2, z, empty; outputs x, activity; one dynamic batch axis."""
     counts = {}
     for case in CASES:
         proto = step_graph(fold_step(_variant(tracker, **case)), "float32", opset=OPSET)
@@ -113,7 +123,9 @@ def test_step_graph_node_count_and_contract(tracker):
         assert outs == [("x", ["batch", m]), ("activity", ["batch", p])]
         assert [o.version for o in proto.opset_import] == [OPSET]
     assert counts["beta_x_zero-c_zero-normalise-heading"] == 18
+    assert counts["beta_x_zero-c_zero-normalise-heading-linear_z"] == 19  # one Concat [basis, z] more
     assert counts["beta_x_zero-c_zero"] == 13 and counts["normalise-heading"] == 23
+    assert counts["linear_z"] == counts["full"]  # the Concat [basis, x̂_c] takes z too
     assert min(counts.values()) == 13 and max(counts.values()) == 23
 
 
@@ -155,7 +167,8 @@ def test_two_dimensional_pose_on_its_circle():
     beta = 1.5
     folded = FoldedStep(M=np.vstack([2 * np.eye(m), -np.eye(m)]), mu=mu, G=2 * beta * (z_k - mu).T,
                         c=-beta * ((z_k - mu) ** 2).sum(1), omega=np.full((d, 1), beta), H=g.normal(size=(p, m)),
-                        bias=g.normal(size=m), kernel_reads_x=False, uses_c=False, normalise=False, heading_radius=r)
+                        bias=g.normal(size=m), kernel_reads_x=False, uses_c=False, uses_linear_z=False,
+                        normalise=False, heading_radius=r)
     proto = step_graph(folded, "float64", opset=OPSET)
     onnx.checker.check_model(proto, full_check=True)
     x_prev, x_prev2, z = g.normal(size=(3, m)), g.normal(size=(3, m)), g.random((3, d))

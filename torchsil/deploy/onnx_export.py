@@ -92,7 +92,7 @@ class TrackerStepGraph(nn.Module):
     * eq. 2 by :class:`~torchsil.learning.dynamics.Dynamics` itself (the tracker's module, a submodule here);
     * eq. 4 as ``φ = exp(min(v'·G + c − (v' ∘ v') @ ω, 0))``, ``v' = [x̂, z] − μ``
       (:func:`torchsil.learning.kernels.folded_log_kernel` on the constants of :func:`_folded_kernel`);
-    * eq. 3 as ``x = [φ, x̂] @ [Dᵀ ; Cᵀ] + bias`` (φ / Σφ in place of φ for a normalised regressor);
+    * eq. 3 as ``x = [φ, x̂, z] @ [Dᵀ ; Cᵀ ; Lᵀ] + bias`` (φ / Σφ in place of φ for a normalised regressor);
     * with ``config.heading_radius > 0``, x̂ and x get their heading pair rescaled to that radius by
       :func:`~torchsil.tracking.tracker.on_heading_circle`, as in ``Tracker.step`` (a branch on a constant,
       resolved while tracing, not in the graph);
@@ -114,7 +114,7 @@ class TrackerStepGraph(nn.Module):
         dtype = reg.x_k.dtype
         self.dynamics = copy.deepcopy(tracker.dynamics)  # eq. 2, the module's own forward
         mu, G, c, omega = _folded_kernel(reg)
-        H = torch.cat([reg.D.double().T, reg.C.double().T], 0)  # [p+m, m]
+        H = torch.cat([reg.D.double().T, reg.C.double().T, reg.L.double().T], 0)  # [p+m+d, m]
         for name, value in (("mu", mu), ("G", G), ("c", c), ("omega", omega), ("H", H), ("bias", reg.bias)):
             self.register_buffer(name, value.detach().to(dtype).clone())
         self.heading_radius = float(getattr(tracker.config, "heading_radius", 0.0))
@@ -127,7 +127,7 @@ class TrackerStepGraph(nn.Module):
         log_phi = folded_log_kernel(v, self.mu, self.G, self.c, self.omega)  # [B, p]
         phi = torch.exp(log_phi)
         basis = torch.softmax(log_phi, dim=1) if self.normalise else phi  # regressor.kernel_basis
-        x = on_heading_circle(torch.cat([basis, x_hat], 1) @ self.H + self.bias, self.heading_radius)  # [B, m]
+        x = on_heading_circle(torch.cat([basis, x_hat, z], 1) @ self.H + self.bias, self.heading_radius)  # [B, m]
         keep = empty[:, None]  # [B, 1]
         return torch.where(keep, x_hat, x), torch.where(keep, torch.zeros_like(phi), phi)
 
@@ -135,7 +135,7 @@ class TrackerStepGraph(nn.Module):
 class ObservationGraph(nn.Module):
     """Export-only form of :meth:`Tracker.observe`, the observation-only regressor (C = 0, K_x ≡ 1; paper §6).
 
-    ``φ = exp(min(z'·G + c − (z' ∘ z') @ ω, 0))``, ``z' = z − μ``, ``x = φ @ Dᵀ + bias`` (φ/Σφ for a normalised
+    ``φ = exp(min(z'·G + c − (z' ∘ z') @ ω, 0))``, ``z' = z − μ``, ``x = [φ, z] @ [Dᵀ ; Lᵀ] + bias`` (φ/Σφ for a normalised
     regressor; :func:`torchsil.learning.kernels.folded_log_kernel` on :func:`_folded_kernel`).
 
     Shape:
@@ -149,8 +149,8 @@ class ObservationGraph(nn.Module):
             raise ValueError("the tracker's 'observation_regressor' must be observation_only (C = 0, K_x = 1)")
         dtype = reg.z_k.dtype
         mu, G, c, omega = _folded_kernel(reg)
-        for name, value in (("mu", mu), ("G", G), ("c", c), ("omega", omega), ("Dt", reg.D.double().T),
-                            ("bias", reg.bias)):
+        H = torch.cat([reg.D.double().T, reg.L.double().T], 0)  # [p_obs + d, m]
+        for name, value in (("mu", mu), ("G", G), ("c", c), ("omega", omega), ("H", H), ("bias", reg.bias)):
             self.register_buffer(name, value.detach().to(dtype).clone())
         self.normalise = bool(reg.normalise)
 
@@ -159,7 +159,7 @@ class ObservationGraph(nn.Module):
         log_phi = folded_log_kernel(z, self.mu, self.G, self.c, self.omega)  # [B, p_obs]
         phi = torch.exp(log_phi)
         basis = torch.softmax(log_phi, dim=1) if self.normalise else phi  # regressor.kernel_basis
-        return basis @ self.Dt + self.bias, phi
+        return torch.cat([basis, z], 1) @ self.H + self.bias, phi
 
 
 def codec_to_json(codec) -> dict:

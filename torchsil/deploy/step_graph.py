@@ -13,8 +13,9 @@ default model (``benchmarks/bench_onnx.py`` times both in one run):
   (:func:`torchsil.learning.kernels.fold_centres`: the centred expansion of
   :func:`~torchsil.learning.kernels.folded_log_kernel`), where the kernel input u is ``[x̂_c, z]``, or only ``z``
   when every β_x is 0 (K_x ≡ 1: the x̂ columns would add ``0 · ‖x̂ − x_k‖²``);
-* eq. 3 as ``x = basis @ Dᵀ + x̂_c @ Cᵀ + bias``, one Gemm on ``[basis, x̂_c]``, or ``basis @ Dᵀ + bias`` when
-  C = 0; basis is φ, or ``softmax(log φ)`` for a normalised regressor
+* eq. 3 as ``x = basis @ Dᵀ + x̂_c @ Cᵀ + z @ Lᵀ + bias``, one Gemm on ``[basis, x̂_c, z]``, the x̂_c columns only
+  when C ≠ 0 and the z columns only when the linear observation term L ≠ 0 (``basis @ Dᵀ + bias`` when both are
+  0); basis is φ, or ``softmax(log φ)`` for a normalised regressor
   (:func:`torchsil.learning.regressor.kernel_basis`);
 * the heading circle (``TrackerConfig.heading_radius = r > 0``,
   :func:`torchsil.tracking.tracker.on_heading_circle`) as ``r · LpNormalization(x[:, :2])``. Torch's
@@ -28,10 +29,10 @@ default model (``benchmarks/bench_onnx.py`` times both in one run):
 * the ``empty`` rows (they coast on x̂_c, activity 0) as ``where`` before the output's heading circle:
   ``x = circle(where(empty, x̂, x_regressed))``, which is ``where(empty, circle(x̂), circle(x_regressed))``.
 
-Dropping the x̂ columns (β_x = 0) and the C term (C = 0) is exact for finite inputs; the rest is the same algebra
+Dropping the x̂ columns (β_x = 0), the C term (C = 0) and the z columns (L = 0) is exact for finite inputs; the rest is the same algebra
 as ``Tracker.step`` in another order (float32 rounding apart: ``tests/runtime/test_step_graph.py`` holds the graph
 against ``Tracker.step``, a per-kernel float64 loop and the traced reference graph, in each of those cases, and in
-float64 to 1e-9). The default model (β_x = 0, C = 0, normalised, r > 0) gives 18 nodes.
+float64 to 1e-9). The default model (β_x = 0, C = 0, L ≠ 0, normalised, r > 0) gives 19 nodes.
 """
 from __future__ import annotations
 
@@ -54,9 +55,11 @@ class FoldedStep:
         M: [2m, m], eq. 2 on ``[x_prev, x_prev2]``.
         mu: [n], G: [n, p], c: [p], omega: [n, 1]: eq. 4 on the kernel input u (n = m + d, or d when
             ``kernel_reads_x`` is False).
-        H: [p (+ m), m]: eq. 3 on ``[basis, x̂_c]`` (``[basis]`` when ``uses_c`` is False). bias: [m].
+        H: [p (+ m) (+ d), m]: eq. 3 on ``[basis, x̂_c, z]`` (x̂_c only when ``uses_c``, z only when
+            ``uses_linear_z``). bias: [m].
         kernel_reads_x: some β_x > 0 (else K_x ≡ 1 and u = z).
         uses_c: C ≠ 0.
+        uses_linear_z: L ≠ 0 (the regressor's linear observation term).
         normalise: basis = softmax(log φ) instead of φ.
         heading_radius: r of the heading circle (≤ 0: none).
     """
@@ -70,6 +73,7 @@ class FoldedStep:
     bias: np.ndarray
     kernel_reads_x: bool
     uses_c: bool
+    uses_linear_z: bool
     normalise: bool
     heading_radius: float
 
@@ -123,11 +127,13 @@ def fold_step(tracker: Tracker) -> FoldedStep:
             mu, G, c, omega = fold_centres(z_k, w_z)
         C, D = reg.C.double().cpu(), reg.D.double().cpu()
         uses_c = bool((C != 0).any())
-        H = torch.cat([D.T, C.T], 0) if uses_c else D.T  # [p (+ m), m]
+        L = reg.L.double().cpu()
+        uses_linear_z = bool((L != 0).any())
+        H = torch.cat([D.T] + ([C.T] if uses_c else []) + ([L.T] if uses_linear_z else []), 0)  # [p (+ m) (+ d), m]
         bias = reg.bias.double().cpu()
     return FoldedStep(M=M.numpy(), mu=mu.numpy(), G=G.numpy(), c=c.numpy(), omega=omega.numpy(),
                       H=H.contiguous().numpy(), bias=bias.numpy(), kernel_reads_x=kernel_reads_x, uses_c=uses_c,
-                      normalise=bool(reg.normalise), heading_radius=float(tracker.config.heading_radius))
+                      uses_linear_z=uses_linear_z, normalise=bool(reg.normalise), heading_radius=float(tracker.config.heading_radius))
 
 
 def step_graph(folded: FoldedStep, dtype: np.dtype | str = np.float32, *, opset: int = 18,
@@ -197,7 +203,8 @@ def step_graph(folded: FoldedStep, dtype: np.dtype | str = np.float32, *, opset:
     log_phi = node("Min", [node("Sub", [lin, quad], "log_phi_unclamped"), const("zero", 0.0)], "log_phi")
     phi = node("Exp", [log_phi], "phi")
     basis = node("Softmax", [log_phi], "basis", axis=1) if folded.normalise else phi
-    feats = node("Concat", [basis, *x_hat_c], "basis_x_hat_c", axis=1) if folded.uses_c else basis
+    extra = (x_hat_c if folded.uses_c else []) + (["z"] if folded.uses_linear_z else [])
+    feats = node("Concat", [basis, *extra], "basis_features", axis=1) if extra else basis
     x_reg = node("Gemm", [feats, const("H", folded.H), const("bias", folded.bias)], "x_regressed")  # eq. 3
     keep = node("Unsqueeze", ["empty", axis1], "empty_rows")  # [B, 1]
     x_sel = node("Where", [keep, x_hat, x_reg], "x_selected" if r > 0 else "x")

@@ -1,9 +1,11 @@
 """The sparse kernel correction model (paper §4.2, eqs. 3-4).
 
-    x_t = C x_hat_t + sum_k d_k phi_k(x_hat_t, z_t) + bias                          (eq. 3, plus an intercept)
+    x_t = C x_hat_t + sum_k d_k phi_k(x_hat_t, z_t) + L z_t + bias     (eq. 3, plus a linear-in-z part and an intercept)
     phi_k(x, z) = K_x(x, x_k) K_z(z, z_k),  K_x = exp(-beta_x ||x - x_k||^2),  K_z = exp(-beta_z ||z - z_k||^2)  (eq. 4)
 
-The relevance vectors (x_k, z_k) are training examples kept by the bridge trainer (``regressor_fit.py``).
+The relevance vectors (x_k, z_k) are training examples kept by the bridge trainer (``regressor_fit.py``). The
+linear term ``L z`` (zero unless fitted with ``linear_z``) is the mixed linear + kernel basis of Agarwal & Triggs'
+CVPR 2004 regressor: it carries the part of the map that is smooth in z, so fewer kernels are needed for the rest.
 """
 from __future__ import annotations
 
@@ -64,7 +66,7 @@ def kernel_basis(log_phi: Tensor, normalise: bool) -> Tensor:
 
 
 class SparseKernelRegressor(nn.Module):
-    """State + observation kernel regression ``x = C x_hat + D phi(x_hat, z) + bias`` (paper eqs. 3-4).
+    """State + observation kernel regression ``x = C x_hat + D phi(x_hat, z) + L z + bias`` (paper eqs. 3-4).
 
     All parameters are buffers, fixed after :func:`torchsil.learning.regressor_fit.fit_regressor`.
 
@@ -74,6 +76,7 @@ class SparseKernelRegressor(nn.Module):
             observation_only). bias: [m]. beta_x: scalar or [m] (per-dimension weights). beta_z: scalar.
         observation_only: the paper's pure observation regressor (C = 0, K_x == 1): forward ignores x_hat.
         normalise: regress on phi / sum_k phi instead of phi (see :func:`kernel_basis`); activity stays phi.
+        L: [m, d] weights of the linear observation term (``None``: zeros, the paper's eq. 3 alone).
 
     Shape:
         forward: x_hat [B, m], z [B, d] -> (x [B, m], activity [B, p]).
@@ -93,16 +96,21 @@ class SparseKernelRegressor(nn.Module):
     bias: Tensor
     beta_x: Tensor
     beta_z: Tensor
+    L: Tensor
 
     def __init__(self, x_k: Tensor, z_k: Tensor, D: Tensor, C: Tensor, bias: Tensor, beta_x: Tensor | float,
-                 beta_z: Tensor | float, observation_only: bool = False, normalise: bool = False):
+                 beta_z: Tensor | float, observation_only: bool = False, normalise: bool = False,
+                 L: Tensor | None = None):
         super().__init__()
         dims = check_shape(x_k, "x_k", ["p", "m"])
-        check_shape(z_k, "z_k", [dims["p"], "d"])
+        dims.update(check_shape(z_k, "z_k", [dims["p"], "d"]))
         check_shape(D, "D", [dims["m"], dims["p"]])
         check_shape(C, "C", [dims["m"], dims["m"]])
         check_shape(bias, "bias", [dims["m"]])
         dtype, device = x_k.dtype, x_k.device
+        if L is None:
+            L = torch.zeros(dims["m"], dims["d"], dtype=dtype, device=device)
+        check_shape(L, "L", [dims["m"], dims["d"]])
         if not x_k.is_floating_point():
             raise TypeError(f"'x_k' must be floating point, got {x_k.dtype} instead")
         beta_x = torch.as_tensor(beta_x, dtype=dtype, device=device)
@@ -118,10 +126,15 @@ class SparseKernelRegressor(nn.Module):
         self.observation_only = bool(observation_only)
         self.normalise = bool(normalise)
         for name, t in (("x_k", x_k), ("z_k", z_k), ("D", D), ("C", C), ("bias", bias), ("beta_x", beta_x),
-                        ("beta_z", beta_z)):
+                        ("beta_z", beta_z), ("L", L)):
             self.register_buffer(name, t.detach().to(dtype=dtype, device=device).clone())
         if self.observation_only:
             self.C.zero_()
+
+    @property
+    def uses_linear_z(self) -> bool:
+        """Whether the linear observation term L z is non-zero."""
+        return bool((self.L != 0).any())
 
     @property
     def num_relevance(self) -> int:
@@ -146,7 +159,7 @@ class SparseKernelRegressor(nn.Module):
             z: the silhouette descriptor.
 
         Returns:
-            x = C x_hat + D phi + bias, and activity = phi (for track-loss detection, paper fig. 2).
+            x = C x_hat + D phi + L z + bias, and activity = phi (for track-loss detection, paper fig. 2).
 
         Shape:
             x_hat [B, m], z [B, d] -> x [B, m], activity [B, p].
@@ -160,7 +173,7 @@ class SparseKernelRegressor(nn.Module):
                                       self.observation_only)  # [B, p]
         basis = kernel_basis(log_phi, self.normalise)
         phi = torch.exp(log_phi) if self.normalise else basis
-        x = basis @ self.D.T + self.bias
+        x = basis @ self.D.T + z @ self.L.T + self.bias
         if not self.observation_only:
             x = x + x_hat @ self.C.T
         return x, phi
@@ -174,12 +187,13 @@ class SparseKernelRegressor(nn.Module):
 
     @classmethod
     def from_state_dict(cls, state: Mapping[str, Tensor]) -> "SparseKernelRegressor":
-        """Rebuild a module (any p) from ``state_dict()`` output, e.g. after ``torch.load``."""
+        """Rebuild a module (any p) from ``state_dict()`` output, e.g. after ``torch.load`` (a state saved before
+        the linear term existed has no ``L``: it reads as zeros)."""
         extra = state.get("_extra_state", {})
         return cls(state["x_k"], state["z_k"], state["D"], state["C"], state["bias"], state["beta_x"],
                    state["beta_z"], observation_only=bool(extra.get("observation_only", False)),
-                   normalise=bool(extra.get("normalise", False)))
+                   normalise=bool(extra.get("normalise", False)), L=state.get("L"))
 
     def extra_repr(self) -> str:
         return (f"p={self.num_relevance}, m={self.state_dim}, d={self.obs_dim}, "
-                f"observation_only={self.observation_only}, normalise={self.normalise}")
+                f"observation_only={self.observation_only}, normalise={self.normalise}, linear_z={self.uses_linear_z}")

@@ -283,7 +283,7 @@ class KernelDesign:
         cand: [P] long, row indices of the candidate centres in the pairs. x_c [P, m], z_c [P, d]: the centres.
         log_phi: [N, P] log-activations of every pair against every candidate.
         beta_x: [] or [m]; beta_z, observation_only, centres, seed: the settings it was built with.
-        grams: round 0's ``Phi^T Phi`` (float64) per ``(learned C, normalise)``, filled by the first fit that
+        grams: round 0's ``Phi^T Phi`` (float64) per ``(learned C, normalise, linear_z)``, filled by the first fit that
             needs it (the design matrix of round 0 depends on nothing else).
     """
 
@@ -354,14 +354,15 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
                   C: str | float = "learned", observation_only: bool = False, centres: str | int = "training",
                   seed: int = 0, ridge: float = 1e-3, max_iter: int = 50, tol: float = 1e-4,
                   prune_tol: float = 1e-4, normalise: bool = False, rounds: int = 1,
-                  design: "KernelDesign | None" = None, progress: bool = False
+                  linear_z: bool = False, design: "KernelDesign | None" = None, progress: bool = False
                   ) -> tuple[SparseKernelRegressor, dict]:
-    """Fit ``x = C x_hat + D phi(x_hat, z) + bias`` (paper eqs. 3-4) with the bridge RVM trainer (fig. 4).
+    """Fit ``x = C x_hat + D phi(x_hat, z) (+ L z) + bias`` (paper eqs. 3-4) with the bridge RVM trainer (fig. 4).
 
     Candidate basis centres are the distinct training examples (x_i, z_i) (the true state and its observation;
     distinct z_i only when observation_only), all of them or a seeded random subset of ``centres`` of them.
-    The design matrix is ``[phi(x_hat, z; all candidates), x_hat (learned C only), 1]``; the x_hat and constant
-    columns are always kept (with the fixed relative ridge), the kernel columns are pruned by the bridges.
+    The design matrix is ``[phi(x_hat, z; all candidates), x_hat (learned C only), z - mean z (linear_z only), 1]``;
+    the x_hat, z and constant columns are always kept (with the fixed relative ridge), the kernel columns are pruned
+    by the bridges.
 
     Args:
         x_hat, z, x: training pairs (see :func:`make_training_pairs`).
@@ -383,8 +384,12 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
             responsibility unclaimed there (the basis no longer sums to 1), while the module hands it to the
             neighbours; measured on the default data (``docs/rvm_benchmark.md``) the fixed point keeps 1-7 %
             fewer vectors at about the same selection error, after 2-3 rounds.
+        linear_z: also fit the linear observation term L z (always kept; the module's ``L``). It takes the part
+            of the map that is linear in z off the kernels, so the bridge keeps fewer of them at the same error:
+            on the default data's observation-only RVM 231 of 1,000 at 7.73° test error, against 343 at 7.82°
+            without (``docs/rvm_benchmark.md``).
         design: the :func:`kernel_design` of these pairs and kernel widths, when fits that differ only in ``nu``,
-            ``C``, ``normalise`` or ``rounds`` share it (it then also keeps round 0's Gram matrix for the next fit
+            ``C``, ``normalise``, ``rounds`` or ``linear_z`` share it (it then also keeps round 0's Gram matrix for the next fit
             of the same C form); checked against the arguments. ``None``: built here. The result is the same
             either way.
 
@@ -392,7 +397,7 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
         (module, info) with info keys ``n_candidates``, ``n_relevance``, ``history`` (bridge iterations of every
         round, each with its ``round``), ``rounds`` (per round: ``round``, ``n_offered``, ``n_kept``),
         ``train_rms`` (RMS of module(x_hat, z) - x over all pairs and dimensions), ``n_iter`` (over all rounds),
-        ``converged`` (of the last round), ``C_mode``, ``beta_x``, ``beta_z``, ``nu``.
+        ``converged`` (of the last round), ``C_mode``, ``beta_x``, ``beta_z``, ``nu``, ``linear_z``.
 
     Shape:
         x_hat [N, m], z [N, d], x [N, m].
@@ -408,6 +413,7 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
         check_param("C", C, kind=(int, float), low=0.0, high=1.0)
     check_param("normalise", normalise, kind=bool)
     check_param("rounds", rounds, kind=int, low=1)
+    check_param("linear_z", linear_z, kind=bool)
     shared = design is not None  # a caller's design: keep round 0's Gram matrix in it for the next fit
     if not shared:
         design = kernel_design(x_hat, z, x, beta_x=bx, beta_z=beta_z, observation_only=observation_only,
@@ -425,7 +431,8 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
     else:
         s = 1.0 if C == "identity" else float(C)
         c_mode = f"s={s:g}"
-    extra_cols = [x_hat, ones] if learned else [ones]
+    z_mean = z.mean(0) if linear_z else z.new_zeros(z.shape[1])  # [d]: centred columns keep the Gram well scaled
+    extra_cols = ([x_hat] if learned else []) + ([z - z_mean] if linear_z else []) + [ones]
     target = x - s * x_hat if s != 0.0 else x
     # the bridge, on the basis normalised over the columns still alive (module docstring, "Normalised kernels")
     alive = torch.arange(P, device=device)  # [k] candidate indices of this round's kernel columns
@@ -438,7 +445,7 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
         always_keep[k:] = True
         gram = None
         if shared and r == 0 and Phi.shape[1] <= n:  # round 0's design matrix: the kernel and C's form only
-            key = (learned, normalise)
+            key = (learned, normalise, linear_z)
             if key not in design.grams:
                 F = Phi.double()
                 design.grams[key] = F.T @ F
@@ -469,19 +476,25 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
             f"nu={float(nu):.3g}): the kernels are too narrow for the data; widen them (smaller beta)")
     D = W[is_kernel].T.contiguous()  # [m, p]
     bias = W[res.keep == Phi.shape[1] - 1][0]
+    first_z = k + (m if learned else 0)  # the z columns' first index in Phi
     if learned:
         rows = (res.keep >= k) & (res.keep < k + m)
         Cmat = W[rows].T.contiguous()  # rows come ascending: x_hat dimension order
     else:
         Cmat = s * torch.eye(m, dtype=dtype, device=device)
+    if linear_z:
+        L = W[(res.keep >= first_z) & (res.keep < first_z + z.shape[1])].T.contiguous()  # [m, d], z dimension order
+        bias = bias - L @ z_mean  # the centring folded into the intercept
+    else:
+        L = None
     module = SparseKernelRegressor(x_c[kept], z_c[kept], D, Cmat, bias, bx, bz, observation_only=observation_only,
-                                   normalise=normalise)
+                                   normalise=normalise, L=L)
     with torch.no_grad():  # module(x_hat, z), from the log-activations at hand (the same formula, paper eq. 3)
-        pred = kernel_basis(log_phi[:, kept], normalise) @ D.T + bias
+        pred = kernel_basis(log_phi[:, kept], normalise) @ D.T + z @ module.L.T + bias
         if not observation_only:
             pred = pred + x_hat @ Cmat.T
     train_rms = float(((pred - x) ** 2).mean().sqrt())
     info = dict(n_candidates=P, n_relevance=module.num_relevance, history=history, rounds=round_rows,
                 train_rms=train_rms, n_iter=n_iter, converged=res.converged, C_mode=c_mode, beta_x=bx.detach().clone(),
-                beta_z=float(beta_z), nu=float(nu))
+                beta_z=float(beta_z), nu=float(nu), linear_z=linear_z)
     return module, info

@@ -234,7 +234,8 @@ def fit_observation_model(config: TrainConfig, features: Features, beta_z0: floa
                 reg, info = fit_regressor(no_x_hat, z_train, x_train, beta_x=0.0,
                                           beta_z=beta_z0 * bz, nu=nu, C=0.0, observation_only=True,
                                           centres=config.max_centres, seed=config.seed,
-                                          normalise=config.normalised_kernels, design=design)
+                                          normalise=config.normalised_kernels, linear_z=config.obs_linear_z,
+                                          design=design)
                 reg = reg.to(dev)
                 err = angle_error(reg(x_val.new_zeros(x_val.shape), z_val)[0], x_val)
             except FloatingPointError:
@@ -619,7 +620,7 @@ def fit_observation_split(problem: JointProblem, observation: ObservationFit) ->
     beta_z = problem.beta_z0 * observation.info["beta_z_scale"]
     reg, _ = fit_regressor(x.new_zeros(x.shape), z, x, beta_x=0.0, beta_z=beta_z, nu=observation.info["nu"],
                            C=0.0, observation_only=True, centres=cfg.max_centres, seed=cfg.seed,
-                           normalise=cfg.normalised_kernels)
+                           normalise=cfg.normalised_kernels, linear_z=cfg.obs_linear_z)
     return reg.to(torch.device(cfg.device))
 
 
@@ -809,7 +810,7 @@ def choose_copy_penalty(tracker: Tracker, windows: Sequence[SelectionWindow], hy
 
 def as_joint_form(regressor: SparseKernelRegressor) -> SparseKernelRegressor:
     """The observation-only regressor written as a joint one: β_x = 0 (K_x ≡ 1), C = 0, the same z-centres,
-    weights and bias, ``observation_only=False``. Its forward equals ``regressor``'s for every x̂ (exp(-0) = 1,
+    weights, linear term and bias, ``observation_only=False``. Its forward equals ``regressor``'s for every x̂ (exp(-0) = 1,
     0·x̂ = 0), and it is what the joint-regressor paths (``Tracker.step``, the ONNX step graph, which folds the
     kernel over [x̂, z]) take.
 
@@ -821,7 +822,7 @@ def as_joint_form(regressor: SparseKernelRegressor) -> SparseKernelRegressor:
     r = regressor
     return SparseKernelRegressor(torch.zeros_like(r.x_k), r.z_k, r.D, torch.zeros_like(r.C), r.bias,
                                  torch.zeros((), dtype=r.x_k.dtype, device=r.x_k.device), r.beta_z,
-                                 observation_only=False, normalise=r.normalise)
+                                 observation_only=False, normalise=r.normalise, L=r.L)
 
 
 def shipped_tracker(problem: JointProblem, selection: Selection, joint_tracker: Tracker) -> Tracker:
