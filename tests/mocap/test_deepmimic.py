@@ -157,3 +157,16 @@ class TestRepeat:
         assert float((r.root_positions[-1] - r.root_positions[0])[[0, 2]].norm()) > 2.0 * float(
             (m.root_positions[-1] - m.root_positions[0])[[0, 2]].norm())
         assert (r.euler_deg[1:] - r.euler_deg[:-1]).abs().max() < 180.0
+
+
+def test_clip_name_through_a_symlinked_package_dir(tmp_path, monkeypatch):
+    """A venv reached through a symlink (pybullet_data's path unresolved, the clip's path resolved) still names
+    clips by their path under the motions folder, not by a failed relative_to."""
+    import torchsil.mocap.deepmimic as dm
+
+    real = dm._data_path()
+    link = tmp_path / "pybullet_data"
+    link.symlink_to(real, target_is_directory=True)
+    monkeypatch.setattr(dm, "_data_path", lambda: link)
+    assert load_deepmimic("humanoid3d_walk").name == "humanoid3d_walk"
+    assert load_deepmimic(link / "data" / "motions" / "humanoid3d_run.txt").name == "humanoid3d_run"

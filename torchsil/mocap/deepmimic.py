@@ -246,7 +246,8 @@ def load_deepmimic(path_or_name: str | os.PathLike, repeat: int = 1) -> Motion:
         cols = [k for k, j in enumerate(spherical) if ROTATION_ORDERS[j] == order]
         euler[:, [spherical[k] for k in cols]] = matrix_to_euler_continuous(R[:, cols], order)
     euler[:, revolute, 0] = torch.rad2deg(ang)
-    name = path.relative_to(motions_dir()).with_suffix("").as_posix() if motions_dir().resolve() in path.parents else path.stem
+    base, real = motions_dir().resolve(), path.resolve()  # both resolved: the package dir may sit behind a symlink
+    name = real.relative_to(base).with_suffix("").as_posix() if base in real.parents else path.stem
     motion = Motion(humanoid_skeleton(), root, euler, dt, name=name, loop=loop_field == "wrap")
     if repeat > 1:
         if not motion.loop:
