@@ -36,12 +36,15 @@ def test_report_keys_and_files(tiny_training):
     shipped = report["selection"]["shipped"]  # the rounds run only for a shipped joint model
     assert ("skipped" in report["closed_loop_rounds"][1]) == (shipped != "joint"), shipped
     rows = report["cross_validation"]
-    assert [r["model"] for r in rows] == ["observation_only", "joint"]  # 1-value grids: one trial each
+    # 1-value grids: one trial each, the observation-only RVM in both its forms (without / with L z)
+    assert [r["model"] for r in rows] == ["observation_only", "observation_only", "joint"]
+    assert [r["linear_z"] for r in rows[:2]] == [False, True]
     assert report["config"]["train"] == list(tiny_training.config.train)
     assert 0.0 <= report["autoinit"]["success_rate"] <= 1.0 and report["autoinit"]["starts"]
     obs = report["observation_only"]
     assert "relevance vectors (joint)" in summary_table(report)
     assert f"observation-only: {obs['n_relevance']} of {obs['n_candidates']}" in summary_table(report)
+    assert isinstance(obs["linear_z"], bool) and (("with the linear term" in summary_table(report)) == obs["linear_z"])
     modes = report["test"]["tracking_modes"]  # measured from an automatic start, no initial poses
     assert list(modes) == ["offline", "online"] and all(v["error_deg"] > 0 for v in modes.values())
     assert report["hypotheses"]["examples"] > 0 and "offline" in summary_table(report)

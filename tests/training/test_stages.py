@@ -57,8 +57,10 @@ def test_dynamics_and_widths(chain):
 def test_observation_model(chain):
     obs, cfg = chain["observation"], chain["config"]
     assert isinstance(obs.regressor, SparseKernelRegressor) and obs.regressor.num_relevance >= 1
-    assert len(obs.cv_rows) == len(cfg.obs_beta_z_scales) * len(cfg.obs_nus)
+    assert cfg.obs_linear_z == "choose"  # both forms are fitted, and the chosen one is the regressor's
+    assert len(obs.cv_rows) == 2 * len(cfg.obs_beta_z_scales) * len(cfg.obs_nus)
     assert obs.info["n_relevance"] == obs.regressor.num_relevance and "n_candidates" in obs.info
+    assert obs.regressor.uses_linear_z == obs.info["linear_z"]
 
 
 def test_joint_search_and_refits(chain):
@@ -105,6 +107,39 @@ def test_sparsest_within_prefers_the_largest_key_within_tolerance():
     assert S.sparsest_within(trials, 1.0)[2] == "c"
     with pytest.raises(FloatingPointError):
         S.sparsest_within([(math.inf, 1, "x")], 0.05)
+
+
+def _form_trials(errors_kept: list[tuple[float, float, int]], tag: str) -> list[tuple]:
+    return [(e, nu, f"{tag}@{nu:g}", {"n_relevance": k}) for e, nu, k in errors_kept]
+
+
+def test_sparsest_over_forms_against_a_brute_force_reading():
+    """The two-stage rule against its statement, checked by brute force on random curves; and the two cases it
+    is for: the default data's curves (the linear form's pick is sparser and validates within 5 % of the other
+    pick: it wins) and a small set validated on another motion (the linear form validates 13 % worse: it loses)."""
+    default = {False: _form_trials([(6.63, 3e2, 1000), (6.77, 1e4, 535), (6.95, 2e4, 343), (7.09, 3e4, 227)], "k"),
+               True: _form_trials([(6.64, 3e2, 1000), (6.80, 2e4, 283), (6.97, 2.5e4, 231), (7.06, 3e4, 192)], "kl")}
+    assert S.sparsest_over_forms(default, 0.05)[2] == "kl@25000"
+    small = {False: _form_trials([(12.36, 3e3, 120)], "k"), True: _form_trials([(13.97, 3e3, 95)], "kl")}
+    assert S.sparsest_over_forms(small, 0.05)[2] == "k@3000"
+    g = torch.Generator().manual_seed(0)
+    for _ in range(200):
+        forms = {}
+        for tag in ("a", "b", "c")[: int(torch.randint(1, 4, (1,), generator=g))]:
+            n = int(torch.randint(1, 6, (1,), generator=g))
+            errs = (5 + torch.rand(n, generator=g)).tolist()
+            kept = torch.randint(1, 1000, (n,), generator=g).tolist()
+            forms[tag] = _form_trials([(e, float(i), k) for i, (e, k) in enumerate(zip(errs, kept))], tag)
+        picks = []
+        for t in forms.values():  # stage 1, as stated: the largest ν within 5 % of the form's best
+            best = min(e for e, *_ in t)
+            picks.append(max((x for x in t if x[0] <= 1.05 * best), key=lambda x: x[1]))
+        best = min(p[0] for p in picks)  # stage 2: the fewest vectors within 5 % of the best pick
+        fewest = min(p[3]["n_relevance"] for p in picks if p[0] <= 1.05 * best)
+        got = S.sparsest_over_forms(forms, 0.05)
+        assert got in picks and got[0] <= 1.05 * best and got[3]["n_relevance"] == fewest
+    with pytest.raises(FloatingPointError):
+        S.sparsest_over_forms({False: _form_trials([(math.inf, 1.0, 3)], "k")}, 0.05)
 
 
 def test_evaluation(chain):

@@ -93,13 +93,13 @@ class TrainConfig:
                                             "(the front/back key) to try")
     beta_z_scales: Sequence[float] = _opt((30.0, 100.0, 300.0), "multipliers of beta_z0 = 1 / median pairwise "
                                           "||z - z'||^2 to try")
-    obs_beta_z_scales: Sequence[float] = _opt((3.0, 10.0), "the same, for the observation-only RVM")
+    obs_beta_z_scales: Sequence[float] = _opt((3.0,), "the same, for the observation-only RVM")
     nus: Sequence[float] = _opt((3e4, 6e4, 1e5), "bridge sparsity weights nu of the joint regressor to try "
                                 "(squared degrees)")
     obs_nus: Sequence[float] = _opt((3e2, 3e3, 1e4, 1.5e4, 2e4, 2.5e4, 3e4, 4e4),
                                     "the same, for the observation-only RVM")
-    obs_linear_z: bool = _opt(True, "give the observation-only RVM a linear-in-z term beside its kernels (fewer "
-                              "relevance vectors at the same error)")
+    obs_linear_z: str = _opt("choose", "the observation-only RVM's linear-in-z term beside its kernels: 'choose' "
+                             "(fit both forms, the validation picks), 'yes' or 'no'")
     dampings: Sequence[str | float] = _opt((0.0, "learned", 0.5), "choices of C: 'learned' or s in [0, 1] "
                                            "(C = s*I)", type=parse_damping)
     sparsity_tolerance: float = _opt(0.05, "take the largest nu whose validation error is within this fraction "
@@ -174,6 +174,7 @@ class TrainConfig:
         check_param("hypotheses", self.hypotheses, kind=int, low=1)
         check_param("hypothesis_examples", self.hypothesis_examples, kind=int, low=0)
         check_param("sparsity_tolerance", self.sparsity_tolerance, low=0.0)
+        check_param("obs_linear_z", self.obs_linear_z, choices=("choose", "yes", "no"))
         for s in self.dampings:
             if s != "learned":
                 check_param("dampings", s, kind=(int, float), low=0.0, high=1.0)

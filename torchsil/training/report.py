@@ -219,7 +219,8 @@ def summary_table(report: dict) -> str:
     obs = report.get("observation_only")
     if obs and obs.get("n_candidates"):
         lines[-1] += (f"; observation-only: {obs['n_relevance']} of {obs['n_candidates']} "
-                      f"({obs['n_relevance'] / obs['n_candidates']:.1%}, nu {obs['nu']:g})")
+                      f"({obs['n_relevance'] / obs['n_candidates']:.1%}, nu {obs['nu']:g}"
+                      f"{', with the linear term L z' if obs.get('linear_z') else ''})")
     if peers:
         best = min(peers, key=peers.get)
         lines.append(f"joint / best peer ({best}): {e['joint'] / max(peers[best], 1e-9):.2f}x")

@@ -80,7 +80,7 @@ __all__ = ["DynamicsFit", "ObservationFit", "JointProblem", "JointSearch", "Refi
            "mode_window_errors", "hypothesis_stage", "training_runs", "choose_copy_penalty",
            "fit_observation_split", "as_joint_form",
            "shipped_tracker",
-           "sparsest_within", "closed_loop_x_hat", "window_error", "selection_score"]
+           "sparsest_within", "sparsest_over_forms", "closed_loop_x_hat", "window_error", "selection_score"]
 
 
 @dataclass(frozen=True)
@@ -219,33 +219,68 @@ def reference_widths(x_seqs: Sequence[Tensor], z: Tensor, dynamics: Dynamics, *,
 
 def fit_observation_model(config: TrainConfig, features: Features, beta_z0: float, *,
                           progress: bool = True) -> ObservationFit:
-    """The observation-only RVM over ``obs_beta_z_scales`` × ``obs_nus``, scored on the validation sequence;
-    the largest ν within ``sparsity_tolerance`` of the best wins. A failed fit scores inf."""
+    """The observation-only RVM over its forms (``obs_linear_z``: without and / or with the linear term L z) ×
+    ``obs_beta_z_scales`` × ``obs_nus``, scored on the validation sequence. A failed fit scores inf.
+
+    The rule (:func:`sparsest_within` twice): within each form, the largest ν within ``sparsity_tolerance`` of that
+    form's best validation error; then, of the forms' picks, the one with the fewest relevance vectors within
+    ``sparsity_tolerance`` of the better pick. So the linear term is taken only where it validates about as well as
+    the kernels alone: on the default data it does (231 kept at 6.97° against 343 at 6.95°), on a small training
+    set validated on another motion it can extrapolate worse and is then left out."""
     check_config(config)
     dev = torch.device(config.device)
     x_train, z_train, x_val, z_val = features.x_train, features.z_train, features.x_val, features.z_val
-    rows, trials = [], []
+    forms = {"choose": (False, True), "yes": (True,), "no": (False,)}[config.obs_linear_z]
+    rows, trials = [], {lin: [] for lin in forms}
     no_x_hat = x_train.new_zeros(x_train.shape)
     for bz in tqdm(config.obs_beta_z_scales, desc="cv obs-only", disable=not progress):
         design = kernel_design(no_x_hat, z_train, x_train, beta_x=0.0, beta_z=beta_z0 * bz, observation_only=True,
-                               centres=config.max_centres, seed=config.seed)  # shared by the ν grid
-        for nu in config.obs_nus:
-            try:
-                reg, info = fit_regressor(no_x_hat, z_train, x_train, beta_x=0.0,
-                                          beta_z=beta_z0 * bz, nu=nu, C=0.0, observation_only=True,
-                                          centres=config.max_centres, seed=config.seed,
-                                          normalise=config.normalised_kernels, linear_z=config.obs_linear_z,
-                                          design=design)
-                reg = reg.to(dev)
-                err = angle_error(reg(x_val.new_zeros(x_val.shape), z_val)[0], x_val)
-            except FloatingPointError:
-                reg, info, err = None, {"n_candidates": config.max_centres}, math.inf
-            row = {"model": "observation_only", "beta_z_scale": bz, "nu": nu,
-                   "n_relevance": reg.num_relevance if reg is not None else 0, "val_error_deg": round(err, 4)}
-            rows.append(row)
-            trials.append((err, nu, reg, dict(row, n_candidates=info["n_candidates"])))
-    _, _, regressor, info = sparsest_within(trials, config.sparsity_tolerance)
+                               centres=config.max_centres, seed=config.seed)  # shared by the ν grid and the forms
+        for lin in forms:
+            for nu in config.obs_nus:
+                try:
+                    reg, info = fit_regressor(no_x_hat, z_train, x_train, beta_x=0.0,
+                                              beta_z=beta_z0 * bz, nu=nu, C=0.0, observation_only=True,
+                                              centres=config.max_centres, seed=config.seed,
+                                              normalise=config.normalised_kernels, linear_z=lin, design=design)
+                    reg = reg.to(dev)
+                    err = angle_error(reg(x_val.new_zeros(x_val.shape), z_val)[0], x_val)
+                except FloatingPointError:
+                    reg, info, err = None, {"n_candidates": config.max_centres}, math.inf
+                row = {"model": "observation_only", "linear_z": lin, "beta_z_scale": bz, "nu": nu,
+                       "n_relevance": reg.num_relevance if reg is not None else 0, "val_error_deg": round(err, 4)}
+                rows.append(row)
+                trials[lin].append((err, nu, reg, dict(row, n_candidates=info["n_candidates"])))
+    _, _, regressor, info = sparsest_over_forms(trials, config.sparsity_tolerance)
     return ObservationFit(regressor=regressor, info=info, cv_rows=rows)
+
+
+def sparsest_over_forms(trials: dict, tolerance: float):
+    """:func:`sparsest_within` per model form, then across the forms' picks by relevance count.
+
+    Args:
+        trials: form → (error, ν, regressor, info) tuples, info with ``n_relevance``.
+        tolerance: relative, as in :func:`sparsest_within`.
+
+    Returns:
+        the chosen tuple: within each form the largest ν within ``tolerance`` of that form's best error; of those
+        picks (ν is not comparable across forms) the one with the fewest relevance vectors within ``tolerance``
+        of the best pick's error.
+
+    Raises:
+        FloatingPointError: every error of every form is non-finite.
+
+    Example:
+        >>> t = {False: [(6.6, 3e2, None, {"n_relevance": 1000}), (6.9, 2e4, None, {"n_relevance": 343})],
+        ...      True: [(6.6, 3e2, None, {"n_relevance": 1000}), (6.9, 2.5e4, None, {"n_relevance": 231})]}
+        >>> sparsest_over_forms(t, 0.05)[3]["n_relevance"]
+        231
+    """
+    picks = [sparsest_within(t, tolerance) for t in trials.values() if any(math.isfinite(e[0]) for e in t)]
+    if not picks:
+        raise FloatingPointError("every setting tried failed (non-finite validation error)")
+    chosen = sparsest_within([(t[0], -t[3]["n_relevance"], t) for t in picks], tolerance)
+    return chosen[2]
 
 
 def closed_loop_x_hat(tracker: Tracker, z: Tensor, x_true: Tensor) -> Tensor:
@@ -620,7 +655,7 @@ def fit_observation_split(problem: JointProblem, observation: ObservationFit) ->
     beta_z = problem.beta_z0 * observation.info["beta_z_scale"]
     reg, _ = fit_regressor(x.new_zeros(x.shape), z, x, beta_x=0.0, beta_z=beta_z, nu=observation.info["nu"],
                            C=0.0, observation_only=True, centres=cfg.max_centres, seed=cfg.seed,
-                           normalise=cfg.normalised_kernels, linear_z=cfg.obs_linear_z)
+                           normalise=cfg.normalised_kernels, linear_z=bool(observation.info.get("linear_z", False)))
     return reg.to(torch.device(cfg.device))
 
 
