@@ -16,7 +16,7 @@
 
 The observation and descriptor graphs come from ``torch.onnx.export(..., dynamo=True)`` at the pinned
 :data:`OPSET`; the step graph is written node by node from the folded constants
-(:func:`torchsil.deploy.step_graph.step_graph`: 18 nodes for the default model where the traced
+(:func:`torchsil.deploy.step_graph.step_graph`: 19 nodes for the default model where the traced
 :class:`TrackerStepGraph` has 40, and ONNX Runtime pays per node at batch 1; :func:`export_traced_step` writes the
 traced one, the reference the tests hold it against). Every graph has a dynamic batch axis (and a dynamic number
 of points for the descriptor), is checked with ``onnx.checker`` and carries ``metadata_props`` (torchsil version,

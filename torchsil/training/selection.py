@@ -233,7 +233,9 @@ def fit_observation_model(config: TrainConfig, features: Features, beta_z0: floa
     forms = {"choose": (False, True), "yes": (True,), "no": (False,)}[config.obs_linear_z]
     rows, trials = [], {lin: [] for lin in forms}
     no_x_hat = x_train.new_zeros(x_train.shape)
-    for bz in tqdm(config.obs_beta_z_scales, desc="cv obs-only", disable=not progress):
+    bar = tqdm(total=len(config.obs_beta_z_scales) * len(forms) * len(config.obs_nus), desc="cv obs-only",
+               disable=not progress)
+    for bz in config.obs_beta_z_scales:
         design = kernel_design(no_x_hat, z_train, x_train, beta_x=0.0, beta_z=beta_z0 * bz, observation_only=True,
                                centres=config.max_centres, seed=config.seed)  # shared by the ν grid and the forms
         for lin in forms:
@@ -251,6 +253,9 @@ def fit_observation_model(config: TrainConfig, features: Features, beta_z0: floa
                        "n_relevance": reg.num_relevance if reg is not None else 0, "val_error_deg": round(err, 4)}
                 rows.append(row)
                 trials[lin].append((err, nu, reg, dict(row, n_candidates=info["n_candidates"])))
+                bar.update()
+                bar.set_postfix(linear_z=lin, nu=f"{nu:g}", kept=row["n_relevance"], val=f"{err:.2f}")
+    bar.close()
     _, _, regressor, info = sparsest_over_forms(trials, config.sparsity_tolerance)
     return ObservationFit(regressor=regressor, info=info, cv_rows=rows)
 
