@@ -28,8 +28,9 @@ import torch
 from tqdm.auto import tqdm
 
 
-def build_features(cfg):
-    """The data stages of ``train()`` up to the observation-only RVM (same calls, same order, same seed)."""
+def data_stages(cfg):
+    """The data stages of ``train()`` (same calls, same order, same seed): the motions, the features, the dynamics
+    fit and the kernel width scales (β_x0, β_z0). ``benchmarks/sparsity_curve.py`` builds on them too."""
     from torchsil.training import data as D, selection as S
 
     torch.manual_seed(cfg.seed)
@@ -38,8 +39,14 @@ def build_features(cfg):
     desc = D.fit_training_descriptor(cfg, renders, progress=False)
     feat = D.describe_silhouettes(cfg, renders, desc)
     dyn = S.fit_dynamics_stage(cfg, feat)
-    _, beta_z0 = S.reference_widths(feat.xs_train, feat.z_train, dyn.dynamics, seed=cfg.seed)
-    return feat, beta_z0
+    widths = S.reference_widths(feat.xs_train, feat.z_train, dyn.dynamics, seed=cfg.seed)
+    return data, feat, dyn, widths
+
+
+def build_features(cfg):
+    """The features and β_z0 of :func:`data_stages`: what the observation-only RVM is fitted on."""
+    _, feat, _, widths = data_stages(cfg)
+    return feat, widths[1]
 
 
 def curve(cfg, feat, beta_z0: float, beta_z_scale: float, nus, progress: bool = True) -> list[dict]:

@@ -28,6 +28,7 @@ import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # observation_sparsity's data stages
 
 import torch
 from tqdm.auto import tqdm
@@ -35,15 +36,10 @@ from tqdm.auto import tqdm
 
 def build_problem(cfg):
     """The data stages of ``train()`` up to the joint problem (same calls, same order, same seed)."""
-    from torchsil.training import data as D, selection as S
+    from observation_sparsity import data_stages
+    from torchsil.training import selection as S
 
-    torch.manual_seed(cfg.seed)
-    data = D.load_data(cfg, progress=False)
-    renders = D.render_sets(cfg, data, progress=False)
-    desc = D.fit_training_descriptor(cfg, renders, progress=False)
-    feat = D.describe_silhouettes(cfg, renders, desc)
-    dyn = S.fit_dynamics_stage(cfg, feat)
-    widths = S.reference_widths(feat.xs_train, feat.z_train, dyn.dynamics, seed=cfg.seed)
+    data, feat, dyn, widths = data_stages(cfg)
     obs = S.fit_observation_model(cfg, feat, widths[1], progress=False)
     split = S.selection_split(cfg, feat)
     return S.joint_problem(cfg, feat, dyn, obs, data.codec, *widths, split)
