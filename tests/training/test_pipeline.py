@@ -76,6 +76,8 @@ def test_train_checks_its_config(tmp_path):
         train({"views": 2})
     with pytest.raises(ValueError, match="'views'"):
         train(TrainConfig(views=0, out=str(tmp_path)))
+    with pytest.raises(ValueError, match="'obs_linear_z' parameter must be one of"):
+        train(TrainConfig(obs_linear_z="maybe", out=str(tmp_path)))
     assert not any(tmp_path.iterdir())  # nothing written before the config is checked
 
 
