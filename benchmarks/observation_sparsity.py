@@ -106,7 +106,8 @@ def main(argv=None) -> int:
     print(f"\nobservation-only RVM, β_z = {args.beta_z_scale:g} β_z0, {rows[0]['offered']} candidates offered\n")
     print("| linear term | ν | kept | kept % | validation (°) | test (°) |\n|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {'yes' if r['linear_z'] else 'no'} | {r['nu']:g} | {r['kept']} | {100 * r['kept'] / r['offered']:.1f} "
+        form = "yes" if r["linear_z"] else "no"
+        print(f"| {form} | {r['nu']:g} | {r['kept']} | {100 * r['kept'] / r['offered']:.1f} "
               f"| {r['val_error_deg']:.2f} | {r['test_error_deg']:.2f} |")
     print()
     for lin in (False, True):

@@ -135,8 +135,8 @@ class TrackerStepGraph(nn.Module):
 class ObservationGraph(nn.Module):
     """Export-only form of :meth:`Tracker.observe`, the observation-only regressor (C = 0, K_x ≡ 1; paper §6).
 
-    ``φ = exp(min(z'·G + c − (z' ∘ z') @ ω, 0))``, ``z' = z − μ``, ``x = [φ, z] @ [Dᵀ ; Lᵀ] + bias`` (φ/Σφ for a normalised
-    regressor; :func:`torchsil.learning.kernels.folded_log_kernel` on :func:`_folded_kernel`).
+    ``φ = exp(min(z'·G + c − (z' ∘ z') @ ω, 0))``, ``z' = z − μ``, ``x = [φ, z] @ [Dᵀ ; Lᵀ] + bias``
+    (φ/Σφ for a normalised regressor; :func:`torchsil.learning.kernels.folded_log_kernel` on :func:`_folded_kernel`).
 
     Shape:
         ``forward(z [B, d]) → (x [B, m], activity [B, p_obs])``.

@@ -29,10 +29,11 @@ default model (``benchmarks/bench_onnx.py`` times both in one run):
 * the ``empty`` rows (they coast on x̂_c, activity 0) as ``where`` before the output's heading circle:
   ``x = circle(where(empty, x̂, x_regressed))``, which is ``where(empty, circle(x̂), circle(x_regressed))``.
 
-Dropping the x̂ columns (β_x = 0), the C term (C = 0) and the z columns (L = 0) is exact for finite inputs; the rest is the same algebra
-as ``Tracker.step`` in another order (float32 rounding apart: ``tests/runtime/test_step_graph.py`` holds the graph
-against ``Tracker.step``, a per-kernel float64 loop and the traced reference graph, in each of those cases, and in
-float64 to 1e-9). The default model (β_x = 0, C = 0, L ≠ 0, normalised, r > 0) gives 19 nodes.
+Dropping the x̂ columns (β_x = 0), the C term (C = 0) and the z columns (L = 0) is exact for finite inputs; the
+rest is the same algebra as ``Tracker.step`` in another order (float32 rounding apart:
+``tests/runtime/test_step_graph.py`` holds the graph against ``Tracker.step``, a per-kernel float64 loop and the
+traced reference graph, in each of those cases, and in float64 to 1e-9). The default model (β_x = 0, C = 0, L ≠ 0,
+normalised, r > 0) gives 19 nodes.
 """
 from __future__ import annotations
 
@@ -133,7 +134,8 @@ def fold_step(tracker: Tracker) -> FoldedStep:
         bias = reg.bias.double().cpu()
     return FoldedStep(M=M.numpy(), mu=mu.numpy(), G=G.numpy(), c=c.numpy(), omega=omega.numpy(),
                       H=H.contiguous().numpy(), bias=bias.numpy(), kernel_reads_x=kernel_reads_x, uses_c=uses_c,
-                      uses_linear_z=uses_linear_z, normalise=bool(reg.normalise), heading_radius=float(tracker.config.heading_radius))
+                      uses_linear_z=uses_linear_z, normalise=bool(reg.normalise),
+                      heading_radius=float(tracker.config.heading_radius))
 
 
 def step_graph(folded: FoldedStep, dtype: np.dtype | str = np.float32, *, opset: int = 18,

@@ -389,8 +389,8 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
             on the default data's observation-only RVM 231 of 1,000 at 7.73° test error, against 343 at 7.82°
             without (``docs/rvm_benchmark.md``).
         design: the :func:`kernel_design` of these pairs and kernel widths, when fits that differ only in ``nu``,
-            ``C``, ``normalise``, ``rounds`` or ``linear_z`` share it (it then also keeps round 0's Gram matrix for the next fit
-            of the same C form); checked against the arguments. ``None``: built here. The result is the same
+            ``C``, ``normalise``, ``rounds`` or ``linear_z`` share it (it then also keeps round 0's Gram matrix for the
+            next fit of the same C form); checked against the arguments. ``None``: built here. The result is the same
             either way.
 
     Returns:
