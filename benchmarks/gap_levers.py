@@ -18,6 +18,10 @@ test's own distance moves by about ±0.002 from seed to seed:
 * ``desc:K=V``: a descriptor setting changed (``fit_descriptor`` keyword);
 * ``canon:OP``: every mask (training, synthetic test and real) through one morphological operation before
   its outline (``close2``, ``open2``, ``blur2``: a 2 px disc, or a σ = 2 px blur thresholded at 0.5);
+* ``mesh-bare`` / ``mesh-for-clothed`` / ``+mesh``: a realistic body, MakeHuman's mesh from the ``anny`` wheel
+  (:mod:`mesh_body`, ``pip install anny``; skipped when it is absent) posed by the same motions and swept views,
+  framed as real masks are: the bare male mesh in place of the clothed copy; the same dilated by 1 px (about
+  the clothed copy's ease) in its place; and male and female meshes, dilated by 1 px, added to the reference;
 * ``oracle``: the other real set's frames added to the training set: the chroma key's frames are matched
   against the segmenter's masks of the same video, and the other way round. This is the floor that a
   perfect rendering of this person in these poses would reach, with the two segmentations' disagreement left.
@@ -28,7 +32,8 @@ with the reference set, in per cent of the reference distance. A ratio can fall 
 moves away (a coarser descriptor or a morphological canonicalisation does that); the last columns say
 whether the real frames moved. ``--plot PATH`` draws synthetic against real distance for every lever.
 
-Run from the repository root (about 10 minutes on one idle thread for every lever):
+Run from the repository root (about 15 minutes on one idle thread for every lever, the mesh levers included; the
+first mesh run adds about 90 s while anny builds its body, cached after):
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/gap_levers.py --plot docs/gap_levers.png
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/gap_levers.py --levers reference +pose
@@ -36,6 +41,7 @@ Run from the repository root (about 10 minutes on one idle thread for every leve
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
 import sys
 import time
@@ -81,7 +87,8 @@ CANON = ("close2", "open2", "blur2")
 DESC = ("k=50", "k=200", "sigma_scale=1.0", "n_neighbours=10", "r_outer=0.35", "r_outer=0.5", "r_inner=0.04")
 LEVERS = (["reference", "+clothed2"] + [f"+build:{b}" for b in BUILDS] + ["+elevation:10", "+elevation:-10",
           "+pose", "pose-clothed", "augment"] + [f"desc:{d}" for d in DESC] + [f"canon:{c}" for c in CANON]
-          + ["oracle"])
+          + ["mesh-bare", "mesh-for-clothed", "+mesh", "oracle"])
+MESH_LEVERS = ("mesh-bare", "mesh-for-clothed", "+mesh")
 
 #: the joint groups :func:`vary_pose` scales together (joint names containing one of the words)
 POSE_GROUPS = {"arm": ("shoulder", "elbow"), "leg": ("hip", "knee", "ankle"), "spine": ("chest", "neck")}
@@ -183,9 +190,30 @@ class Setup:
         if learned is None:
             raise SystemExit("the learned segmenter's models are not installed: the benchmark needs both real sets")
         raw["segmenter"] = learned
+        self._mesh: dict[tuple[str, int], np.ndarray] = {}
         self.real = {name: V.normalise_silhouettes(m, found, 128, framing.fill,
                                                    centre=(framing.centre_u, framing.centre_v))[found]
                      for name, (m, found) in raw.items()}
+
+    def mesh_masks(self, phenotype: str, dilate_px: int) -> np.ndarray:
+        """The swept plain sequences rendered as the Anny mesh (256 px), framed as real masks are (128 px)."""
+        key = (phenotype, dilate_px)
+        if key not in self._mesh:
+            from mesh_body import MeshBody, load_anny
+            body = MeshBody(self.motions[0].skeleton, load_anny(), phenotype)
+            framing = training_framing(self.codec, self.camera)
+            out = []
+            for sp in sweep_views(self.base_specs, self.config, VIEWS)[: len(self.plain_specs)]:
+                m = body.render(sp.motion, sp.azimuths(), Camera(image_size=(256, 256)))
+                found = m.reshape(len(m), -1).any(1)
+                out.append(V.normalise_silhouettes(m, found, 128, framing.fill,
+                                                   centre=(framing.centre_u, framing.centre_v))[found])
+            masks = np.concatenate(out)
+            if dilate_px:
+                disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
+                masks = np.stack([cv2.dilate(x.astype(np.uint8), disc) for x in masks]).astype(bool)
+            self._mesh[key] = masks
+        return self._mesh[key]
 
     def render(self, extra: list[SequenceSpec], camera: Camera | None = None, clothed_augment: bool = False,
                clothed_pose: bool = False) -> np.ndarray:
@@ -223,6 +251,12 @@ def lever_masks(setup: Setup, lever: str) -> np.ndarray:
     if lever.startswith("+elevation:"):
         cam = replace(setup.camera, elevation_deg=float(lever.split(":", 1)[1]))
         return setup.render([replace(sp, outfit=CLOTHES) for sp in plain], camera=cam)
+    if lever in MESH_LEVERS:
+        reference = setup.render([])
+        plain_masks = reference[: len(reference) // 2]
+        if lever == "+mesh":
+            return np.concatenate([reference, setup.mesh_masks("male", 1), setup.mesh_masks("female", 1)])
+        return np.concatenate([plain_masks, setup.mesh_masks("male", 0 if lever == "mesh-bare" else 1)])
     if lever == "+pose":
         return setup.render([replace(sp, motion=vary_pose(sp.motion, 1000 + j)) for j, sp in enumerate(plain)])
     raise ValueError(f"unknown lever {lever!r}; choose from {LEVERS}")
@@ -265,13 +299,16 @@ def plot(rows: list[dict], path: Path) -> None:
                 "render": ("C0", "o", "an extra render copy (clothed2, builds, elevation)"),
                 "pose": ("C1", "^", "pose variation"), "augment": ("C4", "v", "mask augmentation"),
                 "desc": ("C7", "D", "descriptor settings (another z space)"),
-                "canon": ("C5", "P", "masks canonicalised (another z space)"), "oracle": ("C2", "*", "oracle")}
+                "canon": ("C5", "P", "masks canonicalised (another z space)"), "oracle": ("C2", "*", "oracle"),
+                "mesh": ("C6", "X", "a realistic mesh body (MakeHuman, via anny)")}
 
     def family(lever: str) -> str:
         if lever.startswith(("+clothed2", "+build", "+elevation")):
             return "render"
         if "pose" in lever:
             return "pose"
+        if "mesh" in lever:
+            return "mesh"
         return lever.split(":")[0]
 
     seen = set()
@@ -302,10 +339,14 @@ def main() -> None:
     for lever in args.levers:
         if lever not in LEVERS:
             ap.error(f"--levers: unknown lever {lever!r}; choose from {' '.join(LEVERS)}")
+    levers = list(args.levers)
+    if any(lever in MESH_LEVERS for lever in levers) and importlib.util.find_spec("anny") is None:
+        print(f"skipping {', '.join(x for x in levers if x in MESH_LEVERS)}: they need 'anny' (pip install anny)")
+        levers = [x for x in levers if x not in MESH_LEVERS]
     t0 = time.perf_counter()
     setup = Setup()
     rows = []
-    for lever in tqdm(args.levers, desc="levers", unit="lever"):
+    for lever in tqdm(levers, desc="levers", unit="lever"):
         masks = lever_masks(setup, lever)
         runs = [measure(setup, lever, masks, seed) for seed in SEEDS]
         row = {"lever": lever, "masks": len(masks), "synthetic": float(np.mean([r[0] for r in runs]))}
