@@ -358,8 +358,8 @@ def main() -> None:
                    + ", ".join(f"{n} {row[n]:.4f} ({row[n + '_ratio']:.2f}x)" for n in setup.real))
     ref = next((r for r in rows if r["lever"] == "reference"), None)
     print(f"\nmedian nearest-training-z distance, mean of descriptor seeds {SEEDS} ({len(TRAIN)} clips × {VIEWS} "
-          f"views, {time.perf_counter() - t0:.0f} s); ratio = real / synthetic; Δ = real vs the reference set (the desc: "
-          "and canon: levers measure in another z space: read their ratio, not their Δ):")
+          f"views, {time.perf_counter() - t0:.0f} s); ratio = real / synthetic; Δ = real vs the reference set "
+          "(the desc: and canon: levers measure in another z space: read their ratio, not their Δ):")
     print(f"{'lever':22s} {'masks':>6s} {'synthetic':>9s} {'chroma':>8s} {'ratio':>6s} {'Δ':>6s} "
           f"{'segmenter':>9s} {'ratio':>6s} {'Δ':>6s}")
     for r in rows:

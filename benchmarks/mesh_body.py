@@ -4,7 +4,8 @@
 (CC0) inside its wheel. :func:`load_anny` reads the rest mesh (13,718 vertices, 27,420 triangles), the 104-bone
 rig's rest bone heads and the skinning weights for a few phenotypes. Nothing downloads: ``pip install anny``
 (benchmark-only; torchsil does not depend on it). The first call takes about 90 s (anny builds its blend
-shapes); the result is cached as ``.npz`` under ``~/.cache/torchsil``.
+shapes); the result is cached as ``.npz`` under ``~/.cache/torchsil``. ``python benchmarks/mesh_body.py`` draws
+``docs/mesh_body.png`` (:func:`picture`).
 
 :class:`MeshBody` retargets a motion onto the mesh by *segments*: each of the motion's 13 DeepMimic-style
 joints (root, chest, neck, hips, knees, ankles, shoulders, elbows) drives the mesh bones that belong to it
@@ -192,3 +193,42 @@ class MeshBody:
                              shift=4)
                 out.append(cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool))
         return np.stack(out)
+
+
+def picture(path: Path) -> None:
+    """Six frames of the DeepMimic walk seen side-on: the capsule body bare and clothed (the default training
+    renders) above Anny's male and female meshes (rendered at 256 px, area-downsampled to 128)."""
+    from dataclasses import replace
+
+    from torchsil.mocap.pose import PoseCodec
+    from torchsil.mocap.sources import load_motion
+    from torchsil.render.dataset import SequenceSpec, build_silhouette_set
+    from torchsil.render.variation import Outfit
+    from torchsil.training.domain_gap import CLOTHED_SHOES
+
+    walk = load_motion("humanoid3d_walk", fps=30.0)
+    codec = PoseCodec.from_motions([walk])
+    camera = Camera(image_size=(128, 128))
+    frames = range(0, 36, 6)
+    rows = []
+    for outfit in (Outfit(), Outfit(ease=0.015, shoes=CLOTHED_SHOES)):
+        s = build_silhouette_set([replace(SequenceSpec(walk, 0.0), outfit=outfit)], codec, camera=camera,
+                                 use_cache=False, progress=False)
+        rows.append([s.masks[i].numpy() for i in frames])
+    data = load_anny()
+    for phenotype in PHENOTYPES:
+        masks = MeshBody(walk.skeleton, data, phenotype).render(walk, 0.0, Camera(image_size=(256, 256)))
+        rows.append([cv2.resize(masks[i].astype(np.float32), (128, 128), interpolation=cv2.INTER_AREA) > 0.5
+                     for i in frames])
+    img = np.concatenate([np.concatenate([np.pad(m, 1, constant_values=1) for m in r], 1) for r in rows], 0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), (img * 255).astype(np.uint8))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description="draw the capsule bodies beside Anny's meshes (needs pip install anny)")
+    ap.add_argument("--picture", type=Path, default=Path("docs/mesh_body.png"))
+    picture(ap.parse_args().picture)
