@@ -1,29 +1,15 @@
 """benchmarks/gap_levers.py's pose variation: identity at scale 1, exact scaling of each joint's deviation."""
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
 
 from torchsil.mocap.rotations import matrix_to_axis_angle
-from torchsil.mocap.sources import load_motion
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def levers():
-    spec = importlib.util.spec_from_file_location("gap_levers", REPO / "benchmarks" / "gap_levers.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-@pytest.fixture(scope="module")
-def walk():
-    return load_motion("humanoid3d_walk", fps=30.0)
+def levers(benchmark_module):
+    return benchmark_module("gap_levers")
 
 
 NO_OFFSET = {"arm": 0.0, "leg": 0.0, "spine": 0.0}

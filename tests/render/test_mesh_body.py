@@ -2,32 +2,16 @@
 and turns a limb the mesh holds differently onto the skeleton's rest direction. No anny needed."""
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
 
-from torchsil.mocap.sources import load_motion
 from torchsil.render.camera import Camera
 
-REPO = Path(__file__).resolve().parents[2]
-
 
 @pytest.fixture(scope="module")
-def mb():
-    sys.path.insert(0, str(REPO / "benchmarks"))
-    spec = importlib.util.spec_from_file_location("mesh_body", REPO / "benchmarks" / "mesh_body.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-@pytest.fixture(scope="module")
-def walk():
-    return load_motion("humanoid3d_walk", fps=30.0)
+def mb(benchmark_module):
+    return benchmark_module("mesh_body")
 
 
 def skeleton_as_mesh(mb, walk, arm_out: bool = False):
