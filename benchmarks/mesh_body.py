@@ -90,7 +90,7 @@ def load_anny(cache: Path | None = None) -> dict[str, np.ndarray]:
     except ImportError:
         raise SystemExit("the mesh levers need the 'anny' package (MakeHuman's CC0 body): pip install anny")
     version = getattr(anny, "__version__", "unknown")
-    path = (cache or Path.home() / ".cache" / "torchsil") / f"anny_{version}_bodies.npz"
+    path = (cache or Path.home() / ".cache" / "torchsil") / f"anny_{version}_{'_'.join(PHENOTYPES)}.npz"
     if path.is_file():
         return dict(np.load(path))
     model = anny.Anny()
