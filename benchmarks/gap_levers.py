@@ -191,6 +191,7 @@ class Setup:
             raise SystemExit("the learned segmenter's models are not installed: the benchmark needs both real sets")
         raw["segmenter"] = learned
         self._mesh: dict[tuple[str, int], np.ndarray] = {}
+        self._reference: np.ndarray | None = None
         self.real = {name: V.normalise_silhouettes(m, found, 128, framing.fill,
                                                    centre=(framing.centre_u, framing.centre_v))[found]
                      for name, (m, found) in raw.items()}
@@ -214,6 +215,12 @@ class Setup:
                 masks = np.stack([cv2.dilate(x.astype(np.uint8), disc) for x in masks]).astype(bool)
             self._mesh[key] = masks
         return self._mesh[key]
+
+    def reference_masks(self) -> np.ndarray:
+        """The reference set's training masks (rendered once)."""
+        if self._reference is None:
+            self._reference = self.render([])
+        return self._reference
 
     def render(self, extra: list[SequenceSpec], camera: Camera | None = None, clothed_augment: bool = False,
                clothed_pose: bool = False) -> np.ndarray:
@@ -239,7 +246,9 @@ class Setup:
 def lever_masks(setup: Setup, lever: str) -> np.ndarray:
     """The training masks of one lever (the descriptor and canonicalisation levers use the reference's)."""
     plain = setup.plain_specs
-    if lever in ("reference", "oracle", "augment", "pose-clothed") or lever.startswith(("desc:", "canon:")):
+    if lever in ("reference", "oracle") or lever.startswith(("desc:", "canon:")):
+        return setup.reference_masks()
+    if lever in ("augment", "pose-clothed"):
         return setup.render([], clothed_augment=lever == "augment", clothed_pose=lever == "pose-clothed")
     if lever == "+clothed2":  # exactly what training_specs makes for appearance_copies=2
         specs = training_specs(replace(setup.config, appearance_copies=2), setup.motions, setup.views)
@@ -252,7 +261,7 @@ def lever_masks(setup: Setup, lever: str) -> np.ndarray:
         cam = replace(setup.camera, elevation_deg=float(lever.split(":", 1)[1]))
         return setup.render([replace(sp, outfit=CLOTHES) for sp in plain], camera=cam)
     if lever in MESH_LEVERS:
-        reference = setup.render([])
+        reference = setup.reference_masks()
         plain_masks = reference[: len(reference) // 2]
         if lever == "+mesh":
             return np.concatenate([reference, setup.mesh_masks("male", 1), setup.mesh_masks("female", 1)])
@@ -262,8 +271,8 @@ def lever_masks(setup: Setup, lever: str) -> np.ndarray:
     raise ValueError(f"unknown lever {lever!r}; choose from {LEVERS}")
 
 
-def measure(setup: Setup, lever: str, train_masks: np.ndarray, seed: int) -> tuple[float, dict[str, float]]:
-    """(synthetic distance, {real set: distance}) for one lever and descriptor seed."""
+def measure(setup: Setup, lever: str, train_masks: np.ndarray) -> list[tuple[float, dict[str, float]]]:
+    """(synthetic distance, {real set: distance}) for one lever, one pair per descriptor seed of :data:`SEEDS`."""
     kwargs = {}
     op = lever.split(":", 1)[1] if lever.startswith("canon:") else None
     if lever.startswith("desc:"):
@@ -274,17 +283,22 @@ def measure(setup: Setup, lever: str, train_masks: np.ndarray, seed: int) -> tup
         return outlines(canonical(m, op) if op else m)
 
     p_train, v_train = prep(train_masks)
-    desc, _ = fit_descriptor(p_train, v_train, seed=seed, progress=False, **{"k": 100, **kwargs})
-    with torch.no_grad():
-        z_train = desc(p_train, v_train)
-        syn = nn_median(desc(*prep(setup.test_masks)), z_train)
-        real_z = {name: desc(*prep(m)) for name, m in setup.real.items()}
-        if lever == "oracle":
-            other = {"chroma": "segmenter", "segmenter": "chroma"}
-            dist = {name: nn_median(z, torch.cat([z_train, real_z[other[name]]])) for name, z in real_z.items()}
-        else:
-            dist = {name: nn_median(z, z_train) for name, z in real_z.items()}
-    return syn, dist
+    test = prep(setup.test_masks)
+    real = {name: prep(m) for name, m in setup.real.items()}
+    out = []
+    for seed in SEEDS:
+        desc, _ = fit_descriptor(p_train, v_train, seed=seed, progress=False, **{"k": 100, **kwargs})
+        with torch.no_grad():
+            z_train = desc(p_train, v_train)
+            syn = nn_median(desc(*test), z_train)
+            real_z = {name: desc(*pv) for name, pv in real.items()}
+            if lever == "oracle":
+                other = {"chroma": "segmenter", "segmenter": "chroma"}
+                dist = {name: nn_median(z, torch.cat([z_train, real_z[other[name]]])) for name, z in real_z.items()}
+            else:
+                dist = {name: nn_median(z, z_train) for name, z in real_z.items()}
+        out.append((syn, dist))
+    return out
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -348,7 +362,7 @@ def main() -> None:
     rows = []
     for lever in tqdm(levers, desc="levers", unit="lever"):
         masks = lever_masks(setup, lever)
-        runs = [measure(setup, lever, masks, seed) for seed in SEEDS]
+        runs = measure(setup, lever, masks)
         row = {"lever": lever, "masks": len(masks), "synthetic": float(np.mean([r[0] for r in runs]))}
         for name in setup.real:
             row[name] = float(np.mean([r[1][name] for r in runs]))
