@@ -45,8 +45,8 @@ def artifacts() -> Path:
 
 
 # ------------------------------------------------------------------------------------ one tiny trained model
-#: the tiny training run shared by tests/training and tests/video (CI trains once): two short DeepMimic clips,
-#: 2 views, a small descriptor and basis, one value per grid, one closed-loop round (about 20 s on one core)
+#: the tiny training run shared by tests/training, tests/cli and tests/tracking (CI trains once): two short DeepMimic
+#: clips, 2 views, a small descriptor and basis, one value per grid, one closed-loop round (about 20 s on one core)
 TINY_TRAIN_CONFIG = dict(
     train=("humanoid3d_walk:x2", "humanoid3d_run:x2"), val="walker/turn_right1:x2", test="walker/turn_left1:x2",
     views=2, n_points=100, codebook_k=24, max_centres=200, beta_x_scales=(0.1,), beta_z_scales=(30.0,),
@@ -93,3 +93,10 @@ def tiny_training(tmp_path_factory, training_cache) -> TinyTraining:
     config = tiny_train_config(out)
     tracker, report = train(config, progress=False)
     return TinyTraining(config=config, tracker=tracker, report=report, out=out)
+
+
+# ------------------------------------------------------------------- fixtures shared across test packages
+# (defined beside their helpers; imported here so that every package's tests see them)
+from hand_tracker import export_dir, observations, onnx_tracker, scene, tracker  # noqa: E402,F401
+from stick_figures import masks, stick_batch  # noqa: E402,F401
+from synthetic_video import synthetic_video, tiny_export, tiny_model  # noqa: E402,F401

@@ -1,7 +1,7 @@
 """kornia.geometry.conversions held to torchsil.mocap.rotations (the measured basis of ARCHITECTURE.md, "kornia").
 
 torchsil keeps its own rotation code (kornia is as correct but not as fast at the package's sizes:
-benchmarks/bench_kornia.py); these tests pin down what was measured, so a kornia upgrade that changes a
+studies/kornia/bench_kornia.py); these tests pin down what was measured, so a kornia upgrade that changes a
 convention shows here: both use (w, x, y, z); kornia's quaternion sign is not canonicalised to w >= 0; its Euler
 angles are one order only (ZYX as roll, pitch, yaw), where BVH needs six orders and 1- and 2-channel joints.
 """

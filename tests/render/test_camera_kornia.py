@@ -2,7 +2,7 @@
 
 torchsil keeps its projection (ARCHITECTURE.md, "kornia"): kornia replaces only its last lines (the dot
 products and the division) and needs a [B, 4, 4] extrinsic and a [3, 3] intrinsic built first, for the same
-time (benchmarks/bench_kornia.py). This test pins the mapping: kornia's image y is down, so the rotation's rows
+time (studies/kornia/bench_kornia.py). This test pins the mapping: kornia's image y is down, so the rotation's rows
 are (right, -cam_up, forward) and the intrinsic has f on the diagonal and (W/2, H/2) as principal point.
 """
 from __future__ import annotations

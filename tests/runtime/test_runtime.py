@@ -61,7 +61,7 @@ def test_describe_matches_torch(onnx_tracker, tracker, scene, n_points):
     assert np.array_equal(empty, ref_empty) and empty[6:8].all() and (z[empty] == 0).all()
     assert np.allclose(z[~empty].sum(1), 1.0, atol=1e-5)
     # ONNX Runtime's float32 atan2/log may move a pair within an ulp of a bin edge to the next bin
-    # (tests/descriptors/test_onnx.py); one moved pair changes one point's votes, i.e. z by at most 2/N in L1
+    # (tests/deploy/test_descriptor_onnx.py); one moved pair changes one point's votes, i.e. z by at most 2/N in L1
     N = n_points or tracker.config.n_points
     l1 = np.abs(z - ref_z).sum(1)
     assert (l1 <= 2 * 2.0 / N).all() and np.median(l1) < 1e-5

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ABSENT, SyntheticVideo
+from synthetic_video import ABSENT, SyntheticVideo
+from torchsil.runtime import background as B
+from torchsil.runtime import framing as F
 from torchsil.runtime import video as V
 
 REPO = Path(__file__).resolve().parents[2]
@@ -121,7 +123,7 @@ def test_feature_synthetic_video(synthetic_video: SyntheticVideo, artifacts):
     truth = synthetic_video.truth
     assert frames.shape == truth.shape + (3,) and frames.dtype == np.uint8
     assert fps == pytest.approx(synthetic_video.fps)
-    track = V.extract_silhouettes(frames)
+    track = B.extract_silhouettes(frames)
     assert len(track) == len(truth)
     assert track.masks.shape == truth.shape and track.masks.dtype == np.bool_
     assert track.boxes.shape == (len(truth), 4) and track.found.shape == (len(truth),)
@@ -150,7 +152,7 @@ def test_feature_synthetic_video(synthetic_video: SyntheticVideo, artifacts):
 
 def test_feature_mog2_synthetic(synthetic_video: SyntheticVideo):
     frames, _ = V.read_video(synthetic_video.path)
-    track = V.extract_silhouettes(frames, method="mog2")
+    track = B.extract_silhouettes(frames, method="mog2")
     truth = synthetic_video.truth
     present = truth.reshape(len(truth), -1).any(1)
     assert not track.found[ABSENT]
@@ -162,7 +164,7 @@ def test_feature_real_video(shared_data, artifacts):
     path = shared_data / "video" / "cg_greenscreen_character_walking_short.avi"
     frames, fps = V.read_video(path, max_height=360)
     assert frames.shape[1] == 360 and fps == pytest.approx(30.0)
-    track = V.extract_silhouettes(frames)
+    track = B.extract_silhouettes(frames)
     assert track.found.mean() >= 0.9
     b = track.boxes[track.found]
     h, w = b[:, 3] - b[:, 1], b[:, 2] - b[:, 0]
@@ -172,7 +174,7 @@ def test_feature_real_video(shared_data, artifacts):
     assert np.ptp(b[:, 3]) <= 0.05 * frames.shape[1]  # feet on one floor line: the shadow is not attached
     centre_u = 0.5 * (b[:, 0] + b[:, 2])
     assert centre_u[-1] < centre_u[0] - 0.3 * frames.shape[2]  # walks right to left across the frame
-    norm = V.normalise_silhouettes(track.masks, track.found)
+    norm = F.normalise_silhouettes(track.masks, track.found)
     assert norm.shape == (len(frames), 128, 128)
     rows = []
     for t in np.linspace(0, len(frames) - 1, 4).round().astype(int):
@@ -189,9 +191,9 @@ def test_feature_real_video(shared_data, artifacts):
 def test_background_chunked_median_vs_direct():
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 256, size=(61, 30, 2000, 3), dtype=np.uint8)  # several row blocks
-    bg = V.estimate_background(frames, samples=61)
+    bg = B.estimate_background(frames, samples=61)
     np.testing.assert_array_equal(bg, np.round(np.median(frames, axis=0)).astype(np.uint8))
-    few = V.estimate_background(frames, samples=3)  # frames 0, 30, 60
+    few = B.estimate_background(frames, samples=3)  # frames 0, 30, 60
     np.testing.assert_array_equal(few, np.median(frames[[0, 30, 60]], axis=0).astype(np.uint8))
 
 
@@ -205,10 +207,10 @@ def test_foreground_mask_vs_loop():
     frame[0, 0] = (bg[0, 0] * 0.1).astype(np.uint8)  # far too dark for a shadow: foreground
     for args in [(30.0, 4.0, (0.3, 0.97), 0.06, 2.0), (10.0, 0.0, (0.5, 0.9), 0.02, 1.0),
                  (60.0, 8.0, (0.2, 0.97), 0.0, 2.0)]:
-        fast = V.foreground_mask(frame, bg, threshold=args[0], noise_factor=args[1], shadow_ratio=args[2],
+        fast = B.foreground_mask(frame, bg, threshold=args[0], noise_factor=args[1], shadow_ratio=args[2],
                                  shadow_chroma=args[3], highlight_ratio=args[4])
         np.testing.assert_array_equal(fast, ref_foreground(frame, bg, *args))
-    fg = V.foreground_mask(frame, bg)
+    fg = B.foreground_mask(frame, bg)
     assert fg[2:6, 3:9].all() and not fg[7:11, 2:8].any() and fg[0, 0]
     lit = fg[7:11, 10:14]
     assert not lit[(bg[7:11, 10:14].astype(int) * 1.4 < 255).all(-1)].any()  # unsaturated lit pixels: background
@@ -218,7 +220,7 @@ def test_largest_component_vs_bfs():
     rng = np.random.default_rng(2)
     for _ in range(5):
         mask = cv2.GaussianBlur(rng.random((40, 50)), (0, 0), 1.5) > 0.52
-        person, box = V.largest_person_component(mask, min_area=0.0, max_area=1.0, aspect=(0.01, 100.0),
+        person, box = B.largest_person_component(mask, min_area=0.0, max_area=1.0, aspect=(0.01, 100.0),
                                                  merge_fraction=1.0, fill_holes=False)
         comps = ref_components(mask, 8)
         sizes = sorted(len(c) for c in comps)
@@ -238,7 +240,7 @@ def test_fill_holes_vs_bfs():
     for _ in range(5):
         mask = cv2.GaussianBlur(rng.random((30, 30)), (0, 0), 1.0) > 0.45
         for max_hole in (0, 3, 20, 1000):
-            np.testing.assert_array_equal(V._fill_small_holes(mask, max_hole), ref_fill_holes(mask, max_hole))
+            np.testing.assert_array_equal(B._fill_small_holes(mask, max_hole), ref_fill_holes(mask, max_hole))
 
 
 def test_component_person_rules():
@@ -248,19 +250,19 @@ def test_component_person_rules():
     mask[70:76, 58:64] = True  # a fragment overlapping the box: merged
     mask[40:45, 45:50] = False  # a small hole: filled
     mask[2:4, 2:4] = True  # speckle
-    person, box = V.largest_person_component(mask, min_area=0.01)
+    person, box = B.largest_person_component(mask, min_area=0.01)
     assert box.tolist() == [40, 20, 64, 80]
     assert person[40:45, 45:50].all() and person[70:76, 58:64].all() and not person[82:86].any()
     assert not person[2:4, 2:4].any()
-    _, none = V.largest_person_component(mask, min_area=0.2)  # too small
+    _, none = B.largest_person_component(mask, min_area=0.2)  # too small
     assert none is None
     flat = np.zeros((100, 100), bool)
     flat[50:60, 10:90] = True  # a car, not a person
-    p, none = V.largest_person_component(flat)
+    p, none = B.largest_person_component(flat)
     assert none is None and not p.any()
-    _, none = V.largest_person_component(np.zeros((10, 10), bool))
+    _, none = B.largest_person_component(np.zeros((10, 10), bool))
     assert none is None
-    kept, _ = V.largest_person_component(mask, min_area=0.01, fill_holes=False)
+    kept, _ = B.largest_person_component(mask, min_area=0.01, fill_holes=False)
     assert not kept[40:45, 45:50].any()
 
 
@@ -271,16 +273,16 @@ def test_refine_edges_recovers_sharp_edge():
     truth = np.zeros((40, 40), bool)
     truth[10:30, 12:28] = True
     grown = cv2.dilate(truth.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    np.testing.assert_array_equal(V.refine_edges(frame, bg, grown, band=1), truth)
+    np.testing.assert_array_equal(B.refine_edges(frame, bg, grown, band=1), truth)
     shrunk = cv2.erode(truth.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    np.testing.assert_array_equal(V.refine_edges(frame, bg, shrunk, band=2), truth)
-    np.testing.assert_array_equal(V.refine_edges(frame, bg, grown, band=0), grown)
+    np.testing.assert_array_equal(B.refine_edges(frame, bg, shrunk, band=2), truth)
+    np.testing.assert_array_equal(B.refine_edges(frame, bg, grown, band=0), grown)
 
 
 def test_normalise_pure_translation_is_exact():
     mask = np.zeros((1, 200, 300), bool)
     mask[0, 50:114, 100:120] = True  # 64 tall, 20 wide: fill 0.5 of 128 is scale 1; centroid at column 110
-    out = V.normalise_silhouettes(mask, np.array([True]), size=128, fill=0.5)
+    out = F.normalise_silhouettes(mask, np.array([True]), size=128, fill=0.5)
     expect = np.zeros((128, 128), bool)
     expect[32:96, 54:74] = True
     np.testing.assert_array_equal(out[0], expect)
@@ -289,7 +291,7 @@ def test_normalise_pure_translation_is_exact():
 def test_normalise_vs_area_reference(synthetic_video: SyntheticVideo):
     masks = synthetic_video.truth[[0, 9, 31]]
     for fill, centre in ((0.8, (0.5, 0.5)), (0.6, (0.45, 0.55))):
-        fast = V.normalise_silhouettes(masks, size=64, fill=fill, centre=centre)
+        fast = F.normalise_silhouettes(masks, size=64, fill=fill, centre=centre)
         for t in range(len(masks)):
             slow = ref_normalise(masks[t], 64, fill, centre)
             score = iou(fast[t][None], slow[None])[0]
@@ -303,15 +305,15 @@ def test_normalise_found_and_inputs(device):
     masks[0, 10:40, 15:25] = True
     masks[1, 5:45, 5:20] = True
     found = np.array([True, False, False])
-    out = V.normalise_silhouettes(masks, found, size=32, fill=0.75)
+    out = F.normalise_silhouettes(masks, found, size=32, fill=0.75)
     assert out.shape == (3, 32, 32) and out.dtype == np.bool_
     assert out[0].any() and not out[1].any() and not out[2].any()
-    auto = V.normalise_silhouettes(masks, size=32, fill=0.75)  # found inferred from nonempty masks
+    auto = F.normalise_silhouettes(masks, size=32, fill=0.75)  # found inferred from nonempty masks
     assert auto[1].any() and not auto[2].any()
-    ten = V.normalise_silhouettes(torch.from_numpy(masks).to(device), torch.from_numpy(found).to(device),
+    ten = F.normalise_silhouettes(torch.from_numpy(masks).to(device), torch.from_numpy(found).to(device),
                                   size=32, fill=0.75)
     np.testing.assert_array_equal(ten, out)
-    np.testing.assert_array_equal(V.normalise_silhouettes(masks.astype(np.uint8) * 255, found, 32, 0.75), out)
+    np.testing.assert_array_equal(F.normalise_silhouettes(masks.astype(np.uint8) * 255, found, 32, 0.75), out)
 
 
 def test_normalise_matches_renderer_framing():
@@ -330,12 +332,12 @@ def test_normalise_matches_renderer_framing():
         lo = render_silhouettes(pts, body, azs, camera=Camera(image_size=(128, 128)), height=height).numpy()
         hi = render_silhouettes(pts, body, azs, camera=Camera(image_size=(512, 512), fill=0.5),
                                 height=height).numpy()
-        fr = V.measure_framing(lo)
-        out = V.normalise_silhouettes(hi, size=128, fill=fr.fill, centre=(fr.centre_u, fr.centre_v))
-        got = V.measure_framing(out)
+        fr = F.measure_framing(lo)
+        out = F.normalise_silhouettes(hi, size=128, fill=fr.fill, centre=(fr.centre_u, fr.centre_v))
+        got = F.measure_framing(out)
         assert abs(got.fill - fr.fill) * 128 <= 1.0
         assert abs(got.centre_u - fr.centre_u) * 128 <= 1.0 and abs(got.centre_v - fr.centre_v) * 128 <= 1.0
-        same = V.normalise_silhouettes(lo, size=128, fill=fr.fill, centre=(fr.centre_u, fr.centre_v))
+        same = F.normalise_silhouettes(lo, size=128, fill=fr.fill, centre=(fr.centre_u, fr.centre_v))
         assert iou(out, same).mean() >= 0.85  # shapes agree once framed alike (resampling of a 128 px render)
 
 
@@ -343,12 +345,12 @@ def test_measure_framing():
     masks = np.zeros((3, 100, 80), bool)
     masks[0, 10:90, 30:50] = True
     masks[1, 20:80, 20:40] = True
-    fr = V.measure_framing(masks)  # frame 2 is empty: ignored
+    fr = F.measure_framing(masks)  # frame 2 is empty: ignored
     assert fr.fill == pytest.approx(0.7)
     assert fr.centre_u == pytest.approx(0.5 * (40 + 30) / 80)
     assert fr.centre_v == pytest.approx(0.5)
     with pytest.raises(ValueError, match="'masks'"):
-        V.measure_framing(np.zeros((2, 5, 5), bool))
+        F.measure_framing(np.zeros((2, 5, 5), bool))
 
 
 def test_read_video_options_and_errors(synthetic_video: SyntheticVideo, tmp_path):
@@ -428,38 +430,38 @@ def test_load_masks_errors(tmp_path):
 def test_exception_arguments():
     frames = np.zeros((2, 8, 8, 3), np.uint8)
     with pytest.raises(ValueError, match="'method'"):
-        V.extract_silhouettes(frames, method="knn")
+        B.extract_silhouettes(frames, method="knn")
     with pytest.raises(ValueError, match=r"'frames' must have shape \[T, H, W, 3\]"):
-        V.extract_silhouettes(np.zeros((2, 8, 8), np.uint8))
+        B.extract_silhouettes(np.zeros((2, 8, 8), np.uint8))
     with pytest.raises(TypeError, match="'frames' must have dtype uint8"):
-        V.extract_silhouettes(frames.astype(np.float32))
+        B.extract_silhouettes(frames.astype(np.float32))
     with pytest.raises(ValueError, match="'shadow_ratio'"):
-        V.extract_silhouettes(frames, shadow_ratio=(0.9, 0.5))
+        B.extract_silhouettes(frames, shadow_ratio=(0.9, 0.5))
     with pytest.raises(ValueError, match="'min_area'"):
-        V.extract_silhouettes(frames, min_area=0.7)
+        B.extract_silhouettes(frames, min_area=0.7)
     with pytest.raises(ValueError, match="'background'"):
-        V.extract_silhouettes(frames, method="mog2", background=frames[0])
+        B.extract_silhouettes(frames, method="mog2", background=frames[0])
     with pytest.raises(ValueError, match="'background' must have shape"):
-        V.foreground_mask(frames[0], np.zeros((8, 9, 3), np.uint8))
+        B.foreground_mask(frames[0], np.zeros((8, 9, 3), np.uint8))
     with pytest.raises(ValueError, match="'found' must have shape"):
-        V.normalise_silhouettes(np.zeros((2, 8, 8), bool), np.zeros(3, bool))
+        F.normalise_silhouettes(np.zeros((2, 8, 8), bool), np.zeros(3, bool))
     with pytest.raises(ValueError, match="'fill'"):
-        V.normalise_silhouettes(np.zeros((2, 8, 8), bool), fill=1.5)
+        F.normalise_silhouettes(np.zeros((2, 8, 8), bool), fill=1.5)
     with pytest.raises(ValueError, match="'centre"):
-        V.normalise_silhouettes(np.zeros((2, 8, 8), bool), centre=(0.5, 2.0))
+        F.normalise_silhouettes(np.zeros((2, 8, 8), bool), centre=(0.5, 2.0))
     with pytest.raises(ValueError, match="'window'"):
-        V.refine_edges(frames[0], frames[0], np.zeros((8, 8), bool), window=4)
+        B.refine_edges(frames[0], frames[0], np.zeros((8, 8), bool), window=4)
     with pytest.raises(TypeError, match="'masks' must be a numpy.ndarray"):
-        V.normalise_silhouettes([[[True]]])
+        F.normalise_silhouettes([[[True]]])
 
 
 def test_normalisation_transforms_map_box_and_centroid(synthetic_video: SyntheticVideo):
     masks = synthetic_video.truth
     fill, centre, size = 0.7, (0.45, 0.55), 96
-    tf = V.normalisation_transforms(masks, size=size, fill=fill, centre=centre)
+    tf = F.normalisation_transforms(masks, size=size, fill=fill, centre=centre)
     assert tf.shape == (len(masks), 2, 3)
     assert np.isnan(tf[ABSENT]).all()
-    out = V.normalise_silhouettes(masks, size=size, fill=fill, centre=centre)
+    out = F.normalise_silhouettes(masks, size=size, fill=fill, centre=centre)
     for t in (0, 9, 40):
         ys, xs = np.nonzero(masks[t])
         s, tu, tv = tf[t, 0, 0], tf[t, 0, 2], tf[t, 1, 2]

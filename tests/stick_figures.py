@@ -1,4 +1,5 @@
-"""Masks drawn with OpenCV for the descriptor tests (ellipses, rings, stick figures), until rendered ones are used."""
+"""Masks drawn with OpenCV for the descriptor and descriptor-export tests (ellipses, rings, stick figures); the
+fixtures are registered by ``tests/conftest.py``."""
 from __future__ import annotations
 
 import math

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import SyntheticVideo
+from synthetic_video import SyntheticVideo
 from torchsil.cli import main
 
 

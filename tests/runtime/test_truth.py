@@ -1,4 +1,4 @@
-"""The green-screen clip's ground truth (tests/segment/segment_helpers.py): the luma-refined chroma key against its
+"""The green-screen clip's ground truth (torchsil.runtime.greenscreen): the luma-refined chroma key against its
 slow reference, on synthetic 4:2:0 frames whose true coverage is known, and its outline on the real clip."""
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from segment_helpers import (KEYS, chroma_background, iou, luma_refined_alpha, luma_refined_alpha_loop,
-                             person_alpha)
+from segment_helpers import iou, luma_refined_alpha_loop
+from torchsil.runtime.greenscreen import KEYS, chroma_background, luma_refined_alpha, person_alpha
 
 SCREEN = (2, 249, 9)  # BGR of the clip's green screen (luma 149)
 
@@ -152,7 +152,7 @@ def test_exception():
 def test_paste_compositing_equation():
     """paste() against the compositing equation on a frame made by it: I = α F + (1 − α) G with a known person
     colour F and screen G; the composite must be α F + (1 − α) B (to rounding), also where 0 < α < 1."""
-    from segment_helpers import paste, screen_colour
+    from torchsil.runtime.composite import paste, screen_colour
 
     rng = np.random.default_rng(3)
     H, W = 40, 60

@@ -10,7 +10,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from segment_helpers import REPO, iou, iou_loop, jpeg, load_clip, panning_composite, shaking_composite
+from segment_helpers import REPO, iou, iou_loop, load_clip
+from torchsil.runtime.composite import jpeg, panning_composite, shaking_composite
 from torchsil.runtime import segment as S
 
 needs_models = pytest.mark.skipif(not S.learned_available(), reason="learned segmenter models not installed")
@@ -226,10 +227,10 @@ def test_exception_learned(learned, tmp_path):
 # ---------------------------------------------------------------------------------------------- features
 @needs_models
 def test_feature_greenscreen(clip, learned):
-    """Learned masks against the luma-refined chroma-key truth of the real clip (segment_helpers.py).
+    """Learned masks against the luma-refined chroma-key truth of the real clip (torchsil.runtime.greenscreen).
 
     Measured (every 3rd frame, 640 × 360): learned IoU median 0.987, min 0.970. Against the colour key alone
-    (the truth before, whose edge sits 2–4 720p pixels inside the person: docs/segment.md) 0.91 / 0.89.
+    (the truth before, whose edge sits 2–4 720p pixels inside the person: docs/guides/segmentation.md) 0.91 / 0.89.
     A static green screen is background subtraction's best case (median: 0.96 here), so no ranking is
     asserted."""
     frames, _, truth = clip
@@ -320,7 +321,7 @@ def test_feature_low_contrast_detection(shared_data, learned):
     bench_segment.py made it before the luma-refined truth: colour key alone, plain alpha blend), the selfie
     stage is sure of the head only (p > 0.5 boxes 33 × 38 px) and the pose model finds no person in a crop around
     it: the lower threshold (coarse_low) boxes the body (as the zoomed pass would, after it). A marginal frame:
-    on today's composite (luma-refined key, :func:`segment_helpers.paste`) one threshold finds the person."""
+    on today's composite (luma-refined key, :func:`torchsil.runtime.composite.paste`) one threshold finds the person."""
     frames, alpha, truth = load_clip(shared_data, key="chroma")
     mirrored = shaking_composite(frames[:, :, ::-1].copy(), alpha[:, :, ::-1].copy(), seed=2, dark=True,
                                  unmix=False)[0]
@@ -354,7 +355,7 @@ def test_feature_small_person(clip, learned):
 @needs_models
 def test_feature_no_person(learned):
     rng = np.random.default_rng(3)
-    from segment_helpers import textured_panorama
+    from torchsil.runtime.composite import textured_panorama
 
     scene = textured_panorama(360, 640, seed=5)
     noisy = np.clip(scene + rng.normal(0, 3, scene.shape), 0, 255).astype(np.uint8)
@@ -380,7 +381,7 @@ def test_segment_never_imports_torch(tmp_path):
 
 def test_person_in_window_vs_full_frame():
     """The windowed component pass against the full-frame video.largest_person_component (the reference)."""
-    from torchsil.runtime.video import largest_person_component
+    from torchsil.runtime.background import largest_person_component
     import cv2
 
     rng = np.random.default_rng(4)

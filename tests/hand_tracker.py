@@ -1,5 +1,6 @@
-"""Fixtures for the ONNX export and runtime tests: a small tracker built by hand from rendered silhouettes of a
-DeepMimic walk (so its kernels are active on real outlines), exported once per session."""
+"""Fixtures for the ONNX export, deploy and runtime tests (registered by ``tests/conftest.py``): a small tracker
+built by hand from rendered silhouettes of a DeepMimic walk (so its kernels are active on real outlines), exported
+once per session."""
 from __future__ import annotations
 
 import warnings

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import SyntheticVideo
+from synthetic_video import SyntheticVideo
 from torchsil.cli import main
 from torchsil.mocap.deepmimic import load_deepmimic
 from torchsil.mocap.pose import PoseCodec
@@ -16,6 +16,7 @@ from torchsil.render.body import body_model, body_points
 from torchsil.render.camera import Camera
 from torchsil.render.silhouettes import render_silhouettes, standing_centre
 from torchsil.runtime import quality as Q
+from torchsil.runtime import framing as F
 from torchsil.runtime import video as V
 from torchsil.tracking.quality import mask_iou, reference_reprojection_iou, render_poses, reprojection_iou
 
@@ -83,10 +84,10 @@ def test_reprojection_iou_vs_slow_reference(walk):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     assert np.isnan(got[2]) and np.nanmax(got) < 1.0
     # reframed as the video silhouettes are: the render goes through normalise_silhouettes first
-    framing = (0.7, 0.5, 0.5)
-    norm_truth = V.normalise_silhouettes(truth, None, size, 0.7, centre=(0.5, 0.5))
+    framing = F.Framing(0.7, 0.5, 0.5, size)
+    norm_truth = F.normalise_silhouettes(truth, None, size, 0.7, centre=(0.5, 0.5))
     r = slow_render(codec, moved, size)
-    want = slow_iou(V.normalise_silhouettes(r, None, size, 0.7, centre=(0.5, 0.5)), norm_truth)
+    want = slow_iou(F.normalise_silhouettes(r, None, size, 0.7, centre=(0.5, 0.5)), norm_truth)
     np.testing.assert_allclose(reprojection_iou(codec, moved, norm_truth, framing=framing).numpy(), want, atol=1e-12)
     assert reprojection_iou(codec, x, norm_truth, framing=framing).min() > 0.97  # the truth, reframed twice
 
@@ -104,6 +105,10 @@ def test_reprojection_iou_exception(walk):
         reprojection_iou(codec, x, seen, camera=Camera(image_size=(64, 64)))
     with pytest.raises(ValueError, match="'x'"):
         reprojection_iou(codec, torch.full_like(x, float("nan")), seen)
+    with pytest.raises(TypeError, match="'framing'"):
+        reprojection_iou(codec, x, seen, framing=(0.8, 0.5, 0.5))
+    with pytest.raises(ValueError, match="'framing'"):
+        reprojection_iou(codec, x, seen, framing=F.Framing(size=64))
 
 
 def test_reference_reprojection_iou(walk):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 
 
 # the tour's sizes are the real ones (12 gait cycles, k = 100 centres); the test runs it at a tenth of the cost

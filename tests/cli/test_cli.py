@@ -11,12 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ABSENT, SyntheticVideo
-from torchsil.runtime import video as V
+from synthetic_video import ABSENT, SyntheticVideo
 from torchsil.mocap.bvh import load_bvh
 from torchsil.cli import main
-from torchsil.cli.track import training_framing, _training_camera
-from torchsil.tracking.model_io import load_model, read_model_file
+from torchsil.tracking.model_io import load_model
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -127,24 +125,6 @@ def test_track_real_video(tiny_model, shared_data, tmp_path, capsys):
     assert np.mean([r["found"] == "1" for r in rows]) >= 0.9
 
 
-def test_training_framing_matches_training_renders(tiny_model):
-    """The mean-pose framing the CLI uses is within a pixel or two of the median framing of training renders."""
-    from torchsil.render.dataset import SequenceSpec, build_silhouette_set
-    from torchsil.mocap.deepmimic import load_deepmimic
-
-    payload = read_model_file(tiny_model)
-    codec = load_model(tiny_model).codec
-    camera = _training_camera(payload)
-    fr = training_framing(codec, camera)
-    walk = load_deepmimic("humanoid3d_walk")
-    specs = [SequenceSpec(walk, az) for az in (0.0, 90.0, 180.0, 270.0)]
-    rendered = build_silhouette_set(specs, codec, camera=camera, use_cache=False, progress=False)
-    ref = V.measure_framing(rendered.masks.numpy())
-    size = camera.image_size[0]
-    assert abs(fr.fill - ref.fill) * size <= 3.0
-    assert abs(fr.centre_u - ref.centre_u) * size <= 2.0 and abs(fr.centre_v - ref.centre_v) * size <= 2.0
-
-
 def _one_line_error(rc: int, err: str, *needles: str) -> None:
     assert rc == 2
     lines = [l for l in err.splitlines() if l.strip()]
@@ -226,7 +206,7 @@ def test_onnx_matches_torch(tiny_model, tiny_export, synthetic_video: SyntheticV
     a, b = np.load(tmp / "torch.npz"), np.load(tmp / "onnx.npz")
     assert int(a["start_frame"]) == int(b["start_frame"]) == 0
     # each side runs its own descriptor (float32 atan2/log can move a point pair across a bin edge, see
-    # tests/descriptors/test_onnx.py), and closed-loop tracking carries such differences on
+    # tests/deploy/test_descriptor_onnx.py), and closed-loop tracking carries such differences on
     np.testing.assert_allclose(b["x"], a["x"], rtol=1e-3, atol=0.05)
     np.testing.assert_array_equal(b["coasted"], a["coasted"])
     assert load_bvh(tmp / "onnx.bvh").num_frames == len(masks)

@@ -1,4 +1,5 @@
-"""A synthetic video with known silhouettes: rendered walker, textured noisy background, soft shadow, MJPG."""
+"""A synthetic video with known silhouettes (rendered walker, textured noisy background, soft shadow, MJPG), and the
+tiny model and export the CLI tests track it with. The fixtures are registered by ``tests/conftest.py``."""
 from __future__ import annotations
 
 from dataclasses import dataclass

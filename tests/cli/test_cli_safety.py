@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import SyntheticVideo
+from synthetic_video import SyntheticVideo
 from torchsil.cli import main
 from torchsil.mocap.bvh import load_bvh
 from torchsil.runtime.atomic import TEMP_MARK
