@@ -10,7 +10,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["match_shape", "check_param", "check_probability", "check_int", "check_array", "as_array"]
+__all__ = ["match_shape", "check_param", "check_probability", "check_int", "check_array", "as_array", "check_pair",
+           "as_bool_masks"]
 
 
 def match_shape(actual: Sequence[int], name: str, shape: Sequence[str | int],
@@ -140,3 +141,24 @@ def as_array(x: Any, name: str, shape: Sequence[str | int], bound: dict | None =
             raise TypeError(f"'{name}' must hold numbers, got dtype {x.dtype} instead")
         x = np.ascontiguousarray(x, dtype=np.bool_ if dtype is bool else dtype)
     return x, bound
+
+
+def check_pair(name: str, value: Any, low: float, high: float | None = None, *, ordered: bool = True
+               ) -> tuple[float, float]:
+    """A pair of numbers in ``[low, high]``; ``ordered``: a range ``(lo, hi)`` with ``lo < hi``."""
+    if not (isinstance(value, (tuple, list)) and len(value) == 2):
+        what = "(lo, hi)" if ordered else "(a, b)"
+        raise ValueError(f"The '{name}' parameter must be a pair {what} of numbers, got {value!r} instead")
+    lo = float(check_param(f"{name}[0]", value[0], low=low, high=high))
+    hi = float(check_param(f"{name}[1]", value[1], low=low, high=high))
+    if ordered and not lo < hi:
+        raise ValueError(f"The '{name}' parameter must have lo < hi, got {value!r} instead")
+    return lo, hi
+
+
+def as_bool_masks(masks: Any, name: str) -> np.ndarray:
+    """``[T, H, W]`` bool/uint8 array (or anything with ``.numpy()``, e.g. a CPU tensor) → bool array."""
+    if not isinstance(masks, np.ndarray) and hasattr(masks, "detach"):
+        masks = masks.detach().cpu().numpy()
+    check_array(masks, name, ["T", "H", "W"], (np.bool_, np.uint8))
+    return masks if masks.dtype == np.bool_ else masks > 0

@@ -1,6 +1,6 @@
 """Person masks from video frames: a learned segmenter (MediaPipe's models on ONNX Runtime) or background subtraction.
 
-On real footage the silhouette front end decides the result. Background subtraction (:mod:`torchsil.runtime.video`)
+On real footage the silhouette front end decides the result. Background subtraction (:mod:`torchsil.runtime.background`)
 needs a static camera and a background that shows in most frames; the learned backend needs no background model (it
 follows the person from frame to frame through the pose model's landmarks), so it works with a moving camera and a
 person who stands still. Three backends share one interface,
@@ -14,7 +14,7 @@ person who stands still. Three backends share one interface,
        (landscape, input 144 × 256) on the whole frame. The frame is resized (area interpolation, aspect kept)
        to fit 256 × 144 and letterboxed with zeros, converted to RGB float in [0, 1]; the output probability is
        cropped back to the letterbox's content. The person-sized components of ``probability > 0.5``, at that
-       resolution (:func:`torchsil.runtime.video.largest_person_component`'s person first, then the others by
+       resolution (:func:`torchsil.runtime.background.largest_person_component`'s person first, then the others by
        area, at most ``candidates``), give candidate boxes, scaled to the frame; if none holds a person (stage
        2), those of ``probability > coarse_low`` (0.2) are tried too, then (``zoom``) those of the selfie
        model run at twice the resolution on 3 × 3 overlapping half-size tiles (a small, distant person); none →
@@ -37,13 +37,13 @@ person who stands still. Three backends share one interface,
        grey levels (radius ``refine_radius`` pixels of the model's 256 × 256 output, ``eps = refine_eps``),
        moves the 0.5 contour onto the image's edges where the image has them (the model's output is coarser
        than the frame when the person is large), and is a plain box smoothing where it has none.
-    5. **Threshold and clean up** at ``threshold``, as :mod:`torchsil.runtime.video` does:
+    5. **Threshold and clean up** at ``threshold``, as :mod:`torchsil.runtime.background` does:
        :func:`largest_person_component` keeps the largest person-sized component (area in
        ``[min_area, max_area]`` of the frame) with its overlapping fragments and fills small holes. The aspect
        test is wide (``aspect``), since the model already said it is a person.
 
 ``median`` and ``mog2`` (:class:`BackgroundSegmenter`)
-    :func:`torchsil.runtime.video.extract_silhouettes` with ``method="median"`` / ``"mog2"``: static camera only,
+    :func:`torchsil.runtime.background.extract_silhouettes` with ``method="median"`` / ``"mog2"``: static camera only,
     they need the whole clip (a per-pixel temporal median, or a MOG2 learning pass) before the first mask.
 
 The matrices of the warps follow OpenCV's convention (pixel centres at integer coordinates), so that crop and
@@ -66,7 +66,7 @@ from typing import Any, Iterable, Iterator
 import cv2
 import numpy as np
 
-from torchsil.runtime import video as _video
+from torchsil.runtime import background as _background
 from torchsil.runtime.checks import check_array as _check_array
 from torchsil.runtime.checks import check_param as _check_param
 
@@ -130,15 +130,15 @@ class Segmenter(abc.ABC):
 
 
 # --------------------------------------------------------------------------------------------------------------
-# background subtraction: the functions of torchsil.runtime.video behind the Segmenter interface
+# background subtraction: the functions of torchsil.runtime.background behind the Segmenter interface
 # --------------------------------------------------------------------------------------------------------------
 
 class BackgroundSegmenter(Segmenter):
-    """:func:`torchsil.runtime.video.extract_silhouettes` (static camera) as a :class:`Segmenter`.
+    """:func:`torchsil.runtime.background.extract_silhouettes` (static camera) as a :class:`Segmenter`.
 
     Args:
         method: ``"median"`` or ``"mog2"``.
-        **options: keyword arguments of :func:`~torchsil.runtime.video.extract_silhouettes` (``threshold``,
+        **options: keyword arguments of :func:`~torchsil.runtime.background.extract_silhouettes` (``threshold``,
             ``edge_band``, ``min_area``, ...), checked there on the first call.
     """
 
@@ -155,7 +155,7 @@ class BackgroundSegmenter(Segmenter):
     def segment(self, frames: np.ndarray, *, progress: bool = False) -> np.ndarray:
         _check_frames(frames)
         _check_param("progress", progress, kind=bool)
-        return _video.extract_silhouettes(frames, method=self.name, progress=progress, **self.options).masks
+        return _background.extract_silhouettes(frames, method=self.name, progress=progress, **self.options).masks
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -348,7 +348,7 @@ class LearnedSegmenter(Segmenter):
             with the crop's scale, at least 1).
         refine_eps: the guided filter's ``eps`` (grey levels in [0, 1]).
         min_area, max_area, aspect, fill_holes, max_hole: see
-            :func:`torchsil.runtime.video.largest_person_component`.
+            :func:`torchsil.runtime.background.largest_person_component`.
         threads: ONNX Runtime intra-op threads (1: one core per segmenter).
         models_dir: folder holding ``selfie_landscape.onnx`` and ``pose_landmark_full.onnx`` (default: the
             package's ``torchsil/runtime/models``).
@@ -390,7 +390,7 @@ class LearnedSegmenter(Segmenter):
         _check_param("threads", threads, kind=int, low=1)
         self.component_args = dict(min_area=min_area, max_area=max_area, aspect=aspect, fill_holes=fill_holes,
                                    max_hole=max_hole)
-        _video.largest_person_component(np.zeros((2, 2), dtype=bool), **self.component_args)  # checks them
+        _background.largest_person_component(np.zeros((2, 2), dtype=bool), **self.component_args)  # checks them
         self.name = "learned"
         self.threshold, self.roi_scale, self.min_presence = float(threshold), float(roi_scale), float(min_presence)
         self.coarse_threshold, self.coarse_low = float(coarse_threshold), float(coarse_low)
@@ -485,7 +485,7 @@ class LearnedSegmenter(Segmenter):
 
         At the model's resolution (the content of the 256 × 144 letterbox), the components of
         ``probability > threshold`` (default ``coarse_threshold``): first
-        :func:`~torchsil.runtime.video.largest_person_component`'s person (the largest person-sized component with
+        :func:`~torchsil.runtime.background.largest_person_component`'s person (the largest person-sized component with
         its fragments), then the other person-sized components by decreasing area, at most ``candidates`` boxes,
         each scaled to the frame outward. Empty: nobody.
         """
@@ -499,7 +499,7 @@ class LearnedSegmenter(Segmenter):
         r0, r1, c0, c1 = content
         fg = p > threshold
         args = {**self.component_args, "fill_holes": False}
-        person, box = _video.largest_person_component(fg, **args)
+        person, box = _background.largest_person_component(fg, **args)
         if box is None:
             return []
         boxes = [box]
@@ -632,7 +632,7 @@ class LearnedSegmenter(Segmenter):
                     # again in a crop retry_scale times wider, then crop that mask's box at the normal scale
                     wide = self._pose_crop(frame, box, self.roi_scale * self.retry_scale)
                     if wide.presence >= self.min_presence:
-                        _, wide_box = _video.largest_person_component(wide.prob > self.threshold,
+                        _, wide_box = _background.largest_person_component(wide.prob > self.threshold,
                                                                       **self.component_args)
                         if wide_box is not None:
                             y0, _, x0, _ = wide.window
@@ -699,7 +699,7 @@ class LearnedSegmenter(Segmenter):
 
 def person_in_window(mask: np.ndarray, *, min_area: float = 0.002, max_area: float = 0.6, **options: Any
                      ) -> np.ndarray:
-    """:func:`torchsil.runtime.video.largest_person_component`'s mask, computed inside the mask's bounding box.
+    """:func:`torchsil.runtime.background.largest_person_component`'s mask, computed inside the mask's bounding box.
 
     The learned backend's probability is zero outside its crop, so the connected-component passes need only
     the box of the foreground, padded by one pixel (so that the background around the person stays one region
@@ -722,7 +722,7 @@ def person_in_window(mask: np.ndarray, *, min_area: float = 0.002, max_area: flo
         return out  # the window is smaller than the smallest person
     if lo >= hi:  # every component is too large for max_area: make the range empty as the full call would
         return out
-    person, _ = _video.largest_person_component(np.ascontiguousarray(mask[y0:y1, x0:x1]), min_area=lo, max_area=hi,
+    person, _ = _background.largest_person_component(np.ascontiguousarray(mask[y0:y1, x0:x1]), min_area=lo, max_area=hi,
                                                 **options)
     out[y0:y1, x0:x1] = person
     return out
