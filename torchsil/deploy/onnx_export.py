@@ -256,7 +256,8 @@ def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_confi
 
     Returns:
         ``{"tracker_step": path, "observation": path, "descriptor": path, "meta": path}`` (+ ``"examples"``
-        with a hypothesis model).
+        with a hypothesis model). meta.json carries the tracker's training framing (``"framing"``,
+        :meth:`torchsil.runtime.framing.Framing.to_json`, and ``"image_size"``) where the tracker has one.
 
     Raises:
         FileNotFoundError: ``model`` is a path with no file.
@@ -345,6 +346,9 @@ def export_onnx(model: str | Path | Tracker, out_dir: str | Path, *, train_confi
         "versions": {"torchsil": __version__, "torch": torch.__version__, "onnx": onnx.__version__,
                      "opset": OPSET, "model_format": MODEL_FORMAT_VERSION},
     }
+    if tracker.framing is not None:  # the training framing, as model.pt stores it ("image_size": its side, as before)
+        meta["framing"] = tracker.framing.to_json()
+        meta["image_size"] = int(tracker.framing.size)
     tmp = out / (META_FILE + ".tmp")
     tmp.write_text(json.dumps(meta, indent=1))
     os.replace(tmp, out / META_FILE)

@@ -7,4 +7,5 @@
 ``corrupt``      seeded silhouette corruptions (holes, shadows, ragged edges, occluders)
 ``augment``      seeded training augmentation towards real segmenter masks (blur, morphology, shadows, ...)
 ``dataset``      (poses, azimuths, silhouettes, outline points) from motions × views, cached by config hash
+``framing``      the training framing, measured once on the mean pose rendered as training renders (stored in model.pt)
 """

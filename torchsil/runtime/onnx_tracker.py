@@ -32,6 +32,7 @@ import onnxruntime as ort
 from torchsil.runtime.checks import as_array as _check_array
 from torchsil.runtime.checks import check_int as _check_int
 from torchsil.runtime.conventions import ONNX_FORMAT, ONNX_FORMAT_VERSION, RuntimeFormatError
+from torchsil.runtime.framing import Framing, FramingError
 from torchsil.runtime.outline import outline_points_array
 from torchsil.runtime.pose import PoseDecoder
 from torchsil.runtime.hypotheses import HypothesisTables
@@ -82,6 +83,23 @@ class _BoundStep:
         return self.x, self.activity
 
 
+def _stored_framing(meta: dict, meta_path: Path) -> Framing | None:
+    """meta.json's ``"framing"`` (older exports: fill and centre there, the side in ``"image_size"``), checked."""
+    if "framing" not in meta and "image_size" not in meta:
+        return None
+    fr = meta.get("framing")
+    if isinstance(fr, dict) and "size" not in fr and "image_size" in meta:
+        fr = {**fr, "size": meta["image_size"]}
+    try:
+        framing = Framing.from_json(fr, f"{meta_path} 'framing'")
+    except FramingError as e:
+        raise RuntimeFormatError(str(e)) from None
+    if "image_size" in meta and meta["image_size"] != framing.size:
+        raise RuntimeFormatError(f"{meta_path}: 'image_size' {meta['image_size']!r} differs from the framing's size "
+                                 f"{framing.size}")
+    return framing
+
+
 class OnnxTracker:
     """The silhouette tracker on ONNX Runtime (numpy in, numpy out; never imports torch).
 
@@ -96,7 +114,8 @@ class OnnxTracker:
 
     Attributes:
         meta: the parsed meta.json. config: :class:`RuntimeConfig`. decoder: :class:`PoseDecoder`.
-        pose_dim (m), obs_dim (d), num_relevance (p), fps, angle_names.
+        pose_dim (m), obs_dim (d), num_relevance (p), fps, angle_names. framing: the training
+        :class:`~torchsil.runtime.framing.Framing` (``None`` for an export written without one).
 
     Shape:
         ``step(x_prev [B, m], x_prev2 [B, m], z [B, d], empty [B] | None) → (x [B, m], activity [B, p])``;
@@ -135,6 +154,7 @@ class OnnxTracker:
         self.descriptor_dtype = np.dtype(meta.get("descriptor_dtype", "float32"))
         if self.decoder.dim != self.pose_dim:
             raise RuntimeFormatError(f"{meta_path}: codec pose dim {self.decoder.dim} != pose_dim {self.pose_dim}")
+        self.framing = _stored_framing(meta, meta_path)
 
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads

@@ -6,14 +6,19 @@ The file is a plain ``torch.save`` of tensors and JSON-able data (loadable with 
      "codec": PoseCodec.to_dict(), "tracker_config": {...}, "train_config": {...},
      "descriptor": {"config": {...}, "state": state_dict}, "dynamics": state_dict,
      "regressor": state_dict, "observation_regressor": state_dict,
-     "hypothesis_model": state_dict}            # optional (issue 10): absent in older files → mode "single" only
+     "hypothesis_model": state_dict,            # optional (issue 10): absent in older files → mode "single" only
+     "framing": Framing.to_json() | None}       # 0.2: absent in older files → measured at load
 
 ``hypothesis_model`` holds :class:`torchsil.learning.hypothesis_model.HypothesisModel`'s buffers (the training
-examples, float32, the mirror map and the noise scales) for the offline / online tracking modes.
+examples, float32, the mirror map and the noise scales) for the offline / online tracking modes. ``framing`` is
+where the training renders put a silhouette (:func:`torchsil.render.framing.training_framing`, measured once at
+training): ``torchsil track`` and the ONNX export read it from here. A file written before it was stored (torchsil
+0.1) gets it measured once by :func:`load_model`, with a warning.
 """
 from __future__ import annotations
 
 from dataclasses import asdict
+import warnings
 from pathlib import Path
 
 import torch
@@ -25,10 +30,12 @@ from torchsil.learning.hypothesis_model import HypothesisModel
 from torchsil.mocap.pose import PoseCodec
 from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.runtime.conventions import MODEL_FORMAT, MODEL_FORMAT_VERSION
+from torchsil.runtime.framing import Framing, FramingError
 from torchsil.tracking.tracker import Tracker, TrackerConfig
 from torchsil.runtime.atomic import atomic_path
 
-__all__ = ["save_model", "load_model", "ModelFormatError", "MODEL_FORMAT", "MODEL_FORMAT_VERSION"]
+__all__ = ["save_model", "load_model", "read_model_file", "training_camera", "ModelFormatError", "MODEL_FORMAT",
+           "MODEL_FORMAT_VERSION"]
 
 
 class ModelFormatError(ValueError):
@@ -61,6 +68,7 @@ def save_model(tracker: Tracker, path: str | Path, *, train_config: dict | None 
     }
     if tracker.hypothesis_model is not None:
         payload["hypothesis_model"] = _cpu_state(tracker.hypothesis_model)
+    payload["framing"] = None if tracker.framing is None else tracker.framing.to_json()  # None: built without one
     with atomic_path(path) as tmp:  # a failed or interrupted write never leaves a half-written model
         torch.save(payload, tmp)
     return path
@@ -91,7 +99,7 @@ def load_model(path: str | Path, *, device: str | torch.device = "cpu") -> Track
 
     Raises:
         FileNotFoundError: no file at ``path``.
-        ModelFormatError: the file is not a torchsil model.
+        ModelFormatError: the file is not a torchsil model, or its stored framing is damaged.
     """
     payload = read_model_file(path)
     codec = PoseCodec.from_dict(payload["codec"])
@@ -103,5 +111,34 @@ def load_model(path: str | Path, *, device: str | torch.device = "cpu") -> Track
     hyp = payload.get("hypothesis_model")
     hyp = HypothesisModel.from_state_dict(hyp) if hyp is not None else None
     tracker = Tracker(descriptor, dynamics, regressor, obs, codec=codec, config=TrackerConfig(**payload["tracker_config"]),
-                      hypothesis_model=hyp)
+                      hypothesis_model=hyp, framing=stored_framing(payload, path))
     return tracker.to(device).eval()
+
+
+def training_camera(payload: dict):
+    """The camera the model's training silhouettes were rendered with (``train_config["image_size"]``, 128 else)."""
+    from torchsil.render.camera import Camera
+
+    size = int((payload.get("train_config") or {}).get("image_size", 128))
+    return Camera(image_size=(size, size))
+
+
+def stored_framing(payload: dict, path: str | Path = "model.pt") -> Framing | None:
+    """The payload's training framing (None for a tracker saved without one); for a file written before it was
+    stored, measured now (with a warning).
+
+    Raises:
+        ModelFormatError: the stored ``"framing"`` is damaged (names the field).
+    """
+    if "framing" in payload:
+        if payload["framing"] is None:
+            return None
+        try:
+            return Framing.from_json(payload["framing"], f"{path}: 'framing'")
+        except FramingError as err:
+            raise ModelFormatError(str(err)) from None
+    from torchsil.render.framing import training_framing
+
+    warnings.warn(f"{path} stores no training framing (written before torchsil 0.2): measured it now from the "
+                  f"mean pose; save the model again (torchsil.save_model) to store it", stacklevel=3)
+    return training_framing(PoseCodec.from_dict(payload["codec"]), training_camera(payload))

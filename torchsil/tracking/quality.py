@@ -16,7 +16,7 @@ Two framings:
 * ``framing=None``: the render is compared as rendered. Right for silhouettes rendered as training does (the
   tracker's own test sequence: :func:`reference_reprojection_iou`); the true poses give IoU 1 there.
 * ``framing=(fill, centre_u, centre_v)``: the render is first reframed by
-  :func:`torchsil.runtime.video.normalise_silhouettes` with that framing, as the video silhouettes were before
+  :func:`torchsil.runtime.framing.normalise_silhouettes` with that framing, as the video silhouettes were before
   tracking (``torchsil track``): a silhouette carries no global position or scale, so neither may the comparison.
 
 A frame whose observed silhouette is empty (a coasted frame) has no IoU: NaN. The summary figures are
@@ -37,6 +37,7 @@ import torch
 from torch import Tensor
 
 from torchsil._checks import check_param, check_shape, check_tensor
+from torchsil.runtime.framing import Framing
 
 __all__ = ["mask_iou", "render_poses", "reprojection_iou", "reference_reprojection_iou"]
 
@@ -117,7 +118,7 @@ def render_poses(tracker_or_codec: Any, x: Tensor, camera=None, *, image_size: t
 
 
 def reprojection_iou(tracker_or_codec: Any, x: Tensor, silhouettes: Any, *, camera=None,
-                     framing: tuple[float, float, float] | None = None, chunk: int = 256) -> Tensor:
+                     framing: Framing | None = None, chunk: int = 256) -> Tensor:
     """Per-frame IoU of the rendered tracked pose with the silhouette the tracker saw (module docstring).
 
     Args:
@@ -125,9 +126,9 @@ def reprojection_iou(tracker_or_codec: Any, x: Tensor, silhouettes: Any, *, came
         x: the tracked pose vectors, one per frame.
         silhouettes: the observed masks (bool or 0/1; tensor or numpy array), in the image the tracker saw.
         camera: the training camera; default the training default at the silhouettes' size.
-        framing: ``(fill, centre_u, centre_v)``: reframe the render with
-            :func:`torchsil.runtime.video.normalise_silhouettes` as the observed silhouettes were (``None``: compare
-            the render as rendered). Reframing runs in numpy on the CPU.
+        framing: a :class:`torchsil.runtime.framing.Framing` (a tracker's ``framing``): reframe the render with
+            ``framing.normalise`` as the observed silhouettes were (``None``: compare the render as rendered); its
+            ``size`` must be the silhouettes'. Reframing runs in numpy on the CPU.
         chunk: poses rendered at once.
 
     Returns:
@@ -159,16 +160,14 @@ def reprojection_iou(tracker_or_codec: Any, x: Tensor, silhouettes: Any, *, came
         raise ValueError(f"'camera' renders {tuple(camera.image_size)} images but 'silhouettes' are {size}")
     rendered = render_poses(tracker_or_codec, x, camera, image_size=size, chunk=chunk)
     if framing is not None:
-        from torchsil.runtime import video as V
-
-        if len(framing) != 3:
-            raise ValueError(f"'framing' must be (fill, centre_u, centre_v), got {framing!r} instead")
-        if size[0] != size[1]:
-            raise ValueError(f"'framing' reframes into square images, but 'silhouettes' are {size}")
-        fill, cu, cv = (float(v) for v in framing)
+        if not isinstance(framing, Framing):
+            raise TypeError(f"'framing' must be a torchsil.runtime.framing.Framing, got {type(framing).__name__}")
+        if size != (framing.size, framing.size):
+            raise ValueError(f"'framing' reframes into {framing.size}x{framing.size} images, but 'silhouettes' are "
+                             f"{size[1]}x{size[0]}")
         r = rendered.cpu().numpy()
         found = r.reshape(r.shape[0], -1).any(axis=1)
-        rendered = torch.from_numpy(V.normalise_silhouettes(r, found, size[0], fill, centre=(cu, cv))).to(x.device)
+        rendered = torch.from_numpy(framing.normalise(r, found)).to(x.device)
     return mask_iou(rendered, obs)
 
 

@@ -34,6 +34,7 @@ from torchsil.learning.dynamics import Dynamics
 from torchsil.learning.hypothesis_model import HypothesisModel
 from torchsil.mocap.pose import PoseCodec
 from torchsil.learning.regressor import SparseKernelRegressor
+from torchsil.runtime.framing import Framing
 from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, MODES, SequenceResult, track_modes
 
 __all__ = ["Tracker", "TrackerConfig", "TrackResult", "on_heading_circle"]
@@ -88,12 +89,20 @@ class Tracker(nn.Module):
         config: run-time settings.
         hypothesis_model: the training examples and noise scales of the multiple-hypothesis modes
             (:func:`torchsil.learning.hypothesis_model.fit_hypothesis_model`); None: mode ``"single"`` only.
+        framing: where the training renders put a silhouette (:class:`torchsil.runtime.framing.Framing`, measured
+            once at training by :func:`torchsil.render.framing.training_framing`); ``framing.normalise`` frames
+            video silhouettes for :meth:`track`. None for a tracker built by hand without one.
     """
 
     def __init__(self, descriptor: SilhouetteDescriptor, dynamics: Dynamics, regressor: SparseKernelRegressor,
                  observation_regressor: SparseKernelRegressor, codec: PoseCodec | None = None,
-                 config: TrackerConfig | None = None, hypothesis_model: HypothesisModel | None = None):
+                 config: TrackerConfig | None = None, hypothesis_model: HypothesisModel | None = None,
+                 framing: Framing | None = None):
         super().__init__()
+        if framing is not None and not isinstance(framing, Framing):
+            raise TypeError(f"'framing' must be a torchsil.runtime.framing.Framing or None, got "
+                            f"{type(framing).__name__} instead")
+        self.framing = framing
         if hypothesis_model is not None and not isinstance(hypothesis_model, HypothesisModel):
             raise TypeError(f"'hypothesis_model' must be a HypothesisModel or None, got "
                             f"{type(hypothesis_model).__name__} instead")
@@ -164,7 +173,7 @@ class Tracker(nn.Module):
                 candidates and by :meth:`step`), ``"single"`` (the closed-loop tracker of paper §3), or ``"auto"``:
                 the model's ``config.default_mode`` (offline unless the model selection chose otherwise) when it
                 carries a hypothesis model, else single
-                (:mod:`torchsil.runtime.sequence`; measurements: ``docs/tracking_study.md``).
+                (:mod:`torchsil.runtime.sequence`; measurements: ``docs/studies/tracking_study.md``).
             hypotheses: K ≥ 1 (offline: nearest examples per frame; online: beam width).
             start_frame: mode single with ``init="auto"``: the frame to start from (default: chosen automatically).
             reinit: mode single: re-initialise from the observation-only estimate on track loss.

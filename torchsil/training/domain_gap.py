@@ -21,9 +21,9 @@ soft edges) fall further from every training descriptor than synthetic test rend
   wider kernel makes distant frames look active again without bringing them closer, so the distance and the
   activity are reported side by side.
 
-Real masks (:func:`load_real_masks`, any size) are framed as the training renders are (the fill and centre
-:func:`torchsil.cli.track.training_framing` measures on the codec's mean pose, applied with
-:func:`torchsil.runtime.video.normalise_silhouettes`), exactly as ``torchsil track`` frames video.
+Real masks (:func:`load_real_masks`, any size) are framed as the training renders are (the model's
+:class:`~torchsil.runtime.framing.Framing`, measured on the codec's mean pose by
+:func:`torchsil.render.framing.training_framing`), exactly as ``torchsil track`` frames video.
 
 Example:
     >>> from torchsil.training.config import TrainConfig
@@ -47,6 +47,7 @@ from torchsil.render.camera import swept_azimuths
 from torchsil.render.dataset import SequenceSpec, vary_sequences
 from torchsil.render.variation import Outfit
 from torchsil.runtime.checks import check_param
+from torchsil.runtime.framing import Framing
 from torchsil.training.config import TrainConfig, check_config
 
 __all__ = ["AUGMENT_POLICIES", "APPEARANCE_KINDS", "CLOTHED_EASE", "CLOTHED_SHOES", "clothed_outfits",
@@ -166,32 +167,28 @@ def sweep_views(specs: Sequence[SequenceSpec], config: TrainConfig, n_views: int
     return out
 
 
-def load_real_masks(paths: Sequence[str | Path], codec: Any, camera: Any) -> dict[str, np.ndarray]:
+def load_real_masks(paths: Sequence[str | Path], framing: Framing) -> dict[str, np.ndarray]:
     """Read real silhouettes and frame them as the training renders are.
 
     Args:
         paths: folders of mask PNGs or ``.npz`` files with ``masks`` (:func:`torchsil.runtime.video.load_masks`).
-        codec: the model's pose codec (its mean pose gives the training framing).
-        camera: the training camera (image size and framing).
+        framing: the model's training framing (``Tracker.framing``).
 
     Returns:
-        ``{name: bool masks [T, H, W]}`` at the camera's image size; the name is the path's stem (``_2``, ``_3``
-        appended to repeats). Frames with an empty mask stay (all False).
+        ``{name: bool masks [T, size, size]}``; the name is the path's stem (``_2``, ``_3`` appended to repeats).
+        Frames with an empty mask stay (all False).
     """
-    from torchsil.cli.track import training_framing  # lazy: the CLI package imports the training stack
     from torchsil.runtime import video as V
 
-    framing = training_framing(codec, camera)
-    H, W = camera.image_size
-    if H != W:
-        raise ValueError(f"'camera' must render square images to frame real masks, got {W}x{H}")
+    if not isinstance(framing, Framing):
+        raise TypeError(f"'framing' must be a torchsil.runtime.framing.Framing, got {type(framing).__name__}")
     out: dict[str, np.ndarray] = {}
     for p in paths:
         raw = V.load_masks(p)
         name, k = Path(p).stem or str(p), 2
         while name in out:
             name, k = f"{Path(p).stem}_{k}", k + 1
-        out[name] = V.normalise_silhouettes(raw, None, H, framing.fill, centre=(framing.centre_u, framing.centre_v))
+        out[name] = framing.normalise(raw, None)
     return out
 
 
@@ -229,15 +226,14 @@ def _set_row(tracker: Any, z: Tensor, empty: Tensor, z_train: Tensor) -> dict:
     return row
 
 
-def domain_gap_report(config: TrainConfig, tracker: Any, features: Any, codec: Any, camera: Any, *,
+def domain_gap_report(config: TrainConfig, tracker: Any, features: Any, *,
                       real: dict[str, np.ndarray] | None = None) -> dict:
     """report.json's ``domain_gap``: nearest-training-z distances and kernel activity, synthetic test vs real.
 
     Args:
         config: ``real_masks`` (the sets to read, unless ``real`` is given) and the appearance settings (echoed).
-        tracker: the trained :class:`~torchsil.tracking.tracker.Tracker`.
+        tracker: the trained :class:`~torchsil.tracking.tracker.Tracker` (its ``framing`` frames the real masks).
         features: the :class:`~torchsil.training.data.Features` (``z_train``, ``z_test``).
-        codec, camera: the model's pose codec and training camera (framing of the real masks).
         real: already loaded and framed masks ``{name: [T, H, W]}`` (default: :func:`load_real_masks` of
             ``config.real_masks``).
 
@@ -253,7 +249,7 @@ def domain_gap_report(config: TrainConfig, tracker: Any, features: Any, codec: A
     test_empty = torch.zeros(features.z_test.shape[0], dtype=torch.bool, device=features.z_test.device)
     synthetic = _set_row(tracker, features.z_test, test_empty, z_train)
     if real is None:
-        real = load_real_masks(config.real_masks, codec, camera) if config.real_masks else {}
+        real = load_real_masks(config.real_masks, tracker.framing) if config.real_masks else {}
     rows: dict[str, dict] = {}
     for name, masks in real.items():
         z, empty = tracker.describe(masks)

@@ -9,26 +9,26 @@ progress bar; each runs alone (see tests/training):
    and test from one camera;
 3. :func:`~torchsil.training.data.fit_training_descriptor`, :func:`~torchsil.training.data.describe_silhouettes`:
    the descriptor's codebook on training shape contexts; every silhouette described (z);
-4. :func:`~torchsil.training.selection.fit_dynamics_stage`: the dynamics (λ by validation);
-5. :func:`~torchsil.training.selection.fit_observation_model`: the observation-only RVM (β_z, ν by validation);
+4. :func:`~torchsil.training.dynamics_fit.fit_dynamics_stage`: the dynamics (λ by validation);
+5. :func:`~torchsil.training.observation_fit.fit_observation_model`: the observation-only RVM (β_z, ν by validation);
 6. :func:`~torchsil.training.baselines.fit_peer_models`: the per-frame peers (knn, knn_median, ridge, mlp) on the
    same training pairs;
-7. :func:`~torchsil.training.selection.search_joint`: the joint regressor: training pairs from the dynamics and
+7. :func:`~torchsil.training.joint_search.search_joint`: the joint regressor: training pairs from the dynamics and
    tangent-weighted jitter, hyperparameters by closed-loop tracking error on the selection data (validation
-   windows + held-out stretches of the training motions, :func:`~torchsil.training.selection.selection_split`);
-8. :func:`~torchsil.training.selection.select_model`: joint vs observation-only vs the peers on the selection
+   windows + held-out stretches of the training motions, :func:`~torchsil.training.selection_data.selection_split`);
+8. :func:`~torchsil.training.shipping.select_model`: joint vs observation-only vs the peers on the selection
    data (all fitted without the held-out frames); the joint model is shipped only when it beats both; the offline
    multiple-hypothesis mode (examples from the selection split only; with ``mirror_examples`` their rendered
    mirrors, :func:`~torchsil.training.data.mirror_features`) is scored there too and becomes the tracker's
    ``default_mode`` unless the single-hypothesis tracker beats it; the copied mirrors' penalty that the
    validation likelihood chose is kept only if it tracks the selection data better than none
-   (:func:`~torchsil.training.selection.choose_copy_penalty`);
-9. :func:`~torchsil.training.selection.refit_closed_loop`: rounds on the states the tracker itself visits
+   (:func:`~torchsil.training.shipping.choose_copy_penalty`);
+9. :func:`~torchsil.training.closed_loop_refits.refit_closed_loop`: rounds on the states the tracker itself visits
    (METHOD.md §8, closed-loop drift), only when the joint model is shipped (the selection scores the search's
    own fit, so the rounds cannot change what is shipped);
 10. :mod:`~torchsil.training.evaluation`: the test sequence against the dynamics-only, observation-only and
    mean-pose baselines and the peers; then the hypothesis model
-   (:func:`~torchsil.training.selection.hypothesis_stage`: the training examples and the scores' noise scales) is
+   (:func:`~torchsil.training.hypothesis_stage.hypothesis_stage`: the training examples and the scores' noise scales) is
    attached; automatic initialisation of the shipped tracker in its default mode over start frames; the
    multiple-hypothesis modes from an automatic start (:func:`~torchsil.training.evaluation.evaluate_modes`);
    optionally the damping sweep (fig. 3); the default-mode track rendered back and compared with the test renders
@@ -45,6 +45,8 @@ from tqdm.auto import tqdm
 
 from torchsil.mocap.pose import angle_error
 from torchsil.tracking.quality import reference_reprojection_iou
+from torchsil.render.framing import training_framing
+from torchsil.runtime.stages import StageTimer
 from torchsil.tracking.tracker import Tracker
 from torchsil.training.baselines import fit_peer_models
 from torchsil.training.config import (DEFAULT_TEST, DEFAULT_TRAIN, DEFAULT_VAL, TrainConfig, add_config_arguments,
@@ -53,11 +55,15 @@ from torchsil.training.domain_gap import check_appearance_config, domain_gap_rep
 from torchsil.training.data import (describe_silhouettes, fit_training_descriptor, load_data, mirror_features,
                                     render_sets)
 from torchsil.training.evaluation import evaluate, evaluate_modes, measure_autoinit, sweep_damping
-from torchsil.training.report import StageTimer, build_report, save_outputs, summary_table, write_json
-from torchsil.training.selection import (fit_dynamics_stage, fit_observation_model, fit_observation_split,
-                                         hypothesis_stage, joint_problem, reference_widths, refit_closed_loop,
-                                         refit_skip_reason, search_joint,
-                                         select_model, selection_split, shipped_tracker)
+from torchsil.training.report import build_report, save_outputs, summary_table, write_json
+from torchsil.training.closed_loop_refits import refit_closed_loop, refit_skip_reason
+from torchsil.training.dynamics_fit import fit_dynamics_stage, reference_widths
+from torchsil.training.hypothesis_stage import hypothesis_stage
+from torchsil.training.joint_problem import joint_problem
+from torchsil.training.joint_search import search_joint
+from torchsil.training.observation_fit import fit_observation_model, fit_observation_split
+from torchsil.training.selection_data import selection_split
+from torchsil.training.shipping import select_model, shipped_tracker
 
 __all__ = ["TrainConfig", "train", "summary_table", "reference_widths", "add_config_arguments", "config_from_args",
            "DEFAULT_TRAIN", "DEFAULT_VAL", "DEFAULT_TEST"]
@@ -81,7 +87,7 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
     check_appearance_config(cfg)
     torch.manual_seed(cfg.seed)
     Path(cfg.out).mkdir(parents=True, exist_ok=True)
-    timer = StageTimer()
+    timer = StageTimer(announce=lambda name: tqdm.write(f"[torchsil] {name} ..."))
 
     with timer.stage("load motions"):
         data = load_data(cfg, progress=progress)
@@ -151,8 +157,10 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
         # per-frame reprojection IoU is read against)
         reprojection = reference_reprojection_iou(tracker, autoinit.full.x, renders.test.masks, camera=renders.camera)
 
+    with timer.stage("training framing"):  # stored in model.pt and meta.json: tracking never renders to find it
+        tracker.framing = training_framing(data.codec, renders.camera)
     with timer.stage("domain gap"):
-        gap = domain_gap_report(cfg, tracker, features, data.codec, renders.camera)
+        gap = domain_gap_report(cfg, tracker, features)
     report = build_report(cfg, data=data, renders=renders, features=features, dynamics=dynamics,
                           widths=(beta_x0, beta_z0), observation=observation, search=search, refits=refits,
                           tracker=tracker, evaluation=evaluation, autoinit=autoinit, damping_sweep=damping_rows,
