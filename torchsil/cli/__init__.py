@@ -6,9 +6,10 @@
     torchsil track  --onnx exports/default --masks masks/ --out walk.bvh                 # no torch needed
 
 Each command lives in its own module (``torchsil.cli.<command>``) with ``register(subparsers)`` and
-``run(args) -> int``; :data:`COMMANDS` lists them. The modules import nothing heavy at import time (torch is
-imported inside ``run`` where needed), so ``torchsil track --onnx`` runs on the deployment install, which has no
-torch.
+``run(args) -> int``; :data:`COMMANDS` lists them (``track`` reads its input with ``track_input`` and writes with
+``track_output``; ``_common`` holds the checks every command shares). The modules import nothing heavy at import
+time (torch is imported inside ``run`` where needed), so ``torchsil track --onnx`` runs on the deployment install,
+which has no torch.
 
 Errors a user can cause print one line ``torchsil <command>: error: ...`` and exit with status 2; a bug still
 shows its traceback.

@@ -9,12 +9,13 @@ import importlib
 import os
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Iterable, Mapping
 
 __all__ = ["CLIError", "EXIT_USAGE", "say", "check_input_file", "check_input_dir", "check_output_file",
            "check_output_dir", "check_not_overwriting", "check_device", "check_fps", "require_torch",
-           "FPS_BOUNDS"]
+           "load_checked_model", "FPS_BOUNDS"]
 
 EXIT_USAGE = 2  # bad input: the user's to fix
 FPS_BOUNDS = (1.0, 1000.0)  # frame rates accepted by --fps (and BVH Frame Time 0.001 .. 1 s)
@@ -162,3 +163,22 @@ def check_device(name: str, flag: str = "--device") -> str:
             raise CLIError(f"{flag} '{name}': MPS is not available here; use cpu")
         return name
     raise CLIError(f"{flag} '{name}': torchsil runs on cpu, cuda or mps, got device type '{dev.type}'")
+
+
+def load_checked_model(path: Path, flag: str = "--model"):
+    """``(payload, tracker)`` of a model file, every user error (missing, a folder, not a model) as a CLIError."""
+    from torchsil.tracking.model_io import ModelFormatError, load_model, read_model_file
+
+    check_input_file(path, flag, "model.pt file")
+    try:
+        payload = read_model_file(path)
+        with warnings.catch_warnings(record=True) as caught:  # e.g. an older model's framing, measured now
+            warnings.simplefilter("always")
+            tracker = load_model(path)
+        for w in caught:
+            print(f"torchsil: warning: {w.message}", file=sys.stderr, flush=True)
+    except ModelFormatError as err:
+        raise CLIError(str(err)) from None
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:  # a payload of the right format, damaged inside
+        raise CLIError(f"{flag} '{path}' is damaged or from another torchsil ({type(err).__name__}: {err})") from None
+    return payload, tracker

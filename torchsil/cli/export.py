@@ -5,22 +5,20 @@
 Writes ``tracker_step.onnx``, ``observation.onnx``, ``descriptor.onnx`` and ``meta.json``
 (:func:`torchsil.deploy.onnx_export.export_onnx`) into a temporary folder beside --out and swaps it in whole, so
 --out holds either the previous export or the new one, never a mixture; a non-empty --out that is not an
-export (no meta.json) is refused, since it would be replaced whole. meta.json also gets the training
-framing (``"framing"``: fill and centre of the training renders, and ``"image_size"``) that ``torchsil track
---onnx`` needs to frame video silhouettes without torch.
+export (no meta.json) is refused, since it would be replaced whole. meta.json carries the model's training framing
+(``"framing"``, stored in model.pt at training) that ``torchsil track --onnx`` frames video silhouettes with.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import warnings
 from pathlib import Path
 
-from torchsil.cli._common import CLIError, check_input_file, check_output_dir, say
+from torchsil.cli._common import CLIError, check_input_file, check_output_dir, load_checked_model, say
 
-__all__ = ["register", "run", "add_framing"]
+__all__ = ["register", "run"]
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -34,39 +32,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def load_checked_model(path: Path, flag: str = "--model"):
-    """``(payload, tracker)`` of a model file, every user error (missing, a folder, not a model) as a CLIError."""
-    from torchsil.tracking.model_io import ModelFormatError, load_model, read_model_file
-
-    check_input_file(path, flag, "model.pt file")
-    try:
-        payload = read_model_file(path)
-        tracker = load_model(path)
-    except ModelFormatError as err:
-        raise CLIError(str(err)) from None
-    except (KeyError, TypeError, ValueError, RuntimeError) as err:  # a payload of the right format, damaged inside
-        raise CLIError(f"{flag} '{path}' is damaged or from another torchsil ({type(err).__name__}: {err})") from None
-    return payload, tracker
-
-
-def add_framing(export_dir: Path, payload: dict, tracker) -> dict:
-    """Store the training framing (:func:`torchsil.cli.track.training_framing`) in ``export_dir/meta.json``."""
-    from torchsil.cli.track import _training_camera, training_framing
-
-    camera = _training_camera(payload)
-    fr = training_framing(tracker.codec, camera)
-    meta_path = export_dir / "meta.json"
-    meta = json.loads(meta_path.read_text())
-    meta["image_size"] = int(camera.image_size[0])
-    meta["framing"] = {"fill": float(fr.fill), "centre_u": float(fr.centre_u), "centre_v": float(fr.centre_v)}
-    tmp = meta_path.with_name(meta_path.name + ".tmp")
-    tmp.write_text(json.dumps(meta, indent=1))
-    os.replace(tmp, meta_path)
-    return meta
-
-
 def run(args: argparse.Namespace) -> int:
-    """Check, export into a temporary folder, add the framing, swap the folder in; return the exit status."""
+    """Check, export into a temporary folder, swap the folder in; return the exit status."""
     from torchsil.runtime.atomic import atomic_dir
 
     if args.example_batch < 1:
@@ -94,7 +61,6 @@ def run(args: argparse.Namespace) -> int:
                 warnings.simplefilter("ignore")
             paths = export_onnx(tracker, tmp, train_config=payload.get("train_config") or {},
                                 example_batch=args.example_batch)
-        add_framing(tmp, payload, tracker)
         sizes = {name: p.stat().st_size for name, p in paths.items()}
     for name, path in paths.items():
         print(f"{name:>13}: {out / path.name} ({sizes[name] / 1024:.0f} KiB)")

@@ -1,6 +1,6 @@
-"""The last stage of training: the report (report.json), model.pt and the plots; the stage timer; the summary.
+"""The last stage of training: the report (report.json), model.pt and the plots; the summary. (Stages are timed by
+:class:`torchsil.runtime.stages.StageTimer`, the timer ``torchsil track`` uses too.)
 
-``StageTimer``    times named stages (``with timer.stage("fit dynamics"): ...``) and announces each
 ``build_report``  the report dict from every stage's result (the content of report.json, less ``timings_s``)
 ``save_outputs``  model.pt (with the config inside) and the plots
 ``write_json``    report.json, written atomically
@@ -11,15 +11,11 @@ from __future__ import annotations
 import json
 import math
 import platform
-import time
-from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
-from typing import Iterator
 
 import torch
 from torch import Tensor
-from tqdm.auto import tqdm
 
 from torchsil import __version__
 from torchsil.mocap.pose import angle_error, per_angle_error
@@ -29,39 +25,13 @@ from torchsil.training.config import TrainConfig
 from torchsil.training.data import Features, MotionData, Renders
 from torchsil.training.evaluation import AutoInit, Evaluation
 from torchsil.training.baselines import PeerFit
-from torchsil.training.selection import DynamicsFit, JointSearch, ObservationFit, Refits, Selection
+from torchsil.training.closed_loop_refits import Refits
+from torchsil.training.dynamics_fit import DynamicsFit
+from torchsil.training.joint_search import JointSearch
+from torchsil.training.observation_fit import ObservationFit
+from torchsil.training.shipping import Selection
 
-__all__ = ["StageTimer", "build_report", "save_outputs", "write_json", "summary_table", "jsonable"]
-
-
-class StageTimer:
-    """Wall-clock seconds of named stages, and of everything since the timer was made.
-
-    Example:
-        >>> timer = StageTimer(announce=False)
-        >>> with timer.stage("nothing"):
-        ...     pass
-        >>> list(timer.times)
-        ['nothing']
-    """
-
-    def __init__(self, announce: bool = True):
-        self.times: dict[str, float] = {}
-        self.announce = announce
-        self._t0 = time.perf_counter()
-
-    @contextmanager
-    def stage(self, name: str) -> Iterator[None]:
-        t = time.perf_counter()
-        if self.announce:
-            tqdm.write(f"[torchsil] {name} ...")
-        try:
-            yield
-        finally:
-            self.times[name] = round(time.perf_counter() - t, 3)
-
-    def total(self) -> float:
-        return round(time.perf_counter() - self._t0, 3)
+__all__ = ["build_report", "save_outputs", "write_json", "summary_table", "jsonable"]
 
 
 def jsonable(obj):
