@@ -1,6 +1,7 @@
 """Multiple-hypothesis core (torchsil.runtime.hypotheses) against brute-force references: nearest examples by a
-full sort, the KDE unary and the transition costs by loops, the pair-state Viterbi by enumerating every path,
-the beam search against the Viterbi it must equal with a wide beam; and a torch-free import."""
+full sort, the KDE unary (also weighted) and the transition costs by loops, the pair-state Viterbi by enumerating
+every path, the beam search against the Viterbi it must equal with a wide beam, the tables' fast paths, copy
+penalty and stored format; and a torch-free import."""
 from __future__ import annotations
 
 import itertools
@@ -11,8 +12,9 @@ import sys
 import numpy as np
 import pytest
 
-from torchsil.runtime.hypotheses import (apply_mirror, beam_search, frame_candidates, kde_unary, nearest_examples,
-                                         transition_cost, transition_costs, viterbi_second_order)
+from torchsil.runtime.hypotheses import (BeamSource, HypothesisTables, apply_mirror, beam_search, frame_candidates,
+                                         kde_unary, nearest_examples, transition_cost, transition_costs,
+                                         viterbi_second_order)
 
 RNG = np.random.default_rng
 
@@ -53,6 +55,8 @@ def test_apply_mirror_and_candidates():
     X, Z = frame_candidates(np.array([4, 1]), x, z, mirror=(perm, sign))
     np.testing.assert_array_equal(X, np.stack([x[4], x[1], y[4], y[1]]))
     np.testing.assert_array_equal(Z, np.stack([z[4], z[1], z[4], z[1]]))
+    named = frame_candidates(np.array([4, 1]), x, z, mirror=(perm, sign))  # a named result, unpackable as (X, Z)
+    assert named.x is named[0] and named.z is named[1]
 
 
 def test_kde_unary_matches_loop():
@@ -71,6 +75,26 @@ def test_kde_unary_matches_loop():
         assert got[b] == pytest.approx(-math.log(s), rel=1e-10, abs=1e-10)
     far = kde_unary(z, x + 1e3, zs, xs, var_z, prec)  # no underflow: the log-sum-exp is shifted
     assert np.isfinite(far).all() and (far > got).all()
+
+
+def test_weighted_kde_unary_matches_loop():
+    r = np.random.default_rng(0)
+    P, d, m = 6, 4, 3
+    zs, xs = r.standard_normal((P, d)), 3 * r.standard_normal((P, m))
+    z, x = r.standard_normal(d), 3 * r.standard_normal((5, m))
+    var_z, prec, logw = 0.6, np.array([0.5, 2.0, 0.1]), -r.random(P) * 4
+    got = kde_unary(z, x, zs, xs, var_z, prec, logw)
+    for b in range(5):
+        s = 0.0
+        for n in range(P):
+            e = sum((z[i] - zs[n, i]) ** 2 for i in range(d)) / (2 * var_z)
+            e += 0.5 * sum(prec[i] * (x[b, i] - xs[n, i]) ** 2 for i in range(m))
+            s += math.exp(logw[n] - e)
+        assert got[b] == pytest.approx(-math.log(s), rel=1e-10, abs=1e-10)
+    np.testing.assert_array_equal(kde_unary(z, x, zs, xs, var_z, prec, np.zeros(P)),
+                                  kde_unary(z, x, zs, xs, var_z, prec))
+    with pytest.raises(ValueError, match="'log_weight'"):
+        kde_unary(z, x, zs, xs, var_z, prec, np.zeros(P + 1))
 
 
 def test_transition_costs_match_loop():
@@ -104,6 +128,7 @@ def test_viterbi_matches_enumeration(T):
     unary = [r.random(k) * 3 for k in Ks]
     V = {t: r.random((Ks[t - 2], Ks[t - 1], Ks[t])) * 3 for t in range(2, T)}
     path, cost = viterbi_second_order(unary, lambda t: V[t])
+    assert viterbi_second_order(unary, lambda t: V[t]).cost == cost
     ref_cost, ref_path = _brute_force(unary, V)
     assert cost == pytest.approx(ref_cost, rel=1e-12)
     assert tuple(path.tolist()) == ref_path
@@ -167,7 +192,9 @@ def test_beam_step_init_and_empty():
     res = beam_search(T, lambda t: wrong[t], lambda t, x: ((x - z[t]) ** 2).sum(1), f, np.ones(m), beam=3, lag=2,
                       step=step, z=z, empty=empty, init=truth[:2])
     np.testing.assert_allclose(res.x, truth, atol=1e-12)
-    assert res.source[:2].tolist() == [-3, -3] and res.source[6] == -2 and res.source[2] == -1
+    assert res.source[:2].tolist() == [BeamSource.INIT] * 2 and res.source[6] == BeamSource.COAST
+    assert res.source[2] == BeamSource.STEP
+    assert [int(s) for s in BeamSource] == [-1, -2, -3]  # the values BeamResult.source (and track_offline) hold
 
 
 def test_exception():
@@ -219,13 +246,12 @@ def test_beam_of_one_with_the_step_is_the_tracker(tracker, observations, scene):
     res = beam_search(T, lambda t: np.zeros((0, m)), lambda t, x: np.zeros(len(x)), predict, np.ones(m), beam=1,
                       lag=0, step=step, z=z.double().numpy(), empty=empty.numpy(), init=x_true[:2].double().numpy())
     np.testing.assert_allclose(res.x, ref, atol=1e-4, rtol=1e-5)
-    assert (res.source[list(np.nonzero(empty.numpy())[0])] == -2).all()
+    assert (res.source[list(np.nonzero(empty.numpy())[0])] == BeamSource.COAST).all()
 
 
 def test_tables_fast_paths_match_the_references():
     """HypothesisTables.predict / candidates / transition_costs (the per-frame paths of the modes) against the
     eq.-2 formula, frame_candidates and transition_costs over an explicit predict."""
-    from torchsil.runtime.hypotheses import HypothesisTables, frame_candidates
     rng = np.random.default_rng(3)
     N, d, m = 50, 7, 5
     A, B = 0.1 * rng.standard_normal((m, m)), 0.1 * rng.standard_normal((m, m))
@@ -248,3 +274,33 @@ def test_tables_fast_paths_match_the_references():
     got = tables.transition_costs(C[0], C[1], C[2])
     assert got.shape == (4, 6, 3)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-7)
+
+
+def test_tables_copy_penalty_and_round_trip():  # (the calibration half of this test: test_calibration.py)
+    from tests.runtime.test_calibration import _mirror_problem
+    tables, zv, xv = _mirror_problem(True)
+    kw = {k: getattr(tables, k) for k in ("z", "x", "perm", "sign", "var_z", "prec_x", "prec_d", "A", "B")}
+    plain = HypothesisTables(**kw, mirror_candidates=False)
+    np.testing.assert_array_equal(plain.candidate_log_weights(3), np.zeros(3))
+    weighted = HypothesisTables(**kw, copy_penalty=2.5)
+    np.testing.assert_array_equal(weighted.candidate_log_weights(2), [0.0, 0.0, -2.5, -2.5])
+    back = HypothesisTables.from_arrays(weighted.arrays())
+    assert back.copy_penalty == 2.5
+    old = {k: v for k, v in weighted.arrays().items() if k != "copy_penalty"}  # a file from before the penalty
+    assert HypothesisTables.from_arrays(old).copy_penalty == 0.0
+    for bad in (-1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="'copy_penalty'"):
+            HypothesisTables(**kw, copy_penalty=bad)
+
+
+def test_tables_stored_format():
+    """The arrays model.pt and the ONNX export store: these names, dtypes and shapes (a change breaks old files)."""
+    from tests.runtime.test_calibration import _mirror_problem
+    tables, _, _ = _mirror_problem(False)
+    arrays = HypothesisTables(**{k: getattr(tables, k) for k in ("z", "x", "perm", "sign", "var_z", "prec_x",
+                                                                  "prec_d", "A", "B")}, copy_penalty=1.5).arrays()
+    want = {"z": ("float32", 2), "x": ("float32", 2), "perm": ("int64", 1), "sign": ("float32", 1),
+            "var_z": ("float64", 0), "prec_x": ("float64", 1), "prec_d": ("float64", 1), "A": ("float64", 2),
+            "B": ("float64", 2), "mirror_candidates": ("bool", 0), "copy_penalty": ("float64", 0)}
+    assert {k: (str(v.dtype), v.ndim) for k, v in arrays.items()} == want
+    assert list(arrays) == list(want)

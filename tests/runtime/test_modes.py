@@ -37,7 +37,7 @@ def _const_velocity_step(x1, x2, z, empty):
     return 2 * x1 - x2, np.ones((x1.shape[0], 1))
 
 
-def test_offline_recovers_the_known_path():  # the Viterbi path itself (refine=0; the refinement: test_refine.py)
+def test_offline_recovers_the_known_path():  # the Viterbi path itself (refine=0; the refinement: test_refinement.py)
     tables, z, x = _problem()
     empty = np.zeros(len(z), bool)
     got, src = track_offline(tables, z, empty, np.zeros_like(x), x[:2], hypotheses=5, refine=0)

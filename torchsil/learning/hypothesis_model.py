@@ -8,11 +8,11 @@ frame, the training examples (z_n, x_n) nearest in descriptor distance and their
 * the transition V = ½ Σ_i π_d,i (x_t − f(x_{t-1}, x_{t-2}))_i² on the dynamics residual (paper eq. 2).
 
 :func:`fit_hypothesis_model` keeps the examples (float32, optionally a random subset) and measures σ_z², π_x, π_d on
-a validation sequence along its oracle candidates (:func:`torchsil.runtime.hypotheses.calibrate_scores`, the
-recipe of ``benchmarks/tracking_study.py``), then the copy penalty δ by the likelihood of the validation poses
-(:func:`torchsil.runtime.hypotheses.calibrate_copy_penalty`). :class:`HypothesisModel` holds them as fixed buffers; its
-:meth:`~HypothesisModel.tables` gives the torch-free :class:`torchsil.runtime.hypotheses.HypothesisTables` both
-trackers run on.
+a validation sequence along its oracle candidates (:func:`torchsil.runtime.calibration.calibrate_scores`, the
+recipe of ``studies/tracking_study/tracking_study.py``), then the copy penalty δ by the likelihood of the
+validation poses (:func:`torchsil.runtime.calibration.calibrate_copy_penalty`). :class:`HypothesisModel` holds them
+as fixed buffers; its :meth:`~HypothesisModel.tables` gives the torch-free
+:class:`torchsil.runtime.hypotheses.HypothesisTables` both trackers run on.
 """
 from __future__ import annotations
 
@@ -27,8 +27,8 @@ from torchsil._checks import check_param, check_shape
 from torchsil.learning.dynamics import Dynamics
 from torchsil.mocap.mirror import mirror_map
 from torchsil.mocap.pose import PoseCodec
-from torchsil.runtime.hypotheses import (HypothesisTables, calibrate_copy_penalty, calibrate_scores,
-                                         dynamics_residual_var)
+from torchsil.runtime.calibration import calibrate_copy_penalty, calibrate_scores, dynamics_residual_var
+from torchsil.runtime.hypotheses import HypothesisTables
 
 __all__ = ["HypothesisModel", "fit_hypothesis_model", "CALIBRATION_NEAREST"]
 
@@ -117,11 +117,11 @@ def fit_hypothesis_model(z_train: Tensor, x_train: Tensor, z_val: Tensor, x_val:
             either branch by its own silhouette.
         x_train_seqs: optional true pose sequences of the training set (Tensor[T_i, m] each, consecutive frames):
             π_d's variances are floored at the dynamics' own one-step residual along them
-            (:func:`torchsil.runtime.hypotheses.dynamics_residual_var`), so that motions the validation sequence
+            (:func:`torchsil.runtime.calibration.dynamics_residual_var`), so that motions the validation sequence
             lacks are not held to its residual.
 
     With copied mirrors, their penalty δ is then chosen on the same validation sequence
-    (:func:`torchsil.runtime.hypotheses.calibrate_copy_penalty`: the δ under which the true poses are likeliest).
+    (:func:`torchsil.runtime.calibration.calibrate_copy_penalty`: the δ under which the true poses are likeliest).
 
     Returns:
         (HypothesisModel, diagnostics): {"examples": kept, "examples_total": N, "var_z", "prec_x_mean",

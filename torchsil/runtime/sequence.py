@@ -23,13 +23,13 @@ Tracking modes (issue 10), :func:`track_modes`, the one entry point of both trac
 * ``"offline"`` (:func:`track_offline`): the exact second-order Viterbi path over per-frame candidates, the K
   training examples nearest in z and their mirrors, with the KDE unary and the dynamics-residual transition of
   :mod:`torchsil.runtime.hypotheses`, then refined off the candidates on the same cost
-  (:func:`~torchsil.runtime.hypotheses.refine_path`, :data:`OFFLINE_REFINE` iterations); needs the whole sequence
+  (:func:`~torchsil.runtime.refinement.refine_path`, :data:`OFFLINE_REFINE` iterations); needs the whole sequence
   and no initial poses;
 * ``"online"`` (:func:`track_online`): the fixed-lag beam search of K hypotheses, each expanded by the
   candidates and by the batched step (lag :data:`ONLINE_LAG` frames);
 * ``"auto"`` (the default): offline when the model carries its training examples
   (:class:`torchsil.runtime.hypotheses.HypothesisTables`), else single. Offline is the default because it is the
-  most accurate on the default data without being given initial poses (``docs/tracking_study.md``: 3.8° against
+  most accurate on the default data without being given initial poses (``docs/studies/tracking_study.md``: 3.8° against
   4.9° for single), and a video file or mask folder is a whole sequence anyway; online is for a live stream.
 
 Both trackers call :func:`track_modes` (so they cannot drift apart) and both return a :class:`SequenceResult`
@@ -54,8 +54,9 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from torchsil.runtime.checks import as_array, check_int, check_param
-from torchsil.runtime.hypotheses import (beam_search, kde_unary, nearest_examples, refine_path,
-                                         squared_distances, viterbi_second_order)
+from torchsil.runtime.hypotheses import (beam_search, kde_unary, nearest_examples, squared_distances,
+                                         viterbi_second_order)
+from torchsil.runtime.refinement import refine_path
 
 __all__ = ["SequenceResult", "Step", "run_sequence", "track_sequence", "candidate_starts", "track_score",
            "ACTIVITY_EPS", "MODES", "DEFAULT_HYPOTHESES", "resolve_mode", "nearest_count", "track_offline",
@@ -291,7 +292,7 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
         hypotheses: K ≥ 1: 2K candidates per frame (:func:`nearest_count`: the K nearest examples and their
             mirrors, or the 2K nearest when the examples include rendered mirrors).
         observation_candidate: also offer obs_x[t] as a candidate (scored by the KDE like any other pose).
-        refine: iterations of :func:`torchsil.runtime.hypotheses.refine_path` after the Viterbi path (the same
+        refine: iterations of :func:`torchsil.runtime.refinement.refine_path` after the Viterbi path (the same
             cost lowered off the candidates, between them; 0: the path of candidates itself).
 
     Returns:

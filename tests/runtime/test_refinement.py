@@ -1,12 +1,13 @@
-"""The offline path's continuous refinement (runtime.hypotheses.refine_path): the banded smoother against a dense
-solve, the majorise-minimise iteration never raising the offline cost, held frames, and track_offline's use."""
+"""The offline path's continuous refinement (torchsil.runtime.refinement): the banded smoother against a dense
+solve, the majorise-minimise iteration never raising the offline cost (also with the copies' prior weights), held
+frames, and track_offline's use (with a copy penalty too)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from torchsil.runtime.hypotheses import (HypothesisTables, _SmootherFactor, kde_unary, nearest_examples, path_cost,
-                                         refine_path, smoother_blocks, squared_distances)
+from torchsil.runtime.hypotheses import HypothesisTables, kde_unary, nearest_examples, squared_distances
+from torchsil.runtime.refinement import _SmootherFactor, path_cost, refine_path, smoother_blocks
 from torchsil.runtime.sequence import track_offline
 
 
@@ -130,3 +131,39 @@ def test_track_offline_refines_its_path_and_keeps_a_pinned_start():
     assert path_cost(tables, z, refined, X, Z, free) <= path_cost(tables, z, plain, X, Z, free) + 1e-9
     with pytest.raises(ValueError, match="'refine'"):
         track_offline(tables, z, empty, np.zeros_like(x), x[:2], hypotheses=5, refine=-1)
+
+
+def test_weighted_refinement_never_raises_its_cost_and_the_offline_mode_uses_it():
+    from tests.runtime.test_calibration import _mirror_problem
+    tables, zv, xv = _mirror_problem(True, seed=1)
+    kw = {k: getattr(tables, k) for k in ("z", "x", "perm", "sign", "var_z", "prec_x", "prec_d", "A", "B")}
+    tables = HypothesisTables(**kw, copy_penalty=3.0)
+    T = 12
+    z = zv[:T]
+    idx = nearest_examples(squared_distances(z, tables.z), 4)
+    cx, cz = zip(*[tables.candidates(i) for i in idx])
+    cw = [tables.candidate_log_weights(4)] * T
+    free = np.ones(T, bool)
+    X = np.stack([c[0] for c in cx])
+    costs = [path_cost(tables, z, X, cx, cz, free, cw)]
+    for _ in range(5):
+        X = refine_path(tables, z, X, cx, cz, iterations=1, heading_circle=False, cand_w=cw)
+        costs.append(path_cost(tables, z, X, cx, cz, free, cw))
+    assert all(b <= a + 1e-9 * abs(a) for a, b in zip(costs, costs[1:])), costs
+    assert path_cost(tables, z, X, cx, cz, free, cw) != path_cost(tables, z, X, cx, cz, free)  # the weights count
+    with pytest.raises(ValueError, match="'cand_w'"):
+        refine_path(tables, z, X, cx, cz, cand_w=cw[:-1])
+    # the offline mode on a walk along the h = -1 branch: without a penalty the copies of the h = -1 examples vote
+    # for h = +1 as strongly as those examples vote for h = -1 (a tie); with it the rendered branch wins everywhere
+    a = np.linspace(-0.8, 0.8, T)
+    zb = np.stack([a, -0.05 * np.ones(T), np.cos(3 * a)], 1)
+    empty = np.zeros(T, bool)
+    tied = HypothesisTables(**kw)
+    gap = []
+    for t, i in enumerate(nearest_examples(squared_distances(zb, tied.z), 4)):
+        X, Z = tied.candidates(i)
+        u = kde_unary(zb[t], X, Z, X, tied.var_z, tied.prec_x)
+        gap.append(float(u[X[:, 0] > 0].min() - u[X[:, 0] < 0].min()))
+    x1, _ = track_offline(tables, zb, empty, np.zeros((T, 2)), hypotheses=4, refine=0)
+    assert (x1[:, 0] < 0).all()
+    assert max(abs(g) for g in gap) < 0.5  # the tie the penalty breaks

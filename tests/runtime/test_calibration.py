@@ -1,6 +1,6 @@
-"""The copied mirrors' prior weight (runtime.hypotheses: HypothesisTables.copy_penalty): the weighted KDE unary and
-the validation log-likelihood against loops, its calibration on two problems built to need opposite answers, the
-weighted refinement never raising its cost, and the tables' round trip."""
+"""The scores' calibration (torchsil.runtime.calibration) against loops: the validation log-likelihood of the copy
+penalty δ, its choice on two problems built to need opposite answers and without copies, the dynamics residual and
+the π_d floor it sets in calibrate_scores. (_mirror_problem is shared with test_hypotheses and test_refinement.)"""
 from __future__ import annotations
 
 import math
@@ -8,29 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from torchsil.runtime.hypotheses import (COPY_PENALTIES, HypothesisTables, calibrate_copy_penalty,
-                                         copy_log_likelihood, kde_unary, nearest_examples, path_cost, refine_path,
-                                         squared_distances)
-from torchsil.runtime.sequence import track_offline
-
-
-def test_weighted_kde_unary_matches_loop():
-    r = np.random.default_rng(0)
-    P, d, m = 6, 4, 3
-    zs, xs = r.standard_normal((P, d)), 3 * r.standard_normal((P, m))
-    z, x = r.standard_normal(d), 3 * r.standard_normal((5, m))
-    var_z, prec, logw = 0.6, np.array([0.5, 2.0, 0.1]), -r.random(P) * 4
-    got = kde_unary(z, x, zs, xs, var_z, prec, logw)
-    for b in range(5):
-        s = 0.0
-        for n in range(P):
-            e = sum((z[i] - zs[n, i]) ** 2 for i in range(d)) / (2 * var_z)
-            e += 0.5 * sum(prec[i] * (x[b, i] - xs[n, i]) ** 2 for i in range(m))
-            s += math.exp(logw[n] - e)
-        assert got[b] == pytest.approx(-math.log(s), rel=1e-10, abs=1e-10)
-    np.testing.assert_array_equal(kde_unary(z, x, zs, xs, var_z, prec, np.zeros(P)), kde_unary(z, x, zs, xs, var_z, prec))
-    with pytest.raises(ValueError, match="'log_weight'"):
-        kde_unary(z, x, zs, xs, var_z, prec, np.zeros(P + 1))
+from torchsil.runtime.calibration import (COPY_PENALTIES, calibrate_copy_penalty, calibrate_scores,
+                                          copy_log_likelihood, dynamics_residual_var)
+from torchsil.runtime.hypotheses import HypothesisTables, nearest_examples, squared_distances
 
 
 def _mirror_problem(copies_wrong: bool, seed: int = 0):
@@ -84,60 +64,14 @@ def test_calibration_finds_which_copies_are_needed(copies_wrong):
         assert cal["copy_penalty"] <= 1.0
 
 
-def test_no_copies_no_penalty_and_the_round_trip():
+def test_no_copies_no_penalty():  # (the tables' half of this test: test_hypotheses.py)
     tables, zv, xv = _mirror_problem(True)
     kw = {k: getattr(tables, k) for k in ("z", "x", "perm", "sign", "var_z", "prec_x", "prec_d", "A", "B")}
     plain = HypothesisTables(**kw, mirror_candidates=False)
     assert calibrate_copy_penalty(zv, xv, plain) == {"copy_penalty": 0.0, "log_likelihood": {}}
-    np.testing.assert_array_equal(plain.candidate_log_weights(3), np.zeros(3))
-    weighted = HypothesisTables(**kw, copy_penalty=2.5)
-    np.testing.assert_array_equal(weighted.candidate_log_weights(2), [0.0, 0.0, -2.5, -2.5])
-    back = HypothesisTables.from_arrays(weighted.arrays())
-    assert back.copy_penalty == 2.5
-    old = {k: v for k, v in weighted.arrays().items() if k != "copy_penalty"}  # a file from before the penalty
-    assert HypothesisTables.from_arrays(old).copy_penalty == 0.0
-    for bad in (-1.0, math.inf, math.nan):
-        with pytest.raises(ValueError, match="'copy_penalty'"):
-            HypothesisTables(**kw, copy_penalty=bad)
-
-
-def test_weighted_refinement_never_raises_its_cost_and_the_offline_mode_uses_it():
-    tables, zv, xv = _mirror_problem(True, seed=1)
-    kw = {k: getattr(tables, k) for k in ("z", "x", "perm", "sign", "var_z", "prec_x", "prec_d", "A", "B")}
-    tables = HypothesisTables(**kw, copy_penalty=3.0)
-    T = 12
-    z = zv[:T]
-    idx = nearest_examples(squared_distances(z, tables.z), 4)
-    cx, cz = zip(*[tables.candidates(i) for i in idx])
-    cw = [tables.candidate_log_weights(4)] * T
-    free = np.ones(T, bool)
-    X = np.stack([c[0] for c in cx])
-    costs = [path_cost(tables, z, X, cx, cz, free, cw)]
-    for _ in range(5):
-        X = refine_path(tables, z, X, cx, cz, iterations=1, heading_circle=False, cand_w=cw)
-        costs.append(path_cost(tables, z, X, cx, cz, free, cw))
-    assert all(b <= a + 1e-9 * abs(a) for a, b in zip(costs, costs[1:])), costs
-    assert path_cost(tables, z, X, cx, cz, free, cw) != path_cost(tables, z, X, cx, cz, free)  # the weights count
-    with pytest.raises(ValueError, match="'cand_w'"):
-        refine_path(tables, z, X, cx, cz, cand_w=cw[:-1])
-    # the offline mode on a walk along the h = -1 branch: without a penalty the copies of the h = -1 examples vote
-    # for h = +1 as strongly as those examples vote for h = -1 (a tie); with it the rendered branch wins everywhere
-    a = np.linspace(-0.8, 0.8, T)
-    zb = np.stack([a, -0.05 * np.ones(T), np.cos(3 * a)], 1)
-    empty = np.zeros(T, bool)
-    tied = HypothesisTables(**kw)
-    gap = []
-    for t, i in enumerate(nearest_examples(squared_distances(zb, tied.z), 4)):
-        X, Z = tied.candidates(i)
-        u = kde_unary(zb[t], X, Z, X, tied.var_z, tied.prec_x)
-        gap.append(float(u[X[:, 0] > 0].min() - u[X[:, 0] < 0].min()))
-    x1, _ = track_offline(tables, zb, empty, np.zeros((T, 2)), hypotheses=4, refine=0)
-    assert (x1[:, 0] < 0).all()
-    assert max(abs(g) for g in gap) < 0.5  # the tie the penalty breaks
 
 
 def test_dynamics_residual_var_matches_loop_and_floors_pi_d():
-    from torchsil.runtime.hypotheses import calibrate_scores, dynamics_residual_var
     r = np.random.default_rng(5)
     m = 3
     A, B = 0.1 * r.standard_normal((m, m)), 0.1 * r.standard_normal((m, m))
