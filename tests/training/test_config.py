@@ -109,9 +109,9 @@ def test_train_script_uses_the_config_flags(capsys):
 def test_docstring_examples():
     import doctest
 
+    import torchsil.runtime.stages as stages_module
     import torchsil.training.config as config_module
-    import torchsil.training.report as report_module
 
-    for module in (config_module, report_module):
+    for module in (config_module, stages_module):
         result = doctest.testmod(module)
         assert result.attempted > 0 and result.failed == 0, module.__name__

@@ -161,7 +161,7 @@ def test_report_with_real_masks(tiny_training, tmp_path):
     np.savez_compressed(tmp_path / "same.npz", masks=same)
     np.savez_compressed(tmp_path / "seen.npz", masks=_full_frame(renders.train.masks[::3]))
     cfg = dataclasses.replace(cfg, real_masks=(str(tmp_path / "same.npz"), str(tmp_path / "seen.npz")))
-    gap = G.domain_gap_report(cfg, tracker, features, data.codec, renders.camera)
+    gap = G.domain_gap_report(cfg, tracker, features)
     assert gap["synthetic_test"] == tiny_training.report["domain_gap"]["synthetic_test"]
     assert gap["training_frames"] == len(renders.train)
     same_row, seen_row = gap["real"]["same"], gap["real"]["seen"]
@@ -181,7 +181,7 @@ def test_docstring_examples():
 
 def test_selection_split_with_appearance_copies(tiny_training):
     """The held-out frames are the same in the plain and the clothed renders; windows come from the plain ones."""
-    from torchsil.training.selection import selection_split
+    from torchsil.training.selection_data import selection_split
 
     tracker = tiny_training.tracker
     cfg = dataclasses.replace(tiny_training.config, appearance_copies=1, appearance_kind="clothed")  # the default

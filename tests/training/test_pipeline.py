@@ -17,7 +17,7 @@ STAGES = ["load motions", "render silhouettes", "fit descriptor", "describe silh
           "fit observation-only RVM", "fit peers", "fit joint regressor (cross-validation)",
           "model selection", "closed-loop refits", "evaluate",  # + "render mirrors" before "model selection"
           "fit hypothesis model", "automatic initialisation", "evaluate tracking modes", "reprojection IoU (reference)",
-          "domain gap", "save", "total"]
+          "training framing", "domain gap", "save", "total"]
 
 
 def test_report_keys_and_files(tiny_training):

@@ -179,6 +179,28 @@ def fit_bridge(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float = 1e-3, max_it
         >>> fit_bridge(Phi, Y + 0.01 * torch.randn(200, 2, generator=g, dtype=torch.float64), nu=0.01).keep
         tensor([ 3, 17, 29])
     """
+    always_keep = _check_inputs(Phi, Y, nu, ridge=ridge, max_iter=max_iter, tol=tol, prune_tol=prune_tol,
+                                solver=solver, always_keep=always_keep)
+    problem = _Problem.build(Phi, Y, float(nu), ridge, always_keep, gram)
+    P = Phi.shape[1]
+    active = torch.arange(P, device=Phi.device)
+    W, how, form = _penalised_lstsq(problem.normal, active, problem.lam0, solver)
+    obj0 = problem.objective(active, W)
+    history = [dict(iteration=0, n_kept=0, objective=obj0, objective_start=math.nan, change=math.nan,
+                    solve=how, form=form)]
+    if problem.nu == 0.0:
+        history[0]["n_kept"] = P
+        return BridgeResult(keep=active, weights=W.to(Phi.dtype), n_iter=0, history=history, converged=True)
+    active, W = problem.prune(active, W, prune_tol)
+    history[0]["n_kept"] = int(active.numel())
+    active, W, n_iter, converged = _bridge_iterations(problem, active, W, history, max_iter=max_iter, tol=tol,
+                                                      prune_tol=prune_tol, solver=solver, progress=progress)
+    return BridgeResult(keep=active, weights=W.to(Phi.dtype), n_iter=n_iter, history=history, converged=converged)
+
+
+def _check_inputs(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float, max_iter: int, tol: float, prune_tol: float,
+                  solver: str, always_keep: Tensor | None) -> Tensor:
+    """:func:`fit_bridge`'s argument contract; returns ``always_keep`` as a [P] bool tensor on ``Phi``'s device."""
     dims = check_shape(Phi, "Phi", ["N", "P"])
     check_shape(Y, "Y", [dims["N"], "M"])
     if not Phi.is_floating_point() or not Y.is_floating_point():
@@ -191,77 +213,96 @@ def fit_bridge(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float = 1e-3, max_it
     check_param("tol", tol, kind=(int, float), low=0.0)
     check_param("prune_tol", prune_tol, kind=(int, float), low=0.0, high=1.0, high_open=True)
     check_param("solver", solver, choices=("auto", "direct", "woodbury"))
-    N, P = Phi.shape
-    device = Phi.device
+    P = Phi.shape[1]
     if always_keep is None:
-        always_keep = torch.zeros(P, dtype=torch.bool, device=device)
-    else:
-        check_shape(always_keep, "always_keep", [P])
-        if always_keep.dtype != torch.bool:
-            raise TypeError(f"'always_keep' must be a bool tensor, got {always_keep.dtype} instead")
-        always_keep = always_keep.to(device)
-    F = Phi.to(torch.float64)
-    T = Y.to(torch.float64)
-    if not bool(torch.isfinite(F).all()) or not bool(torch.isfinite(T).all()):
-        raise ValueError("'Phi' and 'Y' must be finite (found NaN or inf)")
-    nu = float(nu)
+        return torch.zeros(P, dtype=torch.bool, device=Phi.device)
+    check_shape(always_keep, "always_keep", [P])
+    if always_keep.dtype != torch.bool:
+        raise TypeError(f"'always_keep' must be a bool tensor, got {always_keep.dtype} instead")
+    return always_keep.to(Phi.device)
 
-    col_sq = (F * F).sum(0)  # [P]
-    floor = col_sq.mean() if bool((col_sq > 0).any()) else torch.ones((), dtype=F.dtype, device=device)
-    lam0 = ridge * torch.where(col_sq > 0, col_sq, floor)  # [P]
-    normal = _Normal(F, T)
-    if gram is not None:
-        check_shape(gram, "gram", [P, P])
-        if gram.dtype != torch.float64 or gram.device != device:
-            raise TypeError(f"'gram' must be float64 on {device}, got {gram.dtype} on {gram.device} instead")
-        all_cols = torch.arange(P, device=device)
-        normal.cols, normal.G, normal.FtT = all_cols, gram, F.T @ T
-        normal.last = (all_cols, normal.G, normal.FtT)
 
-    t_sq = (T * T).sum()
+@dataclass
+class _Problem:
+    """One :func:`fit_bridge` problem in float64: the design ``F`` [N, P] and targets ``T`` [N, M], the bridge
+    strength ``nu``, the step-0 ridge ``lam0`` [P], the columns never bridged (``always_keep`` [P]), the cached
+    normal equations, and the norms the objective and the pruning rule read."""
 
-    def objective(active: Tensor, W: Tensor) -> float:
+    F: Tensor
+    T: Tensor
+    nu: float
+    lam0: Tensor
+    always_keep: Tensor
+    normal: _Normal
+    t_sq: Tensor  # ||T||_F^2
+    col_norm: Tensor  # [P] ||Phi_j||
+    y_norm: float  # ||T||_F
+
+    @classmethod
+    def build(cls, Phi: Tensor, Y: Tensor, nu: float, ridge: float, always_keep: Tensor,
+              gram: Tensor | None) -> "_Problem":
+        """The problem of checked inputs: float64 copies (finite), the relative ridge, the caller's Gram matrix."""
+        device = Phi.device
+        F = Phi.to(torch.float64)
+        T = Y.to(torch.float64)
+        if not bool(torch.isfinite(F).all()) or not bool(torch.isfinite(T).all()):
+            raise ValueError("'Phi' and 'Y' must be finite (found NaN or inf)")
+        P = F.shape[1]
+        col_sq = (F * F).sum(0)  # [P]
+        floor = col_sq.mean() if bool((col_sq > 0).any()) else torch.ones((), dtype=F.dtype, device=device)
+        lam0 = ridge * torch.where(col_sq > 0, col_sq, floor)  # [P]
+        normal = _Normal(F, T)
+        if gram is not None:
+            check_shape(gram, "gram", [P, P])
+            if gram.dtype != torch.float64 or gram.device != device:
+                raise TypeError(f"'gram' must be float64 on {device}, got {gram.dtype} on {gram.device} instead")
+            all_cols = torch.arange(P, device=device)
+            normal.cols, normal.G, normal.FtT = all_cols, gram, F.T @ T
+            normal.last = (all_cols, normal.G, normal.FtT)
+        t_sq = (T * T).sum()
+        return cls(F=F, T=T, nu=nu, lam0=lam0, always_keep=always_keep, normal=normal, t_sq=t_sq,
+                   col_norm=col_sq.sqrt(), y_norm=float(T.norm()))
+
+    def objective(self, active: Tensor, W: Tensor) -> float:
         """E over the given columns: residual + nu * sum log||w_j|| (bridged) + lam0 ||w_j||^2 (kept).
         The residual comes from the cached Gram matrix when it covers these columns (k^2 M instead of N k M)."""
-        if active.numel() and normal.cached(active):
-            G, FtT = normal.gram(active)
-            rss = (t_sq - 2.0 * (W * FtT).sum() + (W * (G @ W)).sum()).clamp_min(0.0)
+        if active.numel() and self.normal.cached(active):
+            G, FtT = self.normal.gram(active)
+            rss = (self.t_sq - 2.0 * (W * FtT).sum() + (W * (G @ W)).sum()).clamp_min(0.0)
         else:
-            R = T - F[:, active] @ W if active.numel() else T
+            R = self.T - self.F[:, active] @ W if active.numel() else self.T
             rss = (R * R).sum()
         norms = W.norm(dim=1)
-        bridged = ~always_keep[active]
-        value = rss + (lam0[active][~bridged] * norms[~bridged] ** 2).sum()
+        bridged = ~self.always_keep[active]
+        value = rss + (self.lam0[active][~bridged] * norms[~bridged] ** 2).sum()
         if bridged.any():
-            value = value + nu * torch.log(norms[bridged]).sum()
+            value = value + self.nu * torch.log(norms[bridged]).sum()
         return float(value)
 
-    col_norm = col_sq.sqrt()  # [P]
-    y_norm = float(T.norm())
-
-    def prune(active: Tensor, W: Tensor) -> tuple[Tensor, Tensor]:
+    def prune(self, active: Tensor, W: Tensor, prune_tol: float) -> tuple[Tensor, Tensor]:
+        """The kept columns and their weights: the numerically zero and the relatively small bridged ones dropped
+        (:func:`fit_bridge`'s ``prune_tol``), the always-kept ones kept."""
         norms = W.norm(dim=1)  # [k]
-        bridged = ~always_keep[active]
+        bridged = ~self.always_keep[active]
         # numerically zero: no weight, or a contribution ||Phi_j|| ||w_j|| below 1e-12 of ||Y||
-        ok = torch.isfinite(norms) & (norms > 0) & (norms * col_norm[active] > 1e-12 * y_norm)
+        ok = torch.isfinite(norms) & (norms > 0) & (norms * self.col_norm[active] > 1e-12 * self.y_norm)
         if bridged.any():
             top = norms[bridged & ok].max() if bool((bridged & ok).any()) else norms.new_zeros(())
             ok = ok & (norms >= prune_tol * top)
         ok = ok | ~bridged
         return active[ok], W[ok]
 
-    active = torch.arange(P, device=device)
-    W, how, form = _penalised_lstsq(normal, active, lam0, solver)
-    obj0 = objective(active, W)
-    history = [dict(iteration=0, n_kept=0, objective=obj0, objective_start=math.nan, change=math.nan,
-                    solve=how, form=form)]
-    if nu == 0.0:
-        history[0]["n_kept"] = P
-        return BridgeResult(keep=active, weights=W.to(Phi.dtype), n_iter=0, history=history, converged=True)
-    active, W = prune(active, W)
-    history[0]["n_kept"] = int(active.numel())
+    def anything_bridged(self, active: Tensor) -> bool:
+        """Whether any of these columns is bridged (not always kept)."""
+        return bool((~self.always_keep[active]).any())
 
-    converged = not bool((~always_keep[active]).any())  # nothing left to bridge: step 0 is final
+
+def _bridge_iterations(problem: _Problem, active: Tensor, W: Tensor, history: list[dict], *, max_iter: int,
+                       tol: float, prune_tol: float, solver: str, progress: bool
+                       ) -> tuple[Tensor, Tensor, int, bool]:
+    """Fig. 4's steps 1-3 from the pruned ridge solution until converged or ``max_iter``; one ``history`` row per
+    solve appended. Returns (active, W, n_iter, converged)."""
+    converged = not problem.anything_bridged(active)  # nothing left to bridge: step 0 is final
     n_iter = 0
     bar = None
     if progress and not converged:
@@ -269,21 +310,21 @@ def fit_bridge(Phi: Tensor, Y: Tensor, nu: float, *, ridge: float = 1e-3, max_it
         bar = tqdm(total=max_iter, desc="bridge", leave=False)
     while not converged and n_iter < max_iter:
         n_iter += 1
-        bridged = ~always_keep[active]
+        bridged = ~problem.always_keep[active]
         scale = W.norm(dim=1)  # a_scale_j = ||w_j||, > 0 after pruning
-        lam = torch.where(bridged, nu / (2.0 * scale * scale), lam0[active])
-        start = objective(active, W)
-        W_new, how, form = _penalised_lstsq(normal, active, lam, solver)
+        lam = torch.where(bridged, problem.nu / (2.0 * scale * scale), problem.lam0[active])
+        start = problem.objective(active, W)
+        W_new, how, form = _penalised_lstsq(problem.normal, active, lam, solver)
         diff = (W_new - W).norm()
-        change = float(diff / W_new.norm().clamp_min(torch.finfo(F.dtype).tiny))
-        obj = objective(active, W_new)
-        active, W = prune(active, W_new)
+        change = float(diff / W_new.norm().clamp_min(torch.finfo(problem.F.dtype).tiny))
+        obj = problem.objective(active, W_new)
+        active, W = problem.prune(active, W_new, prune_tol)
         history.append(dict(iteration=n_iter, n_kept=int(active.numel()), objective=obj, objective_start=start,
                             change=change, solve=how, form=form))
         if bar is not None:
             bar.update(1)
             bar.set_postfix(kept=int(active.numel()), change=f"{change:.1e}")
-        converged = change < tol or not bool((~always_keep[active]).any())
+        converged = change < tol or not problem.anything_bridged(active)
     if bar is not None:
         bar.close()
-    return BridgeResult(keep=active, weights=W.to(Phi.dtype), n_iter=n_iter, history=history, converged=converged)
+    return active, W, n_iter, converged

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import torch
 from torch import Tensor
 
 from torchsil._checks import check_param, check_shape
-from torchsil.learning.bridge import fit_bridge
+from torchsil.learning.bridge import BridgeResult, fit_bridge
 from torchsil.learning.dynamics import Dynamics
 from torchsil.learning.kernels import squared_distances
 from torchsil.learning.regressor import SparseKernelRegressor, kernel_basis, kernel_log_activity
@@ -382,12 +382,12 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
             every column it was offered (a fixed point: the bridge on the module's own basis prunes nothing) or
             ``rounds`` ran. 1 (the default): round 0 only. Why more: a column pruned in round 0 leaves its
             responsibility unclaimed there (the basis no longer sums to 1), while the module hands it to the
-            neighbours; measured on the default data (``docs/rvm_benchmark.md``) the fixed point keeps 1-7 %
+            neighbours; measured on the default data (``docs/studies/rvm_benchmark.md``) the fixed point keeps 1-7 %
             fewer vectors at about the same selection error, after 2-3 rounds.
         linear_z: also fit the linear observation term L z (always kept; the module's ``L``). It takes the part
             of the map that is linear in z off the kernels, so the bridge keeps fewer of them at the same error:
             on the default data's observation-only RVM 231 of 1,000 at 7.73° test error, against 343 at 7.82°
-            without (``docs/rvm_benchmark.md``).
+            without (``docs/studies/rvm_benchmark.md``).
         design: the :func:`kernel_design` of these pairs and kernel widths, when fits that differ only in ``nu``,
             ``C``, ``normalise``, ``rounds`` or ``linear_z`` share it (it then also keeps round 0's Gram matrix for the
             next fit of the same C form); checked against the arguments. ``None``: built here. The result is the same
@@ -406,14 +406,7 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
     n, m = x.shape
     dtype, device = x.dtype, x.device
     bz = torch.tensor(float(beta_z), dtype=dtype, device=device)
-    check_param("nu", nu, kind=(int, float), low=0.0)
-    if isinstance(C, str):
-        check_param("C", C, choices=("learned", "identity"))
-    else:
-        check_param("C", C, kind=(int, float), low=0.0, high=1.0)
-    check_param("normalise", normalise, kind=bool)
-    check_param("rounds", rounds, kind=int, low=1)
-    check_param("linear_z", linear_z, kind=bool)
+    _check_fit_settings(nu, C, normalise, rounds, linear_z)
     shared = design is not None  # a caller's design: keep round 0's Gram matrix in it for the next fit
     if not shared:
         design = kernel_design(x_hat, z, x, beta_x=bx, beta_z=beta_z, observation_only=observation_only,
@@ -422,35 +415,98 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
         design.check_matches(x_hat, z, x, beta_x=bx, beta_z=beta_z, observation_only=observation_only,
                              centres=centres, seed=seed)
     P, x_c, z_c, log_phi = design.cand.numel(), design.x_c, design.z_c, design.log_phi  # log_phi [N, P]
-    ones = torch.ones(n, 1, dtype=dtype, device=device)
-    learned = (not observation_only) and C == "learned"
-    if observation_only:
-        s, c_mode = 0.0, "zero"
-    elif learned:
-        s, c_mode = 0.0, "learned"
-    else:
-        s = 1.0 if C == "identity" else float(C)
-        c_mode = f"s={s:g}"
+    s, c_mode, learned = _c_form(C, observation_only)
     z_mean = z.mean(0) if linear_z else z.new_zeros(z.shape[1])  # [d]: centred columns keep the Gram well scaled
+    ones = torch.ones(n, 1, dtype=dtype, device=device)
     extra_cols = ([x_hat] if learned else []) + ([z - z_mean] if linear_z else []) + [ones]
     target = x - s * x_hat if s != 0.0 else x
-    # the bridge, on the basis normalised over the columns still alive (module docstring, "Normalised kernels")
-    alive = torch.arange(P, device=device)  # [k] candidate indices of this round's kernel columns
+    fit = _bridge_rounds(design, extra_cols, target, nu, rounds=rounds if normalise else 1, normalise=normalise,
+                         gram_key=(learned, normalise, linear_z) if shared else None, ridge=ridge, max_iter=max_iter,
+                         tol=tol, prune_tol=prune_tol, progress=progress)
+    kept, res, k = fit.kept, fit.result, fit.n_offered
+    W = res.weights  # [k', m] (k' = kept kernels + the always-kept columns), rows in res.keep order
+    if normalise and kept.numel() > 0:  # refit (ridge) on the basis the module evaluates: normalised over the kept set
+        W = _refit_normalised(log_phi[:, kept], extra_cols, target, ridge).to(dtype)
+    if not bool(torch.isfinite(W).all()):
+        raise FloatingPointError(
+            f"fit_regressor: the bridge weights are not finite (beta_x={float(bx.mean()):.3g}, "
+            f"beta_z={float(beta_z):.3g}, nu={float(nu):.3g}): the kernels are too narrow for the data; widen them "
+            f"(smaller beta)")
+    D, Cmat, L, bias = _split_weights(W, res.keep, k, n_cols=k + sum(int(c.shape[1]) for c in extra_cols), m=m,
+                                      d=z.shape[1], learned=learned, s=s, z_mean=z_mean if linear_z else None)
+    module = SparseKernelRegressor(x_c[kept], z_c[kept], D, Cmat, bias, bx, bz, observation_only=observation_only,
+                                   normalise=normalise, L=L)
+    with torch.no_grad():  # module(x_hat, z), from the log-activations at hand (the same formula, paper eq. 3)
+        pred = kernel_basis(log_phi[:, kept], normalise) @ D.T + z @ module.L.T + bias
+        if not observation_only:
+            pred = pred + x_hat @ Cmat.T
+    train_rms = float(((pred - x) ** 2).mean().sqrt())
+    info = dict(n_candidates=P, n_relevance=module.num_relevance, history=fit.history, rounds=fit.rounds,
+                train_rms=train_rms, n_iter=fit.n_iter, converged=res.converged, C_mode=c_mode,
+                beta_x=bx.detach().clone(), beta_z=float(beta_z), nu=float(nu), linear_z=linear_z)
+    return module, info
+
+
+def _check_fit_settings(nu: float, C: str | float, normalise: bool, rounds: int, linear_z: bool) -> None:
+    """:func:`fit_regressor`'s contract on the settings beyond the pairs and the kernel widths."""
+    check_param("nu", nu, kind=(int, float), low=0.0)
+    if isinstance(C, str):
+        check_param("C", C, choices=("learned", "identity"))
+    else:
+        check_param("C", C, kind=(int, float), low=0.0, high=1.0)
+    check_param("normalise", normalise, kind=bool)
+    check_param("rounds", rounds, kind=int, low=1)
+    check_param("linear_z", linear_z, kind=bool)
+
+
+def _c_form(C: str | float, observation_only: bool) -> tuple[float, str, bool]:
+    """The form of C: (s of a fixed C = s I, 0 when there is none or it is learned; the ``C_mode`` diagnostic;
+    whether C is learned)."""
+    learned = (not observation_only) and C == "learned"
+    if observation_only:
+        return 0.0, "zero", learned
+    if learned:
+        return 0.0, "learned", learned
+    s = 1.0 if C == "identity" else float(C)
+    return s, f"s={s:g}", learned
+
+
+class _Rounds(NamedTuple):
+    """The bridge rounds of :func:`fit_regressor`: the kept candidates, the last round's :class:`BridgeResult` and
+    the number of kernel columns it was offered, and the diagnostics of every round."""
+
+    kept: Tensor  # [k'] candidate indices of the kept kernel columns
+    result: BridgeResult
+    n_offered: int
+    history: list[dict]
+    rounds: list[dict]
+    n_iter: int
+
+
+def _bridge_rounds(design: KernelDesign, extra_cols: list[Tensor], target: Tensor, nu: float, *, rounds: int,
+                   normalise: bool, gram_key: tuple | None, ridge: float, max_iter: int, tol: float,
+                   prune_tol: float, progress: bool) -> _Rounds:
+    """The bridge on ``[kernel basis, extra_cols]`` (the extra columns always kept), up to ``rounds`` times, each
+    on the basis normalised over the columns still alive (module docstring, "Normalised kernels"), until a round
+    keeps every kernel column it was offered or none is left. With ``gram_key`` (a caller's shared design),
+    round 0's Gram matrix is taken from (or stored in) ``design.grams``."""
+    log_phi = design.log_phi
+    n, device = log_phi.shape[0], log_phi.device
+    alive = torch.arange(design.cand.numel(), device=device)  # [k] candidate indices of this round's kernel columns
     round_rows, history, n_iter = [], [], 0
-    for r in range(rounds if normalise else 1):
+    for r in range(rounds):
         basis = kernel_basis(log_phi[:, alive], normalise)  # [N, k]
         Phi = torch.cat([basis] + extra_cols, 1)  # [N, k (+ m) + 1]
         k = alive.numel()
         always_keep = torch.zeros(Phi.shape[1], dtype=torch.bool, device=device)
         always_keep[k:] = True
         gram = None
-        if shared and r == 0 and Phi.shape[1] <= n:  # round 0's design matrix: the kernel and C's form only
-            key = (learned, normalise, linear_z)
-            if key not in design.grams:
+        if gram_key is not None and r == 0 and Phi.shape[1] <= n:  # round 0's design matrix: the kernel and C's form
+            if gram_key not in design.grams:
                 F = Phi.double()
-                design.grams[key] = F.T @ F
+                design.grams[gram_key] = F.T @ F
                 del F
-            gram = design.grams[key]
+            gram = design.grams[gram_key]
         res = fit_bridge(Phi, target, float(nu), ridge=ridge, max_iter=max_iter, tol=tol, prune_tol=prune_tol,
                          always_keep=always_keep, gram=gram, progress=progress)
         is_kernel = res.keep < k
@@ -461,40 +517,36 @@ def fit_regressor(x_hat: Tensor, z: Tensor, x: Tensor, *, beta_x: float | Tensor
         alive = alive[res.keep[is_kernel]]
         if fixed_point or alive.numel() == 0:
             break
-    kept = alive
-    W = res.weights  # [k', m] (k' = kept kernels + the always-kept columns), rows in res.keep order
-    is_kernel = res.keep < k
-    if normalise and kept.numel() > 0:  # refit (ridge) on the basis the module evaluates: normalised over the kept set
-        basis = kernel_basis(log_phi[:, kept], True)
-        Phi_k = torch.cat([basis] + extra_cols, 1).double()  # [N, k']: same column order as res.keep
-        G = Phi_k.T @ Phi_k
-        G = G + ridge * torch.diag(G.diagonal().clamp_min(1e-12))
-        W = torch.linalg.solve(G, Phi_k.T @ target.double()).to(dtype)
-    if not bool(torch.isfinite(W).all()):
-        raise FloatingPointError(
-            f"fit_regressor: the bridge weights are not finite (beta_x={float(bx.mean()):.3g}, beta_z={float(beta_z):.3g}, "
-            f"nu={float(nu):.3g}): the kernels are too narrow for the data; widen them (smaller beta)")
+    return _Rounds(kept=alive, result=res, n_offered=k, history=history, rounds=round_rows, n_iter=n_iter)
+
+
+def _refit_normalised(log_phi_kept: Tensor, extra_cols: list[Tensor], target: Tensor, ridge: float) -> Tensor:
+    """The ridge refit (float64) of the weights on the basis the module evaluates: normalised over the kept set;
+    rows in the order of the bridge's ``keep`` (the kept kernels, then the always-kept columns)."""
+    basis = kernel_basis(log_phi_kept, True)
+    Phi_k = torch.cat([basis] + extra_cols, 1).double()  # [N, k']: same column order as res.keep
+    G = Phi_k.T @ Phi_k
+    G = G + ridge * torch.diag(G.diagonal().clamp_min(1e-12))
+    return torch.linalg.solve(G, Phi_k.T @ target.double())
+
+
+def _split_weights(W: Tensor, keep: Tensor, k: int, *, n_cols: int, m: int, d: int, learned: bool, s: float,
+                   z_mean: Tensor | None) -> tuple[Tensor, Tensor, Tensor | None, Tensor]:
+    """The module's D [m, p], C [m, m], L [m, d] (``None`` without the linear term) and bias [m] from the weights
+    ``W`` of the kept columns ``keep`` of ``[kernels (k), x_hat (m, learned C only), z - z_mean (d), 1]``
+    (``n_cols`` columns in all); a centring ``z_mean`` is folded into the bias."""
+    is_kernel = keep < k
     D = W[is_kernel].T.contiguous()  # [m, p]
-    bias = W[res.keep == Phi.shape[1] - 1][0]
+    bias = W[keep == n_cols - 1][0]
     first_z = k + (m if learned else 0)  # the z columns' first index in Phi
     if learned:
-        rows = (res.keep >= k) & (res.keep < k + m)
+        rows = (keep >= k) & (keep < k + m)
         Cmat = W[rows].T.contiguous()  # rows come ascending: x_hat dimension order
     else:
-        Cmat = s * torch.eye(m, dtype=dtype, device=device)
-    if linear_z:
-        L = W[(res.keep >= first_z) & (res.keep < first_z + z.shape[1])].T.contiguous()  # [m, d], z dimension order
+        Cmat = s * torch.eye(m, dtype=W.dtype, device=W.device)
+    if z_mean is not None:
+        L = W[(keep >= first_z) & (keep < first_z + d)].T.contiguous()  # [m, d], z dimension order
         bias = bias - L @ z_mean  # the centring folded into the intercept
     else:
         L = None
-    module = SparseKernelRegressor(x_c[kept], z_c[kept], D, Cmat, bias, bx, bz, observation_only=observation_only,
-                                   normalise=normalise, L=L)
-    with torch.no_grad():  # module(x_hat, z), from the log-activations at hand (the same formula, paper eq. 3)
-        pred = kernel_basis(log_phi[:, kept], normalise) @ D.T + z @ module.L.T + bias
-        if not observation_only:
-            pred = pred + x_hat @ Cmat.T
-    train_rms = float(((pred - x) ** 2).mean().sqrt())
-    info = dict(n_candidates=P, n_relevance=module.num_relevance, history=history, rounds=round_rows,
-                train_rms=train_rms, n_iter=n_iter, converged=res.converged, C_mode=c_mode, beta_x=bx.detach().clone(),
-                beta_z=float(beta_z), nu=float(nu), linear_z=linear_z)
-    return module, info
+    return D, Cmat, L, bias

@@ -61,7 +61,7 @@ class KernelRVR:
             interpolates (N close to the number of columns, a kernel matrix near the identity) its noise
             estimate is low too: the tracker-shaped problem of ``benchmarks/bench_rvm.py`` kept 1,000 of
             1,000 columns. The ``(1 + ln M)`` factor keeps the sinc value at M = 1 and grows with M; with the
-            re-estimated sigma2 that problem keeps its 40 true centres (docs/rvm_benchmark.md has it and the
+            re-estimated sigma2 that problem keeps its 40 true centres (docs/studies/rvm_benchmark.md has it and the
             variations it was not tuned on).
         bias: add a constant column that is always kept (the intercept).
         ridge, max_iter, tol, prune_tol: passed to :func:`fit_bridge`.

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -600,19 +601,55 @@ def body_model(skeleton, *, build: float = 1.0, shape: BodyShape | None = None,
         >>> body.count("thigh"), body.count("forearm"), body.count("head")
         (2, 2, 1)
     """
+    _check_body_args(skeleton, build, shape, outfit)
+    R = _shaped_radii(shape, outfit)
+    t = _Tree(skeleton)
+    if not t.H > 0:
+        raise ValueError(f"'skeleton' has zero rest height; cannot size a body (joints {t.names})")
+    parts = _find_parts(t)
+    facing = _Facing.of(t, parts)
+    bld = _Builder(t)
+    hips = _add_legs(bld, R, parts, facing.side_of)
+    shoulders, shoulder_h = _add_arms(bld, R, parts.arms, hips, facing.side_of)
+    head = _add_spine_and_head(bld, R, parts, hips, shoulder_h)
+    _add_trunk_hull(bld, R, hips, shoulders)
+    if outfit is not None and not outfit.is_plain():
+        _dress(bld, outfit, R, legs=parts.legs, leg_parts=parts.leg_parts, arms=parts.arms, hips=hips,
+               shoulders=shoulders, spine=parts.spine, neck=head.neck, base=head.base, top=parts.top, L=head.L,
+               L_crown=head.L_crown, fwd=facing.fwd, side_of=facing.side_of)
+    return _assemble(bld, build, pelvis=parts.pelvis, stature=head.stature)
+
+
+def _check_body_args(skeleton, build: float, shape: BodyShape | None, outfit: Outfit | None) -> None:
+    """:func:`body_model`'s argument contract."""
     from torchsil.mocap.skeleton import Skeleton
 
     if not isinstance(skeleton, Skeleton):
         raise TypeError(f"'skeleton' must be a torchsil.mocap.skeleton.Skeleton, got {type(skeleton).__name__} instead")
     check_param("build", build, kind=(int, float), low=0.0, low_open=True)
     if shape is not None and not isinstance(shape, BodyShape):
-        raise TypeError(f"'shape' must be a torchsil.render.variation.BodyShape or None, got {type(shape).__name__} instead")
+        raise TypeError(f"'shape' must be a torchsil.render.variation.BodyShape or None, "
+                        f"got {type(shape).__name__} instead")
     if outfit is not None and not isinstance(outfit, Outfit):
-        raise TypeError(f"'outfit' must be a torchsil.render.variation.Outfit or None, got {type(outfit).__name__} instead")
-    R = _shaped_radii(shape, outfit)
-    t = _Tree(skeleton)
-    if not t.H > 0:
-        raise ValueError(f"'skeleton' has zero rest height; cannot size a body (joints {t.names})")
+        raise TypeError(f"'outfit' must be a torchsil.render.variation.Outfit or None, "
+                        f"got {type(outfit).__name__} instead")
+
+
+class _Parts(NamedTuple):
+    """The skeleton's body parts by the classification rule (module docstring, rules 1-3): the leg chains and
+    their (hip, knee, ankle) positions on them, the pelvis point, the spine (pelvis → top), the top and the arm
+    chains."""
+
+    legs: list[list[int]]
+    leg_parts: list[tuple[int, int, int]]
+    pelvis: int
+    spine: list[int]
+    top: int
+    arms: list[list[int]]
+
+
+def _find_parts(t: "_Tree") -> _Parts:
+    """The legs, the head's top, the spine and the arms of the skeleton (module docstring, rules 1-3)."""
     legs = _find_legs(t)
     pelvis = legs[0][0]
     leg_sub = set().union(*(t.subtree(leg[1]) for leg in legs))
@@ -622,30 +659,46 @@ def body_model(skeleton, *, build: float = 1.0, shape: BodyShape | None = None,
     top = max(upper, key=lambda i: (float(t.h[i]), -i))
     spine = t.path(pelvis, top)
     arms = _find_arms(t, spine, leg_sub)
-
-    # forward = mean horizontal ankle -> toe direction; left = up x forward
     leg_parts = [_split_leg(t, leg) for leg in legs]
-    fwd = torch.zeros(3, dtype=torch.float64)
-    for leg, (_, _, ankle) in zip(legs, leg_parts):
-        d = t.pos[leg[-1]] - t.pos[leg[ankle]]
-        d[t.up] = 0
-        fwd += d
-    a_axis = {1: 2, 2: 0}[t.up]  # the azimuth convention's 'a' axis (characters usually face it)
-    if float(fwd.norm()) < 1e-9:
-        fwd = torch.zeros(3, dtype=torch.float64)
-        fwd[a_axis] = 1.0
-    up_vec = torch.zeros(3, dtype=torch.float64)
-    up_vec[t.up] = 1.0
-    left_vec = torch.linalg.cross(up_vec, fwd / fwd.norm(), dim=0)
-    root_pos = t.pos[pelvis]
+    return _Parts(legs=legs, leg_parts=leg_parts, pelvis=pelvis, spine=spine, top=top, arms=arms)
 
-    def side_of(chain: list[int]) -> str:
-        off = float(((t.pos[chain].mean(0) - root_pos) * left_vec).sum())
+
+@dataclass(frozen=True)
+class _Facing:
+    """Which way the body faces in the rest pose: forward = the mean horizontal ankle → toe direction (the
+    azimuth convention's 'a' axis when the feet give none), left = up × forward; a chain's side is the side of
+    the pelvis its mean point lies on."""
+
+    tree: "_Tree"
+    fwd: Tensor  # [3] float64, not normalised
+    left_vec: Tensor  # [3] float64, unit
+    root_pos: Tensor  # [3] the pelvis point
+
+    @classmethod
+    def of(cls, t: "_Tree", parts: _Parts) -> "_Facing":
+        fwd = torch.zeros(3, dtype=torch.float64)
+        for leg, (_, _, ankle) in zip(parts.legs, parts.leg_parts):
+            d = t.pos[leg[-1]] - t.pos[leg[ankle]]
+            d[t.up] = 0
+            fwd += d
+        a_axis = {1: 2, 2: 0}[t.up]  # the azimuth convention's 'a' axis (characters usually face it)
+        if float(fwd.norm()) < 1e-9:
+            fwd = torch.zeros(3, dtype=torch.float64)
+            fwd[a_axis] = 1.0
+        up_vec = torch.zeros(3, dtype=torch.float64)
+        up_vec[t.up] = 1.0
+        left_vec = torch.linalg.cross(up_vec, fwd / fwd.norm(), dim=0)
+        return cls(tree=t, fwd=fwd, left_vec=left_vec, root_pos=t.pos[parts.pelvis])
+
+    def side_of(self, chain: list[int]) -> str:
+        off = float(((self.tree.pos[chain].mean(0) - self.root_pos) * self.left_vec).sum())
         return "left" if off > 0 else "right"
 
-    bld = _Builder(t)
-    hull_pts: dict[str, list[tuple[int, str]]] = {"hip": [], "shoulder": []}
-    for leg, (hip, knee, ankle) in zip(legs, leg_parts):
+
+def _add_legs(bld: "_Builder", R: dict, parts: _Parts, side_of) -> list[tuple[int, str]]:
+    """Each leg's pelvis, thigh, shin and foot capsules; returns the trunk's hip corners (hip point, side)."""
+    hips: list[tuple[int, str]] = []
+    for leg, (hip, knee, ankle) in zip(parts.legs, parts.leg_parts):
         side = side_of(leg)
         bld.segment(leg[: hip + 1], R["pelvis"], "pelvis", 0, side)
         if knee == ankle:
@@ -654,7 +707,16 @@ def body_model(skeleton, *, build: float = 1.0, shape: BodyShape | None = None,
             bld.segment(leg[hip: knee + 1], R["thigh"], "thigh", -1, side)
             bld.segment(leg[knee: ankle + 1], R["shin"], "shin", -1, side)
         bld.segment(leg[ankle:], R["foot"], "foot", -1, side, ball_if_empty=R["foot"])
-        hull_pts["hip"].append((leg[hip], side))
+        hips.append((leg[hip], side))
+    return hips
+
+
+def _add_arms(bld: "_Builder", R: dict, arms: list[list[int]], hips: list[tuple[int, str]], side_of
+              ) -> tuple[list[tuple[int, str]], list[float]]:
+    """Each arm's clavicle, upper arm, forearm and hand capsules; returns the trunk's shoulder corners (virtual
+    point, side) and the shoulders' heights."""
+    t = bld.tree
+    shoulders: list[tuple[int, str]] = []
     shoulder_h = []
     for arm in arms:
         side = side_of(arm)
@@ -665,15 +727,31 @@ def body_model(skeleton, *, build: float = 1.0, shape: BodyShape | None = None,
         bld.segment(arm[wr:], R["hand"], "hand", -1, side, ball_if_empty=R["hand_ball"])
         # trunk corner: a fifth of the way in along the clavicle's last real bone, its radius below the joint
         inner = next((i for i in range(sh - 1, -1, -1) if t.dist(arm[i], arm[sh]) >= _MIN_BONE), None)
-        hip_pt = next(p for p, s in hull_pts["hip"] if s == side) if any(
-            s == side for _, s in hull_pts["hip"]) else hull_pts["hip"][0][0]
+        hip_pt = next(p for p, s in hips if s == side) if any(s == side for _, s in hips) else hips[0][0]
         moves = [(hip_pt, R["shoulder_corner"][0] / max(t.dist(arm[sh], hip_pt), 1e-6))]
         if inner is not None:
             moves.append((arm[inner], 0.2))
-        hull_pts["shoulder"].append((bld.virtual(arm[sh], *moves), side))
+        shoulders.append((bld.virtual(arm[sh], *moves), side))
         shoulder_h.append(float(t.h[arm[sh]]))
+    return shoulders, shoulder_h
 
-    # spine: pelvis -> neck base (torso) -> head base (neck) -> top (head)
+
+class _Head(NamedTuple):
+    """Where the spine is cut (indices into it: the neck base, the head base), the head line's length ``L`` (head
+    base → top) and the crown's distance along it ``L_crown``, and the stature (statures H)."""
+
+    neck: int
+    base: int
+    L: float
+    L_crown: float
+    stature: float
+
+
+def _add_spine_and_head(bld: "_Builder", R: dict, parts: _Parts, hips: list[tuple[int, str]],
+                        shoulder_h: list[float]) -> _Head:
+    """The spine's capsules, pelvis → neck base (torso) → head base (neck), and the head (module docstring, rule
+    4)."""
+    t, spine, top = bld.tree, parts.spine, parts.top
     n = len(spine)
     base = next((i for i in range(n - 2, -1, -1) if t.length(spine[i:]) >= 0.05), 0)
     if base == 0 and n > 2:
@@ -684,7 +762,7 @@ def body_model(skeleton, *, build: float = 1.0, shape: BodyShape | None = None,
     bld.segment(spine[neck: base + 1], R["neck"], "neck", -1, "center")
     # head: a capsule on the head bone's line whose outline spans 0.135 statures below the crown; the crown is
     # the head tip, or higher when the legs say the person is taller (CMU's head end site is mid-skull)
-    hip_h = sum(float(t.h[p]) for p, _ in hull_pts["hip"]) / len(hull_pts["hip"])
+    hip_h = sum(float(t.h[p]) for p, _ in hips) / len(hips)
     stature = min(max(1.0, _STATURE_PER_HIP * hip_h), 1.0 + _HEAD)  # raise the crown by a head at most
     L = max(t.dist(spine[base], top), 0.02)
     L_crown = L + stature - 1.0
@@ -694,19 +772,21 @@ def body_model(skeleton, *, build: float = 1.0, shape: BodyShape | None = None,
     bld.add(chin, crown, r_chin, r_crown, "head", -1, "center")
     if (L_crown - _HEAD * stature + r_chin) / L > 0:  # chin beyond the head joint: the neck reaches it
         bld.add(spine[base], chin, R["neck"][1], R["neck"][1], "neck", -1, "center")
+    return _Head(neck=neck, base=base, L=L, L_crown=L_crown, stature=stature)
 
-    corners = [(p, R["hip_corner"][0], s) for p, s in hull_pts["hip"]] + \
-              [(p, R["shoulder_corner"][0], s) for p, s in hull_pts["shoulder"]]
+
+def _add_trunk_hull(bld: "_Builder", R: dict, hips: list[tuple[int, str]], shoulders: list[tuple[int, str]]) -> None:
+    """The trunk: a capsule between every pair of its hip and shoulder corners (hull group 0)."""
+    corners = [(p, R["hip_corner"][0], s) for p, s in hips] + [(p, R["shoulder_corner"][0], s) for p, s in shoulders]
     for i in range(len(corners)):
         for j in range(i + 1, len(corners)):
             (pa, ra, sa), (pb, rb, sb) = corners[i], corners[j]
             bld.add(pa, pb, ra, rb, "torso", 0, sa if sa == sb else "center")
 
-    if outfit is not None and not outfit.is_plain():
-        _dress(bld, outfit, R, legs=legs, leg_parts=leg_parts, arms=arms, hips=hull_pts["hip"],
-               shoulders=hull_pts["shoulder"], spine=spine, neck=neck, base=base, top=top, L=L, L_crown=L_crown,
-               fwd=fwd, side_of=side_of)
-    rows = bld.rows
+
+def _assemble(bld: "_Builder", build: float, *, pelvis: int, stature: float) -> BodyModel:
+    """The :class:`BodyModel` of the builder's capsules and virtual points, radii and pushes in skeleton units."""
+    t, rows = bld.tree, bld.rows
     scale = t.H * float(build)
     f64 = dict(dtype=torch.float64)
     return BodyModel(

@@ -138,7 +138,7 @@ class TrainConfig:
     # torchsil.training.domain_gap.check_appearance_config (train() and render_sets call it), not by validate().
     appearance_copies: int = _opt(1, "extra renders of every training motion x view, each copy dressed as "
                                   "appearance_kind says (torchsil.render.variation); 0: capsule bodies only "
-                                  "(measured: docs/appearance_tradeoff.md)")
+                                  "(measured: docs/studies/appearance_tradeoff.md)")
     appearance_kind: str = _opt("clothed", "what the appearance copies wear: 'sampled' (a random body shape and "
                                 "outfit per sequence) or 'clothed' (copy c of N: the average body in everyday "
                                 "clothes, ease 0.010-0.020 statures a side from the first copy to the last, and "

@@ -20,7 +20,7 @@ from torchsil.learning.dynamics import Dynamics
 from torchsil.mocap.pose import angle_error, per_angle_error
 from torchsil.tracking.tracker import Tracker, TrackResult
 from torchsil.training.data import Features
-from torchsil.training.selection import JointProblem
+from torchsil.training.joint_problem import JointProblem
 
 __all__ = ["Evaluation", "AutoInit", "evaluate", "measure_autoinit", "sweep_damping", "dynamics_rollout",
            "heading_rms", "DAMPING_SWEEP", "AUTOINIT_TOLERANCE_DEG"]
