@@ -1,15 +1,14 @@
 """Silhouette descriptor throughput: silhouettes per second from masks and from outline points, torch eager.
 
-Run from the repository root:
-
-    PYTHONPATH=. python benchmarks/bench_descriptor.py                  # 128x128 masks, N = 400, 1 and 2 threads
-    PYTHONPATH=. python benchmarks/bench_descriptor.py --threads 1 2 4 --batch 128 --repeats 5
-    PYTHONPATH=. python benchmarks/bench_descriptor.py --device cuda    # the same stages on a GPU
+    python benchmarks/bench_descriptor.py                  # 128x128 masks, N = 400, 1 and 2 threads
+    python benchmarks/bench_descriptor.py --threads 1 2 4 --batch 128 --repeats 5
+    python benchmarks/bench_descriptor.py --device cuda    # the same stages on a GPU
+    python benchmarks/bench_descriptor.py --quick          # smoke run: 8 masks, 1 thread, 1 repeat
 
 Masks are DeepMimic walk frames rendered by :mod:`torchsil.render.silhouettes` at 8 azimuths; the codebook (K = 100) is
-fitted on them first. Each stage is timed ``--repeats`` times on one batch, the stages interleaved (one call of
-each in turn, so that a load change on the shared machine hits all of them alike), and the median is reported.
-Stages:
+fitted on them first. Each stage is timed ``--repeats`` times on one batch, the stages interleaved
+(:func:`harness.measure`), and the median is reported as silhouettes per second; the baseline of the ratios is the
+naive dense shape context at the same thread count (for the two other shape-context rows). Stages:
 
 * ``outline``: masks → outline points (OpenCV contours + arc-length resampling, a Python loop over masks);
 * ``shape context``: points → [B, N, 60] histograms (the C counting kernel where it builds, see
@@ -24,11 +23,9 @@ Stages:
 """
 from __future__ import annotations
 
-import argparse
 import math
-import statistics
-import time
 
+import harness
 import torch
 
 from torchsil.render.body import body_model, body_points
@@ -77,32 +74,18 @@ def naive_dense_shape_context(points: torch.Tensor, valid: torch.Tensor, n_radia
     return hist * (valid.to(points.dtype) / hist.sum(-1).clamp_min(1.0))[..., None]
 
 
-def median_times(stages: dict, repeats: int, sync) -> dict:
-    """Seconds per call of each stage: median of ``repeats`` calls, the stages interleaved."""
-    for fn in stages.values():  # warm up (allocator, kernels, the C kernel's first build)
-        fn()
-    sync()
-    times = {name: [] for name in stages}
-    for _ in range(repeats):
-        for name, fn in stages.items():
-            t0 = time.perf_counter()
-            fn()
-            sync()
-            times[name].append(time.perf_counter() - t0)
-    return {name: statistics.median(t) for name, t in times.items()}
-
-
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = harness.parser(__doc__, repeats=5, threads=(1, 2), quick="8 masks, one thread, one repeat")
     ap.add_argument("--batch", type=int, default=64, help="silhouettes per timed call")
     ap.add_argument("--n-points", type=int, default=400)
     ap.add_argument("--size", type=int, default=128, help="mask height = width")
-    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--device", default="cpu")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.batch, args.threads, args.repeats = 8, [1], 1
     device = torch.device(args.device)
-    sync = (lambda: torch.cuda.synchronize(device)) if device.type == "cuda" else (lambda: None)
+    sync = (lambda: torch.cuda.synchronize(device)) if device.type == "cuda" else None
+    report = harness.Report("bench_descriptor", args)
 
     masks = rendered_masks(args.batch, args.size)
     points, valid, empty = outline_points_batch(masks, args.n_points)
@@ -110,17 +93,17 @@ def main() -> None:
     desc = desc.to(device).eval()
     points, valid = points.to(device), valid.to(device)
     masks_dev = masks.to(device)
-    print(f"{args.batch} masks {args.size}x{args.size}, N = {args.n_points}, K = {desc.k}, device {device}, "
-          f"torch {torch.__version__}; codebook fitted in {info['seconds_kmeans']:.1f} s "
-          f"({int(empty.sum())} empty masks)")
+    report.note(f"{args.batch} masks {args.size}x{args.size}, N = {args.n_points}, K = {desc.k}, device {device}; "
+                f"codebook fitted in {info['seconds_kmeans']:.1f} s ({int(empty.sum())} empty masks)")
 
     sc = desc.shape_context(points, valid)
     same = torch.equal(shape_context(points, valid, backend="torch"), sc)
     naive = naive_dense_shape_context(points, valid)
     moved = float(((naive - sc).abs().amax(-1) > 1e-6).float().mean())
-    print(f"shape-context counting: {kernel_backend() if device.type == 'cpu' else 'torch'}; torch ops give the "
-          f"same histograms: {same}; the naive dense baseline differs in {100 * moved:.3f} % of rows (pairs "
-          f"within a rounding of an edge)")
+    report.note(f"shape-context counting: {kernel_backend() if device.type == 'cpu' else 'torch'}; torch ops give "
+                f"the same histograms: {same}; the naive dense baseline differs in {100 * moved:.3f} % of rows "
+                f"(pairs within a rounding of an edge)")
+    report.data.update(same_histograms=same, naive_rows_differing=moved)
     stages = {
         "outline": lambda: outline_points_batch(masks_dev, args.n_points),
         "shape context": lambda: desc.shape_context(points, valid),
@@ -130,22 +113,16 @@ def main() -> None:
         "descriptor (points)": lambda: desc(points, valid),
         "descriptor (masks)": lambda: desc.from_masks(masks_dev),
     }
-    rows = {}
+    base = "shape context (naive dense)"
     with torch.inference_mode():
         for threads in args.threads:
-            torch.set_num_threads(threads)
-            for name, t in median_times(stages, args.repeats, sync).items():
-                rows.setdefault(name, {})[threads] = args.batch / t
-    head = "| stage | " + " | ".join(f"{t} thread{'s' if t > 1 else ''} (sil/s)" for t in args.threads) + " |"
-    print(head)
-    print("|" + "---|" * (len(args.threads) + 1))
-    for name, by_threads in rows.items():
-        print(f"| {name} | " + " | ".join(f"{by_threads[t]:,.0f}" for t in args.threads) + " |")
-    base = rows["shape context (naive dense)"]
-    for name in ("shape context", "shape context (torch ops)"):
-        print(f"{name} / naive dense: " + ", ".join(f"{rows[name][t] / base[t]:.1f}x ({t} thread{'s' if t > 1 else ''})"
-                                                   for t in args.threads))
+            harness.set_threads(threads)
+            for name, t in harness.measure(stages, repeats=args.repeats, sync=sync).items():
+                report.add(name, args.batch / t.median, "silhouettes/s", group=f"{threads} thread(s)",
+                           baseline=base if name.startswith("shape context (") and name != base
+                           or name == "shape context" else None)
+    return report.finish()
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -2,10 +2,12 @@
 
     python benchmarks/bench_onnx.py --model runs/default/model.pt                 # exports to a temporary folder
     python benchmarks/bench_onnx.py --model runs/default/model.pt --onnx exports/default --frames 200
+    python benchmarks/bench_onnx.py --model runs/default/model.pt --quick         # smoke run: 200 steps, 20 frames
 
 Step latency (the tracker's per-frame work after the descriptor: dynamics, eq. 2, and the kernel correction,
 eqs. 3-4), each the best of ``--repeats`` runs of ``--steps`` calls (torch: a fifth as many), the runs of all rows
-interleaved, wall clock and the calling thread's CPU time:
+interleaved (:func:`harness.measure`), wall clock and CPU time; the baseline of the ratios is
+torch eager, timed in the same run:
 
 * ``torch eager``: ``Tracker.step`` under ``torch.no_grad`` with ``torch.set_num_threads(1)``;
 * ``ORT session.run``: a feed dict through ``InferenceSession.run``;
@@ -20,53 +22,36 @@ interleaved, wall clock and the calling thread's CPU time:
   profiling inflates both, so only their ratio means something).
 
 Pipeline: masks of the model's test sequence (rendered as in training) → ``track(masks, init)`` with the true
-first two poses, and with ``init="auto"``; frames per second including the outline sampling and the descriptor.
+first two poses, and with ``init="auto"``; frames per second including the outline sampling and the descriptor,
+ONNX Runtime against torch in the same run.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import os
-import platform
-import sys
 import tempfile
-import time
 import warnings
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
+import harness
 import numpy as np
 import onnx
 import onnxruntime as ort
 import torch
 from onnx import helper
 
-
-def best_of(fns: dict, steps: dict, repeats: int) -> dict[str, tuple[float, float]]:
-    """{name: (wall µs, thread-CPU µs) per call}: for each callable the best of ``repeats`` runs of ``steps[name]``
-    calls after a warm-up, the runs interleaved (round r times every callable once) so that a change in the
-    machine's load falls on all rows alike."""
-    for name, fn in fns.items():
-        for _ in range(min(steps[name], 200)):
-            fn()
-    wall = dict.fromkeys(fns, float("inf"))
-    cpu = dict.fromkeys(fns, float("inf"))
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            n = steps[name]
-            t0, c0 = time.perf_counter(), time.thread_time()
-            for _ in range(n):
-                fn()
-            wall[name] = min(wall[name], (time.perf_counter() - t0) / n)
-            cpu[name] = min(cpu[name], (time.thread_time() - c0) / n)
-    return {name: (wall[name] * 1e6, cpu[name] * 1e6) for name in fns}
+from torchsil.deploy.onnx_export import export_onnx, export_traced_step
+from torchsil.mocap.sources import load_motion
+from torchsil.render.camera import Camera
+from torchsil.render.dataset import SequenceSpec, build_silhouette_set
+from torchsil.runtime.onnx_tracker import OnnxTracker, _BoundStep
+from torchsil.runtime.outline import outline_points_array
+from torchsil.tracking.model_io import load_model, read_model_file
 
 
-def session_options(profile: bool = False) -> ort.SessionOptions:
+def session_options(profile: bool = False, threads: int = 1) -> ort.SessionOptions:
     so = ort.SessionOptions()
-    so.intra_op_num_threads, so.inter_op_num_threads = 1, 1
+    so.intra_op_num_threads, so.inter_op_num_threads = threads, 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     so.log_severity_level = 3
@@ -105,10 +90,6 @@ def identity_session(m: int) -> ort.InferenceSession:
 
 def test_masks(payload: dict, codec, frames: int) -> tuple[np.ndarray, torch.Tensor]:
     """The model's test sequence rendered as in training (camera, image size, n_points), first ``frames``."""
-    from torchsil.render.camera import Camera
-    from torchsil.mocap.sources import load_motion
-    from torchsil.render.dataset import SequenceSpec, build_silhouette_set
-
     cfg = payload.get("train_config") or {}
     motion = load_motion(cfg.get("test", "walker/turn_left1:x7"), fps=float(cfg.get("fps", 30.0)))
     size = int(cfg.get("image_size", 128))
@@ -119,20 +100,16 @@ def test_masks(payload: dict, codec, frames: int) -> tuple[np.ndarray, torch.Ten
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", type=Path, required=True, help="model.pt")
-    p.add_argument("--onnx", type=Path, help="an export of that model (default: export to a temporary folder)")
-    p.add_argument("--steps", type=int, default=3000, help="step calls per timing run")
-    p.add_argument("--repeats", type=int, default=7, help="timing runs (the best is reported)")
-    p.add_argument("--frames", type=int, default=150, help="frames of the test sequence for the pipeline")
-    p.add_argument("--json", type=Path, help="also write the numbers here")
-    args = p.parse_args(argv)
-
-    from torchsil.deploy.onnx_export import export_onnx, export_traced_step
-    from torchsil.tracking.model_io import load_model, read_model_file
-    from torchsil.runtime.onnx_tracker import OnnxTracker, _BoundStep
-
-    torch.set_num_threads(1)
+    ap = harness.parser(__doc__, repeats=7, quick="200 step calls per run, 2 runs, 20 pipeline frames")
+    ap.add_argument("--model", type=Path, required=True, help="model.pt")
+    ap.add_argument("--onnx", type=Path, help="an export of that model (default: export to a temporary folder)")
+    ap.add_argument("--steps", type=int, default=3000, help="step calls per timing run")
+    ap.add_argument("--frames", type=int, default=150, help="frames of the test sequence for the pipeline")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.steps, args.repeats, args.frames = 200, 2, 20
+    threads = harness.set_threads(args.threads[0])
+    report = harness.Report("bench_onnx", args)
     logging.getLogger("torch.onnx").setLevel(logging.ERROR)
     payload = read_model_file(args.model)
     tracker = load_model(args.model)
@@ -142,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             export_onnx(args.model, onnx_dir)
-    trk = OnnxTracker(onnx_dir, threads=1)
+    trk = OnnxTracker(onnx_dir, threads=threads)
     m, d, p_ = trk.pose_dim, trk.obs_dim, trk.num_relevance
 
     masks, x_true = test_masks(payload, tracker.codec, args.frames)
@@ -169,8 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     nodes = {"tracker_step.onnx": len(onnx.load(str(onnx_dir / "tracker_step.onnx")).graph.node),
              "traced reference": len(onnx.load(str(traced_path)).graph.node)}
 
+    eager = "torch eager Tracker.step"
     fns = {
-        "torch eager Tracker.step": lambda: tracker.step(*tx),
+        eager: lambda: tracker.step(*tx),
         "ORT session.run": lambda: sess.run(["x", "activity"], feeds),
         "ORT OnnxTracker.step": lambda: trk.step(x1, x2, z, e),
         "ORT IOBinding (track loop)": lambda: bound(x1, x2, z, e),
@@ -179,67 +157,44 @@ def main(argv: list[str] | None = None) -> int:
         "ORT Identity graph, IOBinding": lambda: ident.run_with_iobinding(ident_io),
     }
     steps = {name: max(args.steps // 5, 100) if name.startswith("torch") else args.steps for name in fns}
-    load = [os.getloadavg()[0]]
     with torch.no_grad():
-        rows = best_of(fns, steps, args.repeats)
-    load.append(os.getloadavg()[0])
+        rows = harness.measure(fns, repeats=args.repeats, number=steps, warmup=min(args.steps, 200))
+    group = "step, batch 1 (µs per call; ratio: this / torch eager)"
+    for name, t in rows.items():
+        report.add(name, t.best * 1e6, "µs", group=group, baseline=None if name == eager else eager,
+                   cpu_us=t.cpu_best * 1e6)
     prof_step = profile_us(onnx_dir / "tracker_step.onnx", feeds, ["x", "activity"], args.steps)
     prof_traced = profile_us(traced_path, feeds, ["x", "activity"], args.steps)
-    from torchsil.runtime.outline import outline_points_array
-
     pts, val, _ = outline_points_array(masks[:20], trk.config.n_points)
     prof_desc = profile_us(onnx_dir / "descriptor.onnx", {"points": pts[:1], "valid": val[:1]}, ["z"], 20)
+    for name, (run, kernels, top) in (("tracker_step.onnx", prof_step), ("traced reference", prof_traced),
+                                      ("descriptor.onnx", prof_desc)):
+        report.note(f"profiler, {name}: model_run {run:.1f} µs, of which node kernels {kernels:.1f} µs "
+                    f"({100 * kernels / run:.0f} %); top ops (µs/run): {top}")
+    report.note(f"model {args.model}: m={m}, d={d}, p={p_} relevance vectors, "
+                f"p_obs={trk.meta['num_relevance_observation']}; nodes: {nodes}")
+    report.data.update(nodes=nodes, profile_step=prof_step, profile_traced=prof_traced, profile_descriptor=prof_desc)
 
     init = x_true[:2]
     with torch.no_grad():  # warm-up: first runs allocate
         tracker.track(masks[:8], init)
     trk.track(masks[:8], init.numpy())
-    pipe = {}
+    group = f"mask → pose, {len(masks)} frames (frames/s; ratio: ONNX / torch)"
     for name, init_ in (("given init", init), ("init='auto'", "auto")):
         with torch.no_grad():
-            t0 = time.perf_counter()
-            tracker.track(masks, init_)
-            t_torch = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        trk.track(masks, init_ if isinstance(init_, str) else init_.numpy())
-        t_onnx = time.perf_counter() - t0
-        pipe[name] = (len(masks) / t_torch, len(masks) / t_onnx)
-    t0 = time.perf_counter()
+            _, t_torch = harness.timed(tracker.track, masks, init_)
+        _, t_onnx = harness.timed(trk.track, masks, init_ if isinstance(init_, str) else init_.numpy())
+        report.add(f"torch track, {name}", len(masks) / t_torch, "frames/s", group=group)
+        report.add(f"ONNX track, {name}", len(masks) / t_onnx, "frames/s", group=group,
+                   baseline=f"torch track, {name}")
     with torch.no_grad():
-        tracker.describe(masks)
-    t_desc_torch = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    trk.describe(masks)
-    t_desc_onnx = time.perf_counter() - t0
-
-    eager = rows["torch eager Tracker.step"][0]
-    print(f"model {args.model}: m={m}, d={d}, p={p_} relevance vectors, p_obs={trk.meta['num_relevance_observation']}")
-    print(f"machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-          f"onnxruntime {ort.__version__}, 1 thread; load average (1 min) {load[0]:.2f} before the step timings, "
-          f"{load[1]:.2f} after\n")
-    print("| step, batch 1 | wall µs | CPU µs | eager / this (wall) |")
-    print("|---|---:|---:|---:|")
-    for name, (wall, cpu) in rows.items():
-        print(f"| {name} | {wall:.1f} | {cpu:.1f} | {eager / wall:.1f}× |")
-    print(f"\nnodes: {nodes}")
-    for name, (run, kernels, top) in (("tracker_step.onnx", prof_step), ("traced reference", prof_traced),
-                                      ("descriptor.onnx", prof_desc)):
-        print(f"\nprofiler, {name}: model_run {run:.1f} µs, of which node kernels {kernels:.1f} µs "
-              f"({100 * kernels / run:.0f} %); top ops (µs/run): {top}")
-    print(f"\n| mask → pose, {len(masks)} frames | torch frames/s | ONNX frames/s |")
-    print("|---|---:|---:|")
-    for name, (ft, fo) in pipe.items():
-        print(f"| track, {name} | {ft:.1f} | {fo:.1f} |")
-    print(f"| describe only (outline + descriptor) | {len(masks) / t_desc_torch:.1f} | {len(masks) / t_desc_onnx:.1f} |")
-    if args.json:
-        args.json.write_text(json.dumps({"step_us": rows, "load_average": load, "nodes": nodes,
-                                         "profile_step": prof_step, "profile_traced": prof_traced,
-                                         "profile_descriptor": prof_desc,
-                                         "pipeline_fps": pipe,
-                                         "describe_fps": [len(masks) / t_desc_torch, len(masks) / t_desc_onnx]},
-                                        indent=1))
-    return 0
+        _, t_desc_torch = harness.timed(tracker.describe, masks)
+    _, t_desc_onnx = harness.timed(trk.describe, masks)
+    report.add("torch describe only (outline + descriptor)", len(masks) / t_desc_torch, "frames/s", group=group)
+    report.add("ONNX describe only (outline + descriptor)", len(masks) / t_desc_onnx, "frames/s", group=group,
+               baseline="torch describe only (outline + descriptor)")
+    return report.finish()
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -1,12 +1,11 @@
 """KernelRVR (bridge training, paper fig. 4) side by side with other RVM regressors.
 
-Run (from the repository root; about 3 minutes on 2 cores)::
-
-    OMP_NUM_THREADS=2 PYTHONPATH=. python benchmarks/bench_rvm.py            # writes docs/rvm_benchmark.md
-    OMP_NUM_THREADS=2 PYTHONPATH=. python benchmarks/bench_rvm.py --quick    # fewer draws / outputs
+    python benchmarks/bench_rvm.py --threads 2        # about 3 minutes on 2 cores, more on one
+    python benchmarks/bench_rvm.py --draws 3 --peer-outputs 2 --emrvr-outputs 0 --json /tmp/rvm.json
+    python benchmarks/bench_rvm.py --quick            # smoke run: 2 draws, A&T at 400 examples, one sparse problem
 
 Peers, used where they install and import (``pip install fastrvm sklearn-rvm``, e.g. ``pip install --target
-/tmp/peers fastrvm`` and ``PYTHONPATH=.:/tmp/peers``), otherwise listed as skipped:
+/tmp/peers fastrvm`` and ``PYTHONPATH=/tmp/peers``), otherwise listed as skipped:
 - ``fastrvm.RVR``: Tipping & Faul's fast marginal-likelihood RVM (C++ SparseBayes), single output;
 - ``sklearn_rvm.EMRVR``: the original EM re-estimation RVM (Tipping 2001), single output.
 
@@ -26,22 +25,23 @@ Problems:
    1,000 kept), and variations it was not tuned on (other output counts, noise, input dimension, centre count,
    inputs with a latent structure), plus a 1-D Friedman-like curve. KernelRVR with every default except gamma;
    RMS against the noise-free target, as a fraction of the target's sd; fastrvm on the first outputs.
+
+The baseline of every table, fitted in the same run on the same draws: ``ridge, full basis`` (step 0 of the bridge
+algorithm alone, ``nu = 0``: every training point kept); each error and fit time is also given as a ratio to it.
+KernelRVR uses ``nu = 'auto'`` (``nu = sigma2 M (1 + ln M) / 2`` with sigma2 re-estimated from the sparse fits) and
+the bias column always kept. Peer times for 55 outputs are extrapolated linearly from the outputs they fitted.
+The tables and their reading: docs/studies/rvm_benchmark.md.
 """
 from __future__ import annotations
 
-import argparse
 import math
-import os
-import time
 import warnings
-from pathlib import Path
 
+import harness
 import numpy as np
 import torch
 
 from torchsil.learning.rvr import KernelRVR
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def sinc_draw(seed: int, n: int = 100, noise: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
@@ -112,17 +112,19 @@ SPARSE_PROBLEMS = {  # name: (generator, kwargs, true centres or None)
 }
 
 
-def bench_sparse(peers: dict, peer_outputs: int) -> list[dict]:
-    rows = []
-    for name, (make, kw, true_k) in SPARSE_PROBLEMS.items():
+def bench_sparse(report: harness.Report, peers: dict, peer_outputs: int, problems: dict) -> None:
+    group = "generated sparse problems: RMS vs the noise-free target / target sd"
+    for name, (make, kw, true_k) in problems.items():
         Z, Y, Zt, Ft, gamma, sd = make(**kw)
         Y2 = Y if Y.ndim == 2 else Y[:, None]
-        t0 = time.perf_counter()
-        m = KernelRVR(gamma=gamma).fit(torch.as_tensor(Z), torch.as_tensor(Y2))
-        t = time.perf_counter() - t0
-        err = float(np.sqrt(np.mean((m.predict(torch.as_tensor(Zt)).numpy() - Ft) ** 2)))
-        row = dict(problem=name, n=len(Z), m=Y2.shape[1], true_k=true_k, kept=m.relevance_.numel(),
-                   rel=err / sd, t=t, rounds=len(m.noise_path_), peer="")
+        Zt_ = torch.as_tensor(Zt)
+        ridge, t_ridge = harness.timed(KernelRVR(gamma=gamma, nu=0.0).fit, torch.as_tensor(Z), torch.as_tensor(Y2))
+        m, t = harness.timed(KernelRVR(gamma=gamma).fit, torch.as_tensor(Z), torch.as_tensor(Y2))
+        err = float(np.sqrt(np.mean((m.predict(Zt_).numpy() - Ft) ** 2)))
+        err_ridge = float(np.sqrt(np.mean((ridge.predict(Zt_).numpy() - Ft) ** 2)))
+        report.add(f"{name}: ridge, full basis", err_ridge / sd, "RMS / sd", group=group, n=len(Z), outputs=Y2.shape[1],
+                   kept=ridge.relevance_.numel(), fit_s=t_ridge)
+        peer = ""
         make_peer = peers.get("fastrvm RVR")
         if make_peer is not None and peer_outputs > 0:
             k = min(peer_outputs, Y2.shape[1])
@@ -131,12 +133,13 @@ def bench_sparse(peers: dict, peer_outputs: int) -> list[dict]:
                 p = _fit_peer(make_peer(gamma), Z, Y2[:, j])
                 errs.append(float(np.sqrt(np.mean((p.predict(Zt) - Ft[:, j]) ** 2))))
                 union |= set(np.asarray(p.relevance_).tolist())
-            mine = float(np.sqrt(np.mean((m.predict(torch.as_tensor(Zt)).numpy()[:, :k] - Ft[:, :k]) ** 2)))
-            row["peer"] = (f"first {k}: fastrvm {float(np.sqrt(np.mean(np.square(errs)))) / sd:.4f} ({len(union)} "
-                           f"vectors), KernelRVR {mine / sd:.4f}")
-        rows.append(row)
-        print(f"{name}: {row['kept']} kept, RMS / sd {row['rel']:.4f} {row['peer']}", flush=True)
-    return rows
+            mine = float(np.sqrt(np.mean((m.predict(Zt_).numpy()[:, :k] - Ft[:, :k]) ** 2)))
+            peer = (f"first {k}: fastrvm {float(np.sqrt(np.mean(np.square(errs)))) / sd:.4f} ({len(union)} "
+                    f"vectors), KernelRVR {mine / sd:.4f}")
+        report.add(f"{name}: KernelRVR", err / sd, "RMS / sd", group=group, baseline=f"{name}: ridge, full basis",
+                   n=len(Z), outputs=Y2.shape[1], true_centres=true_k or "", kept=m.relevance_.numel(), fit_s=t,
+                   noise_rounds=len(m.noise_path_), fastrvm=peer)
+        print(f"{name}: {m.relevance_.numel()} kept, RMS / sd {err / sd:.4f} {peer}", flush=True)
 
 
 def _peers() -> tuple[dict, list[str]]:
@@ -163,10 +166,10 @@ def _fit_peer(model, X, y):
     return model
 
 
-def bench_sinc(draws: int, peers: dict) -> list[dict]:
+def bench_sinc(report: harness.Report, draws: int, peers: dict) -> None:
     xt = np.linspace(-10, 10, 1000)[:, None]
     yt = np.sinc(xt[:, 0] / np.pi)
-    rows = {name: dict(err=[], vec=[], t=[]) for name in ["KernelRVR (bridge)", "ridge, full basis", *peers]}
+    rows = {name: dict(err=[], vec=[], t=[]) for name in ["ridge, full basis", "KernelRVR (bridge)", *peers]}
     X, y = sinc_draw(10_000)  # warm-up: first-call costs (imports, thread pools) are not fit time
     KernelRVR(gamma=0.1).fit(X, y)
     for make in peers.values():
@@ -174,117 +177,87 @@ def bench_sinc(draws: int, peers: dict) -> list[dict]:
     for seed in range(draws):
         X, y = sinc_draw(seed)
         for name in rows:
-            t0 = time.perf_counter()
             if name == "KernelRVR (bridge)":
-                m = KernelRVR(gamma=0.1).fit(X, y)
+                m, t = harness.timed(KernelRVR(gamma=0.1).fit, X, y)
                 vec = m.relevance_.numel()
             elif name == "ridge, full basis":
-                m = KernelRVR(gamma=0.1, nu=0.0).fit(X, y)
+                m, t = harness.timed(KernelRVR(gamma=0.1, nu=0.0).fit, X, y)
                 vec = m.relevance_.numel()
             else:
-                m = _fit_peer(peers[name](0.1), X, y)
+                m, t = harness.timed(_fit_peer, peers[name](0.1), X, y)
                 vec = len(m.relevance_)
-            t = time.perf_counter() - t0
             rows[name]["err"].append(float(np.sqrt(np.mean((np.asarray(m.predict(xt)) - yt) ** 2))))
             rows[name]["vec"].append(vec)
             rows[name]["t"].append(t)
-    out = [dict(method=n, err=np.mean(r["err"]), err_sd=np.std(r["err"]), vec=np.mean(r["vec"]),
-                t=np.mean(r["t"])) for n, r in rows.items()]
-    out.append(dict(method="Tipping 2001, RVM (published)", err=0.0326, err_sd=math.nan, vec=6.7, t=math.nan))
-    out.append(dict(method="Tipping 2001, SVM (published)", err=0.0378, err_sd=math.nan, vec=45.2, t=math.nan))
-    return out
+    group = f"Tipping's sinc (100 points, noise 0.1, {draws} draws): RMS vs the true sinc on 1,000 points"
+    for name, r in rows.items():
+        report.add(name, float(np.mean(r["err"])), "RMS", group=group,
+                   baseline=None if name == "ridge, full basis" else "ridge, full basis",
+                   sd_over_draws=float(np.std(r["err"])), vectors=float(np.mean(r["vec"])),
+                   fit_s=float(np.mean(r["t"])))
+    report.note("Tipping 2001 (published, sinc): RVM 0.0326 RMS with 6.7 vectors, SVM 0.0378 with 45.2.")
 
 
-def bench_at(peer_outputs: int, emrvr_outputs: int, peers: dict) -> list[dict]:
-    Z, X = at_problem(2000, 0)
-    Zt, Xt = at_problem(1000, 1)
+def bench_at(report: harness.Report, peer_outputs: int, emrvr_outputs: int, peers: dict, n_train: int) -> None:
+    Z, X = at_problem(n_train, 0)
+    Zt, Xt = at_problem(n_train // 2, 1)
     gamma = 1.0 / (Z.shape[1] * Z.var())
-    rows = []
-    for name, nu in (("KernelRVR (bridge)", "auto"), ("ridge, full basis", 0.0)):
-        t0 = time.perf_counter()
-        m = KernelRVR(gamma=gamma, nu=nu).fit(torch.as_tensor(Z, dtype=torch.float32),
-                                               torch.as_tensor(X, dtype=torch.float32))
-        t = time.perf_counter() - t0
+    group = (f"A&T-shaped problem ({n_train:,} x 100-D histograms -> 55 outputs in degrees; {n_train // 2:,} test): "
+             f"RMS ° over the first {peer_outputs} outputs")
+    for name, nu in (("ridge, full basis", 0.0), ("KernelRVR (bridge)", "auto")):
+        m, t = harness.timed(KernelRVR(gamma=gamma, nu=nu).fit, torch.as_tensor(Z, dtype=torch.float32),
+                             torch.as_tensor(X, dtype=torch.float32))
         err = np.sqrt(np.mean((m.predict(torch.as_tensor(Zt, dtype=torch.float32)).numpy() - Xt) ** 2, 0))  # [55]
-        rows.append(dict(method=name, outputs="55 (joint)", err=err.mean(), err_sub=err[:peer_outputs].mean(),
-                         vec=m.relevance_.numel(), vec_per=m.relevance_.numel(), t=t, t55=t,
-                         note=f"{m.n_iter_} iterations" + ("" if m.converged_ or nu == 0.0 else ", max_iter")))
+        note = f"{m.n_iter_} iterations" + ("" if m.converged_ or nu == 0.0 else ", max_iter")
+        report.add(name, float(err[:peer_outputs].mean()), "RMS °", group=group,
+                   baseline=None if nu == 0.0 else "ridge, full basis", outputs="55 (joint)",
+                   rms_all_55=float(err.mean()), vectors=m.relevance_.numel(), fit_s=t, fit_s_55_outputs=t, note=note)
     for name, make in peers.items():
         k = emrvr_outputs if "EMRVR" in name else peer_outputs
         if k == 0:
             continue
-        t0 = time.perf_counter()
         errs, union, per = [], set(), []
-        for j in range(k):
-            m = _fit_peer(make(gamma), Z, X[:, j])
-            errs.append(float(np.sqrt(np.mean((m.predict(Zt) - Xt[:, j]) ** 2))))
-            union |= set(np.asarray(m.relevance_).tolist())
-            per.append(len(m.relevance_))
-        t = time.perf_counter() - t0
-        rows.append(dict(method=name, outputs=f"first {k}, one model each", err=math.nan, err_sub=np.mean(errs),
-                         vec=len(union), vec_per=np.mean(per), t=t, t55=t * 55 / k,
-                         note="" if k == peer_outputs else f"only {k} output(s): compare with care"))
-    return rows
+
+        def fit_all():
+            for j in range(k):
+                m = _fit_peer(make(gamma), Z, X[:, j])
+                errs.append(float(np.sqrt(np.mean((m.predict(Zt) - Xt[:, j]) ** 2))))
+                union.update(np.asarray(m.relevance_).tolist())
+                per.append(len(m.relevance_))
+
+        _, t = harness.timed(fit_all)
+        report.add(name, float(np.mean(errs)), "RMS °", group=group, baseline="ridge, full basis",
+                   outputs=f"first {k}, one model each", rms_all_55=float("nan"), vectors=len(union),
+                   fit_s=t, fit_s_55_outputs=t * 55 / k,
+                   note="" if k == peer_outputs else f"only {k} output(s): compare with care")
 
 
-def to_markdown(sinc: list[dict], at: list[dict], sparse: list[dict], skipped: list[str], args,
-                peer_outputs: int) -> str:
-    lines = ["# RVM benchmark: KernelRVR (bridge, paper fig. 4) vs other RVMs", "",
-             f"Produced by `benchmarks/bench_rvm.py` ({'--quick, ' if args.quick else ''}{args.draws} sinc draws, "
-             f"torch {torch.__version__}, {torch.get_num_threads()} torch threads); fit times on this machine's CPU, "
-             f"shared with other jobs (load average {os.getloadavg()[0]:.1f} at the end of the run).",
-             "", "## Tipping's sinc (100 points, noise 0.1, RMS vs true sinc on 1,000 points)", "",
-             "| method | RMS error (mean ± sd over draws) | vectors kept | fit time (s) |", "|---|---|---|---|"]
-    for r in sinc:
-        sd = "" if math.isnan(r["err_sd"]) else f" ± {r['err_sd']:.4f}"
-        t = "" if math.isnan(r["t"]) else f"{r['t']:.3f}"
-        lines.append(f"| {r['method']} | {r['err']:.4f}{sd} | {r['vec']:.1f} | {t} |")
-    lines += ["", "## A&T-shaped problem (2,000 × 100-D histograms → 55 outputs in degrees; 1,000 test)", "",
-              f"| method | outputs fitted | RMS ° (all 55) | RMS ° (first {peer_outputs}) | vectors kept "
-              f"(union) | vectors / output | fit time (s) | time for 55 outputs (s) | note |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for r in at:
-        all55 = "" if math.isnan(r["err"]) else f"{r['err']:.3f}"
-        lines.append(f"| {r['method']} | {r['outputs']} | {all55} | {r['err_sub']:.3f} | {r['vec']} | "
-                     f"{r['vec_per']:.1f} | {r['t']:.1f} | {r['t55']:.0f} | {r['note']} |")
-    lines += ["", "## Defaults on generated sparse problems (RMS vs the noise-free target, / target sd)", "",
-              "| problem | N | outputs | true centres | vectors kept | RMS / sd | noise rounds | fit time (s) | "
-              "fastrvm on the first outputs (RMS / sd) |", "|---|---|---|---|---|---|---|---|---|"]
-    for r in sparse:
-        lines.append(f"| {r['problem']} | {r['n']} | {r['m']} | {r['true_k'] or ''} | {r['kept']} | {r['rel']:.4f} | "
-                     f"{r['rounds']} | {r['t']:.1f} | {r['peer']} |")
-    lines += ["", "Peers skipped: " + ("; ".join(skipped) if skipped else "none"), "",
-              "Notes: KernelRVR uses nu = 'auto' (nu = sigma2 M (1 + ln M) / 2 with sigma2 re-estimated from the "
-              "sparse fits, see KernelRVR) and the bias column always kept. "
-              "'ridge, full basis' is step 0 of the bridge algorithm alone (nu = 0, every training point kept). "
-              "Peer times for 55 outputs are extrapolated linearly from the outputs they fitted.", ""]
-    return "\n".join(lines)
-
-
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = harness.parser(__doc__, repeats=1, quick="2 sinc draws, the A&T problem at 400 examples, one generated "
+                        "sparse problem, no EMRVR (a smoke run; the figures are not the release's)")
     ap.add_argument("--draws", type=int, default=10, help="sinc draws to average")
+    ap.add_argument("--at-examples", type=int, default=2000, help="training examples of the A&T-shaped problem")
     ap.add_argument("--peer-outputs", type=int, default=5, help="A&T outputs fitted by fastrvm (one model each)")
     ap.add_argument("--emrvr-outputs", type=int, default=1, help="A&T outputs fitted by EMRVR (~75 s each)")
     ap.add_argument("--sparse-peer-outputs", type=int, default=2,
                     help="outputs fastrvm fits on each generated sparse problem (0: none; slow on 1,000 points)")
-    ap.add_argument("--quick", action="store_true", help="3 draws, 2 fastrvm outputs, no EMRVR on A&T")
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "rvm_benchmark.md")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    problems = SPARSE_PROBLEMS
     if args.quick:
-        args.draws, args.peer_outputs, args.emrvr_outputs = 3, 2, 0
+        args.draws, args.at_examples, args.peer_outputs, args.emrvr_outputs = 2, 400, 2, 0
+        args.sparse_peer_outputs = 0
+        problems = dict(list(SPARSE_PROBLEMS.items())[-1:])  # the 1-D curve: 200 points
+    harness.set_threads(args.threads[0])
+    report = harness.Report("bench_rvm", args)
     peers, skipped = _peers()
-    sinc = bench_sinc(args.draws, peers)
+    bench_sinc(report, args.draws, peers)
     print("sinc done", flush=True)
-    at = bench_at(args.peer_outputs, args.emrvr_outputs, peers)
+    bench_at(report, args.peer_outputs, args.emrvr_outputs, peers, args.at_examples)
     print("A&T done", flush=True)
-    sparse = bench_sparse(peers, args.sparse_peer_outputs)
-    md = to_markdown(sinc, at, sparse, skipped, args, args.peer_outputs)
-    print(md)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(md)
-    print(f"saved {args.out}")
+    bench_sparse(report, peers, args.sparse_peer_outputs, problems)
+    report.note("Peers skipped: " + ("; ".join(skipped) if skipped else "none"))
+    return report.finish()
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

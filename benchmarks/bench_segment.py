@@ -1,22 +1,24 @@
 """Person segmentation: frames per second of each backend at 640 × 360, and IoU against chroma-key truth.
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_segment.py                    # 1 and 2 ONNX Runtime threads
-    OMP_NUM_THREADS=1 python benchmarks/bench_segment.py --frames 60 --threads 1
+    python benchmarks/bench_segment.py                    # 1 and 2 ONNX Runtime threads
+    python benchmarks/bench_segment.py --frames 60 --threads 1
+    python benchmarks/bench_segment.py --quick            # smoke run: 6 frames, 1 thread, 1 repeat, speed only
 
 Speed: the green-screen clip (../shared/data/video/cg_greenscreen_character_walking_short.avi, downscaled to
 640 × 360; a synthetic scene when it is absent), each backend over ``--frames`` frames, best of ``--repeats``
-runs, wall clock and process CPU time. ``learned`` is the default (following the person by the landmarks' ROI,
-guided-filter refinement); ``learned, frame by frame`` is the previous pipeline (stage 1 on every frame, one
-candidate, no refinement), the baseline of the ratios, timed in the same run. The default is also split into its
-stages (selfie model, pose model, the rest: crop and warps, sigmoid, guided filter, components).
+runs (:func:`harness.measure`, the backends interleaved), wall clock and process CPU time. ``learned`` is the
+default (following the person by the landmarks' ROI, guided-filter refinement); ``learned, frame by frame`` is the
+previous pipeline (stage 1 on every frame, one candidate, no refinement), the baseline of the ratios, timed in the
+same run. The default is also split into its stages (selfie model, pose model, the rest: crop and warps, sigmoid,
+guided filter, components).
 ``median`` / ``mog2`` process the clip as a whole (their figure includes the background estimate / MOG2 pass).
 
-IoU (every frame of the clip): against the chroma-key truth (tests/segment/segment_helpers.py: the colour key with
-the pixels near its edge decided by the full-resolution luma, ``--key luma``; ``--key chroma``: the colour key
-alone and a plain alpha blend for the composites, the figures before), on the clip as filmed (static camera, green
-screen; also against the colour key alone, for reference) and on composites of the keyed person over moving
-backgrounds (the person pasted by the compositing equation; the truth is then exactly the pasted person):
-panning 9 px per frame; a shaking hand-held camera, JPEG-compressed; the same,
+IoU (every frame of the clip): against the chroma-key truth (:func:`torchsil.runtime.greenscreen.luma_refined_alpha`,
+the tests' truth too: the colour key with the pixels near its edge decided by the full-resolution luma,
+``--key luma``; ``--key chroma``: the colour key alone and a plain alpha blend for the composites, the figures
+before), on the clip as filmed (static camera, green screen; also against the colour key alone, for reference) and
+on composites of the keyed person over moving backgrounds (the person pasted by the compositing equation; the truth
+is then exactly the pasted person): panning 9 px per frame; a shaking hand-held camera, JPEG-compressed; the same,
 mirrored, over a dark low-contrast background; over a blurred background (depth of field), JPEG quality 60; the
 person at half size (a distant walker), shaking background, JPEG 75.
 The load average is printed: on a shared machine the absolute numbers move with it, CPU seconds and ratios less.
@@ -29,33 +31,21 @@ pixels whose mask (logit > 0) differs from the shipped model's.
 """
 from __future__ import annotations
 
-import argparse
 import os
-import platform
-import sys
 import time
 from pathlib import Path
 
+import cv2
+import harness
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "tests" / "segment")]
+from torchsil.runtime import segment as S
+from torchsil.runtime.composite import jpeg, panning_composite, shaking_composite, textured_panorama
+from torchsil.runtime.greenscreen import KEYS, SIZE, load_keyed_clip
+from torchsil.runtime.video import read_video
 
-from segment_helpers import (iou, jpeg, load_clip, panning_composite, shaking_composite,  # noqa: E402
-                             textured_panorama)
-from torchsil.runtime import segment as S  # noqa: E402
-
-SHARED = REPO.parent / "shared" / "data"
-
-
-def best_time(fn, repeats: int) -> tuple[float, float]:
-    """(best wall seconds, best process CPU seconds) of ``repeats`` calls."""
-    best, best_cpu = float("inf"), float("inf")
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
-    return best, best_cpu
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+CLIP = "video/cg_greenscreen_character_walking_short.avi"
 
 
 # the first release's learned pipeline: stage 1 on every frame, one candidate, one threshold, no refinement
@@ -93,7 +83,6 @@ def pose_variants(frames: np.ndarray, alpha: np.ndarray, rounds: int = 6) -> Non
     """CPU ms per call of the pose model: shipped, int8 QDQ, denormals as zero, ORT_ENABLE_EXTENDED."""
     import tempfile
 
-    import cv2
     import onnxruntime as ort
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -155,8 +144,6 @@ def pose_variants(frames: np.ndarray, alpha: np.ndarray, rounds: int = 6) -> Non
 
 def half_size(frames: np.ndarray, alpha: np.ndarray, unmix: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The keyed person at half size (130 px tall in 360), lower in the frame, over a shaking background, JPEG."""
-    import cv2
-
     T, H, W = alpha.shape
     M = np.float32([[0.5, 0, W / 4], [0, 0.5, H / 4 + 60]])
     small = np.stack([cv2.warpAffine(f, M, (W, H), flags=cv2.INTER_AREA) for f in frames])
@@ -168,50 +155,55 @@ def load_text() -> str:
     return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def main(argv: list[str] | None = None) -> int:
+    ap = harness.parser(__doc__, repeats=2, threads=(1, 2), quick="6 frames, 1 thread, 1 repeat, speed only")
     ap.add_argument("--frames", type=int, default=60, help="frames timed per backend")
-    ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="ONNX Runtime intra-op threads")
     ap.add_argument("--no-iou", action="store_true", help="speed only")
     ap.add_argument("--variants", action="store_true", help="also time pose-model variants (int8, options)")
-    ap.add_argument("--key", choices=("luma", "chroma"), default="luma",
+    ap.add_argument("--key", choices=KEYS, default="luma",
                     help="the truth: luma-refined chroma key (default), or the colour key alone (the figures before)")
-    args = ap.parse_args()
-    print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average {load_text()}, "
-          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
-    if SHARED.is_dir():
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.frames, args.threads, args.repeats, args.no_iou = 6, [1], 1, True
+    harness.set_threads(1)
+    report = harness.Report("bench_segment", args)
+    report.note(f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}; frames per CPU-second = frames/s on one quiet "
+                f"core for 1 thread; with 2 threads it sums both")
+    if SHARED.is_dir() and (args.variants or not args.no_iou):
         frames, alpha, truth = load_clip(SHARED, key=args.key)
+        source = "green-screen clip"
+    elif SHARED.is_dir():  # speed only: the frames without their truth
+        full, _ = read_video(SHARED / CLIP, args.frames)
+        frames = np.stack([cv2.resize(f, SIZE, interpolation=cv2.INTER_AREA) for f in full])
+        alpha = truth = None
         source = "green-screen clip"
     else:
         frames, alpha, truth = np.stack([textured_panorama(360, 640, t) for t in range(args.frames)]), None, None
         source = "synthetic scenes (shared data absent)"
     clip = frames[:args.frames]
-    print(f"speed on {len(clip)} frames of the {source}, 640 x 360, best of {args.repeats}")
-    fps: dict[str, tuple[float, float]] = {}
     segs: dict[str, S.Segmenter] = {"median": S.make_segmenter("median"), "mog2": S.make_segmenter("mog2")}
     for th in args.threads:
         sfx = f"{th} thread{'s' * (th > 1)}"
         segs[f"learned, frame by frame, {sfx}"] = S.LearnedSegmenter(threads=th, **PREVIOUS)
         segs[f"learned, {sfx}"] = S.LearnedSegmenter(threads=th)
-    for name, seg in segs.items():
+    for seg in segs.values():
         seg.segment(clip[:2])  # warm-up
-        wall, cpu = best_time(lambda: seg.segment(clip), args.repeats)
-        fps[name] = (len(clip) / wall, len(clip) / cpu)
+    times = harness.measure({name: (lambda seg=seg: seg.segment(clip)) for name, seg in segs.items()},
+                            repeats=args.repeats, warmup=0)
+    group = f"speed, {len(clip)} frames of the {source}, 640 x 360 (ratio: CPU frames/s over frame by frame)"
+    base = f"learned, frame by frame, {args.threads[0]} thread{'s' * (args.threads[0] > 1)}"
+    for name, t in times.items():
+        report.add(name, len(clip) / t.cpu_best, "frames per CPU-second", group=group,
+                   baseline=None if name == base else base, wall_frames_per_s=len(clip) / t.best)
     for th in args.threads:
         st = stage_times(segs[f"learned, {th} thread{'s' * (th > 1)}"], clip)
-        print(f"  learned ({th} thr) wall ms/frame: " + ", ".join(f"{k} {v:.1f}" for k, v in st.items()))
-    print("  (frames per CPU-second = frames/s on one quiet core for 1 thread; with 2 threads it sums both)")
-    base = fps[f"learned, frame by frame, {args.threads[0]} thread{'s' * (args.threads[0] > 1)}"]
-    for k, (v, c) in fps.items():
-        print(f"  {k:<34s} {v:7.1f} frames/s wall  {c:7.1f} frames per CPU-second  x{c / base[1]:.2f} CPU "
-              f"vs frame by frame")
-    print(f"  load average after the speed runs: {load_text()}")
+        for k, v in st.items():
+            report.add(f"learned ({th} thr): {k}", v, "ms/frame (wall)", group="stages of the learned backend",
+                       baseline=None if k == "total" else f"learned ({th} thr): total")
     if args.variants and truth is not None:
         pose_variants(frames, alpha)
     if args.no_iou or truth is None:
-        return 0
-    print(f"IoU against the truth, all {len(frames)} frames (median / min / mean)")
+        return report.finish()
     unmix = args.key == "luma"
     mirrored = (frames[:, :, ::-1].copy(), alpha[:, :, ::-1].copy(), truth[:, :, ::-1].copy())
     clips = {
@@ -226,16 +218,31 @@ def main() -> int:
     }
     if args.key == "luma":  # the same frames against the colour key alone (the truth before)
         clips = {"static green screen, chroma key": (frames, load_clip(SHARED, key="chroma")[2]), **clips}
-    backends = {"learned": S.LearnedSegmenter(), "learned, frame by frame": S.LearnedSegmenter(**PREVIOUS),
+    backends = {"learned, frame by frame": S.LearnedSegmenter(**PREVIOUS), "learned": S.LearnedSegmenter(),
                 "learned, no refinement": S.LearnedSegmenter(refine=False), "median": S.make_segmenter("median"),
                 "mog2": S.make_segmenter("mog2")}
     for label, (video, tr) in clips.items():
         for name, seg in backends.items():
             sc = iou(seg.segment(video), tr)
+            report.add(name, float(np.median(sc)), "median IoU", group=f"IoU against the truth: {label}",
+                       baseline=None if name == "learned, frame by frame" else "learned, frame by frame",
+                       min=float(sc.min()), mean=float(sc.mean()))
             print(f"  {label:<33s} {name:<24s} IoU {np.median(sc):.3f} / {sc.min():.3f} / {sc.mean():.3f}",
                   flush=True)
-    return 0
+    return report.finish()
+
+
+def iou(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Per-frame intersection over union (1 where both are empty). Shape: ``[T, H, W]`` twice → ``[T]``."""
+    inter = (pred & truth).reshape(len(pred), -1).sum(1)
+    union = (pred | truth).reshape(len(pred), -1).sum(1)
+    return np.where(union > 0, inter / np.maximum(union, 1), 1.0)
+
+
+def load_clip(shared: Path, key: str = "luma") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The shared green-screen clip at :data:`SIZE` with its keyed alpha and truth."""
+    return load_keyed_clip(shared / CLIP, SIZE, key)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -1,10 +1,11 @@
 """Generalisation study (issue 10): the whole training pipeline on folds it was not tuned on, every row beside the
 peers it must beat.
 
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite loco --out /work/runs/loco
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite bvh --out /work/runs/bvh
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite loco --full   # the default CV grids
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/generalisation.py --suite bvh --views 24 --folds GAMES CMU
+    python benchmarks/generalisation.py --suite loco --out /work/runs/loco
+    python benchmarks/generalisation.py --suite bvh --out /work/runs/bvh
+    python benchmarks/generalisation.py --suite loco --full   # the default CV grids
+    python benchmarks/generalisation.py --suite bvh --views 24 --folds GAMES CMU
+    python benchmarks/generalisation.py --quick               # smoke run: the first fold on the tests' tiny config
 
 Suites:
 
@@ -28,19 +29,23 @@ small training set far harder than the default one, since ν is in absolute squa
 closed-loop refits, to keep a fold to minutes:
 this changes the single-hypothesis "joint" row only (the default mode, offline, does not use the regressor's
 output). Each row: the tracker as shipped (its default mode, automatic start), the single-hypothesis joint tracker
-(true initial poses), observation-only, every peer, and the tracker over the best peer. Writes ``results.json``
-and ``results.md`` to ``--out``.
+(true initial poses), observation-only, every peer, and the tracker over the best peer (the baseline of the ratio,
+fitted in the same fold). Writes ``results.json`` and ``results.md`` to ``--out`` after every fold.
 """
 from __future__ import annotations
 
-import argparse
 import json
-import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
+import harness
+import torch
 from tqdm.auto import tqdm
+
+from torchsil.mocap.bvh import load_bvh, save_bvh
+from torchsil.mocap.motion import Motion
+from torchsil.training.config import TrainConfig
+from torchsil.training.pipeline import train
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "mocap"
@@ -49,6 +54,9 @@ WALKERS = {"walker/0walk_forward": 4, "walker/turn_left0": 12, "walker/turn_righ
 HUMANOID = ("humanoid3d_walk:x4", "humanoid3d_run:x6")
 FAST = dict(beta_x_scales=(0.1,), heading_weights=(30.0,), beta_z_scales=(30.0,), nus=(6e4,), dampings=(0.0,),
             obs_beta_z_scales=(3.0,), closed_loop_rounds=0, autoinit_stride=20)
+#: ``--quick``: the tests' tiny configuration (2 views, a small descriptor and basis, plain renders), a smoke run
+QUICK = dict(FAST, views=2, n_points=100, codebook_k=24, max_centres=200, nus=(3e4,), obs_nus=(3e3,),
+             autoinit_stride=40, appearance_copies=0, view_sweep=0.0)
 
 
 def loco_folds() -> list[dict]:
@@ -71,11 +79,6 @@ def write_zup_copy(src: Path, dst: Path) -> Path:
     positions turned by 90° about x, every rotation channel renamed to the world axis it now turns about (its
     angle negated where that axis is −y). Every joint lands at R·p (R = :data:`_Y_TO_Z`), and each channel keeps
     its value up to sign, so the pose error (eq. 5, on the channels) is the one the Y-up file gives."""
-    import torch
-
-    from torchsil.mocap.bvh import load_bvh, save_bvh
-    from torchsil.mocap.motion import Motion
-
     m = load_bvh(src)
     sk = m.skeleton
     if sk.up != "y":
@@ -152,8 +155,17 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def quick_fold(fold: dict) -> dict:
+    """A fold with every clip's repeat count cut to 2 (``--quick``)."""
+    def short(spec: str) -> str:
+        head, sep, tail = spec.rpartition(":x")
+        return f"{head}:x2" if sep and tail.isdigit() else spec
+    return dict(fold, train=tuple(short(s) for s in fold["train"]), val=short(fold["val"]), test=short(fold["test"]))
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = harness.parser(__doc__, repeats=1, quick="the first fold only, every clip at 2 repeats, the tests' tiny "
+                       "training config (2 views, small descriptor and basis): a smoke run")
     p.add_argument("--suite", choices=["loco", "bvh"], default="loco")
     p.add_argument("--out", default="runs/generalisation")
     p.add_argument("--full", action="store_true", help="the default CV grids and closed-loop refits in every fold")
@@ -164,30 +176,39 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.views is not None and args.views < 1:
         p.error(f"--views must be >= 1, got {args.views}")
-    from torchsil.training.config import TrainConfig
-    from torchsil.training.pipeline import train
-
+    harness.set_threads(args.threads[0])
+    report = harness.Report("generalisation", args)
     out = Path(args.out)
     folds = loco_folds() if args.suite == "loco" else bvh_folds(out)
     if args.folds:
         folds = [f for f in folds if any(s in f["name"] for s in args.folds)]
+    if args.quick:
+        folds = [quick_fold(f) for f in folds[:1]]
+    settings = QUICK if args.quick else {} if args.full else FAST
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for i, fold in enumerate(tqdm(folds, desc=f"{args.suite} folds")):
         cfg = TrainConfig(train=tuple(fold["train"]), val=fold["val"], test=fold["test"], out=str(out / f"fold{i}"),
-                          **({} if args.full else FAST), **fold.get("config", {}),
+                          **settings, **fold.get("config", {}),
                           **({} if args.views is None else {"views": args.views}))
-        t0 = time.perf_counter()
-        _, report = train(cfg, progress=False)
-        rows.append(row(fold["name"], report, time.perf_counter() - t0))
-        tqdm.write(f"{fold['name']}: tracker {rows[-1]['tracker']:.2f} deg ({rows[-1]['tracker_mode']}), best peer "
-                   f"{rows[-1]['best_peer']} {rows[-1]['peers'][rows[-1]['best_peer']]:.2f}, "
-                   f"obs-only {rows[-1]['observation_only']:.2f}, {rows[-1]['seconds']} s")
+        (_, rep), seconds = harness.timed(train, cfg, progress=False)
+        r = row(fold["name"], rep, seconds)
+        rows.append(r)
+        tqdm.write(f"{fold['name']}: tracker {r['tracker']:.2f} deg ({r['tracker_mode']}), best peer "
+                   f"{r['best_peer']} {r['peers'][r['best_peer']]:.2f}, obs-only {r['observation_only']:.2f}, "
+                   f"{r['seconds']} s")
+        best = f"best peer ({r['best_peer']})"
+        report.add(best, r["peers"][r["best_peer"]], "° (eq. 5)", group=fold["name"])
+        report.add(f"tracker ({r['tracker_mode']}, auto start)", r["tracker"], "° (eq. 5)", group=fold["name"],
+                   baseline=best, heading_rms=r["tracker_heading_rms"], beats_all=r["beats_all"])
+        report.add("joint, single hypothesis", r["joint_single"], "° (eq. 5)", group=fold["name"], baseline=best)
+        report.add("observation only", r["observation_only"], "° (eq. 5)", group=fold["name"], baseline=best)
         (out / "results.json").write_text(json.dumps({"suite": args.suite, "full": args.full, "rows": rows}, indent=1))
         (out / "results.md").write_text(markdown(rows) + "\n")
     print(markdown(rows))
-    return 0
+    report.data["rows"] = rows
+    return report.finish()
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

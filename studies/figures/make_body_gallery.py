@@ -6,9 +6,9 @@ body's side view through ``augment_silhouettes(REAL_MASKS)`` with seeds 0..N-1, 
 and the ``clothed`` appearance copies of training (``torchsil.training.domain_gap.clothed_outfits(3)``: clothing
 ease 0.010, 0.015, 0.020 statures, shoes) from the side, at 45° and from the front.
 
-Run from the repository root:
+Run from the repository root (the default ``--out`` is relative to it):
 
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/make_body_gallery.py
+    OMP_NUM_THREADS=1 python studies/figures/make_body_gallery.py
 """
 from __future__ import annotations
 

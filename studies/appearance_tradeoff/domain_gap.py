@@ -14,7 +14,8 @@ Evaluation sets:
 
 * ``synthetic``: plain renders of a held-out DeepMimic clip (the pipeline's test clip) at azimuth 0;
 * ``chroma``: the green-screen clip, chroma-keyed (HSV green → background, opening and closing, the largest
-  person component) and framed as the CLI frames video for the tracker (``training_framing``);
+  person component) and framed as the CLI frames video for the tracker
+  (:func:`torchsil.render.framing.training_framing`);
 * ``segmenter``: the same clip through the learned segmenter (``torchsil.runtime.segment``, when installed);
 * ``corrupted``: the synthetic test renders, each frame corrupted by one of holes / shadow / ragged edges
   (``corrupt_silhouettes``, strength 0.1, the mode cycling with the frame).
@@ -23,10 +24,10 @@ For each real set: ``ratio`` = real / synthetic (the gap; issue 15's goal is <= 
 accuracy), and real / the plain set's synthetic distance (which does not move when a set's own synthetic
 distance does). ``--save-masks DIR`` writes the framed real sets as ``DIR/<name>.npz`` (``--real-masks`` input).
 
-Run from the repository root (about 3 minutes per set on one idle thread; 2-3x that on the shared machine):
+About 3 minutes per set on one idle thread; 2-3x that on the shared machine (docs/studies/appearance_tradeoff.md):
 
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/domain_gap.py
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/domain_gap.py --sets plain varied+augment
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python studies/appearance_tradeoff/domain_gap.py
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python studies/appearance_tradeoff/domain_gap.py --sets plain varied+augment
 """
 from __future__ import annotations
 
@@ -38,7 +39,6 @@ import cv2
 import numpy as np
 import torch
 
-from torchsil.cli.track import training_framing
 from torchsil.descriptors.contour import outline_points_batch
 from torchsil.descriptors.descriptor import fit_descriptor
 from torchsil.mocap.pose import PoseCodec
@@ -47,7 +47,9 @@ from torchsil.render.augment import REAL_MASKS
 from torchsil.render.camera import Camera
 from torchsil.render.corrupt import corrupt_silhouettes
 from torchsil.render.dataset import SequenceSpec, build_silhouette_set, vary_sequences
-from torchsil.runtime import video as V
+from torchsil.render.framing import training_framing
+from torchsil.runtime.background import largest_person_component
+from torchsil.runtime.video import read_video
 from torchsil.training.config import TrainConfig
 from torchsil.training.domain_gap import training_specs
 
@@ -78,7 +80,7 @@ def chroma_key(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         green = cv2.inRange(hsv, (35, 60, 30), (85, 255, 255)) > 0
         fg = (~green).astype(np.uint8)
         fg = cv2.morphologyEx(cv2.morphologyEx(fg, cv2.MORPH_OPEN, kernel), cv2.MORPH_CLOSE, kernel)
-        person, _ = V.largest_person_component(fg > 0)
+        person, _ = largest_person_component(fg > 0)
         masks.append(person)
         found.append(bool(person.any()))
     return np.stack(masks), np.array(found)
@@ -135,7 +137,7 @@ def main() -> None:
     test_set = build_silhouette_set([SequenceSpec(test, 0.0)], codec, camera=camera, use_cache=False,
                                     progress=False)
 
-    frames, _ = V.read_video(find_video(), max_height=360)
+    frames, _ = read_video(find_video(), max_height=360)
     framing = training_framing(codec, camera)
     raw_sets = {"chroma": chroma_key(frames)}
     learned = learned_masks(frames)
@@ -143,7 +145,7 @@ def main() -> None:
         raw_sets["segmenter"] = learned
     real = {}
     for name, (raw, found) in raw_sets.items():
-        framed = V.normalise_silhouettes(raw, found, 128, framing.fill, centre=(framing.centre_u, framing.centre_v))
+        framed = framing.normalise(raw, found)
         real[name] = framed[found]
     real["corrupted"] = corrupted(test_set.masks, args.seed)
     if args.save_masks is not None:

@@ -5,9 +5,9 @@ each, best of ``--repeats``, with the ratio kornia / torchsil (below 1: kornia i
 the package uses: a resampled clip (T · J matrices), one pose-vector encode (T tilts), a small batch, a render
 chunk's projection, a 128 × 128 mask batch.
 
-Run from the repository root:
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python studies/kornia/bench_kornia.py
 
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/bench_kornia.py
+The table and its reading: docs/studies/kornia.md (and ARCHITECTURE.md, "kornia").
 """
 from __future__ import annotations
 
@@ -79,8 +79,10 @@ def main() -> None:
         print(f"N = {n} ({what})")
         for name, ours, theirs, x in (("quat_to_matrix", R.quat_to_matrix, KC.quaternion_to_rotation_matrix, q),
                                       ("matrix_to_quat (+ w >= 0)", R.matrix_to_quat, kornia_matrix_to_quat, M),
-                                      ("axis_angle_to_matrix", R.axis_angle_to_matrix, KC.axis_angle_to_rotation_matrix, aa),
-                                      ("matrix_to_axis_angle", R.matrix_to_axis_angle, KC.rotation_matrix_to_axis_angle, M)):
+                                      ("axis_angle_to_matrix", R.axis_angle_to_matrix,
+                                       KC.axis_angle_to_rotation_matrix, aa),
+                                      ("matrix_to_axis_angle", R.matrix_to_axis_angle,
+                                       KC.rotation_matrix_to_axis_angle, M)):
             diff = float((ours(x) - theirs(x)).abs().max())
             _row("  " + name, diff, _best_ms(lambda: ours(x), args.repeats), _best_ms(lambda: theirs(x), args.repeats))
         q1 = torch.randn(n, 4, generator=g, dtype=torch.float64)

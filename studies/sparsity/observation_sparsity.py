@@ -1,7 +1,7 @@
 """The observation-only RVM's sparsity / error curve, with and without the linear observation term L z.
 
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/observation_sparsity.py                  # default data
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/observation_sparsity.py --features /tmp/f.pt --plot c.png
+    OMP_NUM_THREADS=1 python studies/sparsity/observation_sparsity.py                  # default data
+    OMP_NUM_THREADS=1 python studies/sparsity/observation_sparsity.py --features /tmp/f.pt --plot c.png
 
 The data stages of ``train()`` (motions, renders, descriptor, dynamics) run once (``--features`` caches the
 :class:`~torchsil.training.data.Features` and β_z0 with ``torch.save``); then for every ν of ``--nus`` the
@@ -18,11 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 from tqdm.auto import tqdm
@@ -30,16 +27,17 @@ from tqdm.auto import tqdm
 
 def data_stages(cfg):
     """The data stages of ``train()`` (same calls, same order, same seed): the motions, the features, the dynamics
-    fit and the kernel width scales (β_x0, β_z0). ``benchmarks/sparsity_curve.py`` builds on them too."""
-    from torchsil.training import data as D, selection as S
+    fit and the kernel width scales (β_x0, β_z0). ``sparsity_curve.py`` builds on them too."""
+    from torchsil.training import data as D
+    from torchsil.training.dynamics_fit import fit_dynamics_stage, reference_widths
 
     torch.manual_seed(cfg.seed)
     data = D.load_data(cfg, progress=False)
     renders = D.render_sets(cfg, data, progress=False)
     desc = D.fit_training_descriptor(cfg, renders, progress=False)
     feat = D.describe_silhouettes(cfg, renders, desc)
-    dyn = S.fit_dynamics_stage(cfg, feat)
-    widths = S.reference_widths(feat.xs_train, feat.z_train, dyn.dynamics, seed=cfg.seed)
+    dyn = fit_dynamics_stage(cfg, feat)
+    widths = reference_widths(feat.xs_train, feat.z_train, dyn.dynamics, seed=cfg.seed)
     return data, feat, dyn, widths
 
 
@@ -76,7 +74,7 @@ def curve(cfg, feat, beta_z0: float, beta_z_scale: float, nus, progress: bool = 
 
 def rule_choice(rows: list[dict], tolerance: float) -> dict:
     """The row the training's rule takes: the largest ν within ``tolerance`` of the best validation error."""
-    from torchsil.training.selection import sparsest_within
+    from torchsil.training.sparsity import sparsest_within
 
     trials = [(r["val_error_deg"], r["nu"], r) for r in rows]
     return sparsest_within(trials, tolerance)[2]

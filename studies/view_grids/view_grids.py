@@ -1,7 +1,7 @@
 """Training view grids against the test's headings (issue 10): the offline tracker's error for grids of training
 views, fixed or swept (``TrainConfig.view_sweep``), with one model's descriptor and dynamics held fixed.
 
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/view_grids.py --model runs/default/model.pt \
+    OMP_NUM_THREADS=1 python studies/view_grids/view_grids.py --model runs/default/model.pt \
         --grids 8 8@22.5 12 12@15 16 --sweep 0 1
 
 A grid ``N@OFFSET`` is N evenly spaced azimuths starting at OFFSET degrees (the default's is ``N@0``, the test's
@@ -15,12 +15,8 @@ show how much the test error depends on where the grid's views fall against the 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import torch

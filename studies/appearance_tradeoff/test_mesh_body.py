@@ -1,20 +1,15 @@
-"""benchmarks/mesh_body.py: the mesh retargeting reproduces forward kinematics when the mesh is the skeleton,
+"""mesh_body.py: the mesh retargeting reproduces forward kinematics when the mesh is the skeleton,
 and turns a limb the mesh holds differently onto the skeleton's rest direction. No anny needed."""
 from __future__ import annotations
 
+import mesh_body as mb
 import numpy as np
-import pytest
 import torch
 
 from torchsil.render.camera import Camera
 
 
-@pytest.fixture(scope="module")
-def mb(benchmark_module):
-    return benchmark_module("mesh_body")
-
-
-def skeleton_as_mesh(mb, walk, arm_out: bool = False):
+def skeleton_as_mesh(walk, arm_out: bool = False):
     """A 'mesh' whose bones are the skeleton's own joints: one vertex per pivot and per limb end, each bound
     wholly to the segment it ends (a limb end to its limb), plus the head top (to the neck)."""
     sk = walk.skeleton
@@ -51,8 +46,8 @@ def skeleton_as_mesh(mb, walk, arm_out: bool = False):
     return data, labels, joints, ends
 
 
-def test_the_skeleton_as_its_own_mesh_follows_forward_kinematics(mb, walk):
-    data, labels, _, _ = skeleton_as_mesh(mb, walk)
+def test_the_skeleton_as_its_own_mesh_follows_forward_kinematics(walk):
+    data, labels, _, _ = skeleton_as_mesh(walk)
     body = mb.MeshBody(walk.skeleton, data, "test", to_skeleton_axes=np.eye(3))
     vertices, root = body.pose(walk)
     names = list(walk.skeleton.joint_names)
@@ -68,8 +63,8 @@ def test_the_skeleton_as_its_own_mesh_follows_forward_kinematics(mb, walk):
     torch.testing.assert_close(vertices[:, -1], ends[:, end_of["neck"]], atol=2e-6, rtol=0)  # the head top
 
 
-def test_a_limb_held_otherwise_is_swung_onto_the_skeleton_rest_direction(mb, walk):
-    data, labels, joints, ends = skeleton_as_mesh(mb, walk, arm_out=True)
+def test_a_limb_held_otherwise_is_swung_onto_the_skeleton_rest_direction(walk):
+    data, labels, joints, ends = skeleton_as_mesh(walk, arm_out=True)
     body = mb.MeshBody(walk.skeleton, data, "test", to_skeleton_axes=np.eye(3))
     sk = walk.skeleton
     rest = mb.Motion(sk, torch.zeros(1, 3, dtype=torch.float64), torch.zeros(1, sk.num_joints, 3, dtype=torch.float64),
@@ -82,7 +77,7 @@ def test_a_limb_held_otherwise_is_swung_onto_the_skeleton_rest_direction(mb, wal
                                atol=1e-6, rtol=0)
 
 
-def test_swing_is_the_smallest_rotation(mb):
+def test_swing_is_the_smallest_rotation():
     g = np.random.default_rng(0)
     for _ in range(20):
         a, b = g.normal(size=3), g.normal(size=3)
@@ -93,8 +88,8 @@ def test_swing_is_the_smallest_rotation(mb):
         np.testing.assert_allclose(R @ axis, axis, atol=1e-12)  # about the axis normal to both
 
 
-def test_render_fills_the_projected_triangles(mb, walk):
-    data, labels, joints, ends = skeleton_as_mesh(mb, walk)
+def test_render_fills_the_projected_triangles(walk):
+    data, labels, joints, ends = skeleton_as_mesh(walk)
     i = [labels.index("neck01"), labels.index("foot.R"), labels.index("foot.L")]
     data["faces"] = np.array([i], np.int32)  # one big triangle: neck and both ankles
     body = mb.MeshBody(walk.skeleton, data, "test", to_skeleton_axes=np.eye(3))

@@ -2,7 +2,7 @@
 
 Run (bounded, one thread; the machine is shared):
 
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. timeout 3000 python benchmarks/tracking_study.py \
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 timeout 3000 python studies/tracking_study/tracking_study.py \
         --model /work/runs/baseline/model.pt
 
 Data: the training pipeline's default train / validation / test sets (torchsil.training.pipeline stages 1-4:
@@ -272,7 +272,8 @@ def load_study_data(model, cache):
     if descriptor is not None and not zfile.is_file() and own.is_file():  # the same recipe may give the same codebook
         o = torch.load(own)
         if o["centres"].shape == descriptor.soft_histogram.centres.shape and torch.equal(
-                o["centres"].cpu(), descriptor.soft_histogram.centres.detach().cpu()) and o["config"] == dict(descriptor.config):
+                o["centres"].cpu(), descriptor.soft_histogram.centres.detach().cpu()) \
+                and o["config"] == dict(descriptor.config):
             print("the model's descriptor equals the one fitted here: reusing its z")
             zfile = own
     if zfile.is_file():
@@ -284,7 +285,8 @@ def load_study_data(model, cache):
         if descriptor is None:
             keep = ~train.empty
             descriptor, _ = fit_descriptor(train.points[keep], train.valid[keep], k=100, seed=0, progress=True)
-        zs = {"train": describe(descriptor, train), "val": describe(descriptor, val), "test": describe(descriptor, test),
+        zs = {"train": describe(descriptor, train), "val": describe(descriptor, val),
+              "test": describe(descriptor, test),
               "centres": descriptor.soft_histogram.centres, "config": dict(descriptor.config)}
         torch.save(zs, zfile)
     print(f"data + descriptors: {time.perf_counter() - t0:.0f} s (train {len(train)} frames, val {len(val)}, "

@@ -1,11 +1,11 @@
 """The joint regressor's sparsity / error curve: kept basis functions against selection, validation and test error.
 
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/sparsity_curve.py                     # default data, 8 views
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/sparsity_curve.py --views 4 --nus 3e4 1e5 3e5
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/sparsity_curve.py --problem /tmp/p.pt    # cache the data stages
+    OMP_NUM_THREADS=1 python studies/sparsity/sparsity_curve.py                     # default data, 8 views
+    OMP_NUM_THREADS=1 python studies/sparsity/sparsity_curve.py --views 4 --nus 3e4 1e5 3e5
+    OMP_NUM_THREADS=1 python studies/sparsity/sparsity_curve.py --problem /tmp/p.pt    # cache the data stages
 
 The data stages of ``train()`` (motions, renders, descriptor, dynamics, observation-only RVM) run once (``--problem``
-caches the resulting :class:`~torchsil.training.selection.JointProblem` with ``torch.save``); then for every ν of
+caches the resulting :class:`~torchsil.training.joint_problem.JointProblem` with ``torch.save``); then for every ν of
 ``--nus``, at fixed kernel widths, heading weight and C (``--beta-x-scale`` ... ``--damping``; the defaults are the
 default run's chosen setting), the joint regressor is fitted
 
@@ -27,22 +27,22 @@ import time
 import warnings
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # observation_sparsity's data stages
-
 import torch
 from tqdm.auto import tqdm
 
 
 def build_problem(cfg):
     """The data stages of ``train()`` up to the joint problem (same calls, same order, same seed)."""
-    from observation_sparsity import data_stages
-    from torchsil.training import selection as S
+    from observation_sparsity import data_stages  # this study's other script (its folder is first on sys.path)
+
+    from torchsil.training.joint_problem import joint_problem
+    from torchsil.training.observation_fit import fit_observation_model
+    from torchsil.training.selection_data import selection_split
 
     data, feat, dyn, widths = data_stages(cfg)
-    obs = S.fit_observation_model(cfg, feat, widths[1], progress=False)
-    split = S.selection_split(cfg, feat)
-    return S.joint_problem(cfg, feat, dyn, obs, data.codec, *widths, split)
+    obs = fit_observation_model(cfg, feat, widths[1], progress=False)
+    split = selection_split(cfg, feat)
+    return joint_problem(cfg, feat, dyn, obs, data.codec, *widths, split)
 
 
 def curve_row(problem, params: dict, hypothesis_model, hypotheses: int) -> dict:
@@ -127,8 +127,9 @@ def main(argv: list[str] | None = None) -> int:
 
         fig, ax = plt.subplots(figsize=(6.4, 4.0))
         kf = [100 * r["kept_fraction"] for r in rows]
-        for key, label in (("selection_error_deg", "selection (split fit)"), ("val_windows_error_deg", "validation windows"),
-                           ("holdout_error_deg", "held-out stretches"), ("test_joint_error_deg", "test, single hypothesis"),
+        for key, label in (("selection_error_deg", "selection (split fit)"),
+                           ("val_windows_error_deg", "validation windows"), ("holdout_error_deg", "held-out stretches"),
+                           ("test_joint_error_deg", "test, single hypothesis"),
                            ("test_online_error_deg", "test, online")):
             ax.plot(kf, [r[key] for r in rows], "o-", label=label)
         ax.axvline(25, color="grey", ls=":", lw=1)

@@ -1,27 +1,18 @@
 """The README's silhouette strip: it renders, every panel holds one person, and the committed PNG is small."""
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import cv2
+import make_silhouette_strip
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _strip_module():
-    spec = importlib.util.spec_from_file_location("make_silhouette_strip",
-                                                  REPO / "benchmarks" / "make_silhouette_strip.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_strip(artifacts):
-    mod = _strip_module()
+def test_strip(tmp_path):
     size = 96
-    strip = mod.silhouette_strip(size)
+    strip = make_silhouette_strip.silhouette_strip(size)
     assert strip.shape == (size + 18, 8 * (size + 2)) and strip.dtype == np.uint8
     for k in range(8):
         panel = strip[1: size + 1, k * (size + 2) + 1: (k + 1) * (size + 2) - 1] == 255
@@ -30,7 +21,7 @@ def test_strip(artifacts):
         assert len(big) >= 1 and panel.mean() > 0.03, k  # a person (a bar may cut it in two)
         rows = np.nonzero(panel.any(1))[0]
         assert rows.max() - rows.min() > 0.6 * size  # standing, about fill = 0.8 of the height
-    assert cv2.imwrite(str(artifacts / "silhouette_strip.png"), strip)
+    assert cv2.imwrite(str(tmp_path / "silhouette_strip.png"), strip)
 
 
 def test_committed_strip_is_small():

@@ -1,6 +1,6 @@
 """Synthetic test error against the real/synthetic descriptor gap, for a few training-set appearance mixes.
 
-Each mix is one reduced ``train.py`` run (4 views, 400 candidate centres, one value per grid: the defaults'
+Each mix is one reduced ``torchsil train`` run (4 views, 400 candidate centres, one value per grid: the defaults'
 chosen beta_x_scale 0.1, heading_weight 10, beta_z_scale 30, nu 6e4, C = 0, no closed-loop rounds; the
 observation-only RVM at beta_z_scale 10, nu 3e3) with ``--real-masks``; from each report.json it takes the joint
 tracker's test error (eq. 5, degrees) and ``domain_gap``: the real set's median nearest-training-z distance
@@ -16,13 +16,14 @@ over the synthetic test's (the gap), and the kernel activity on real masks. Mixe
 Besides the joint tracker's error it reads the shipped default's (offline multiple hypotheses, automatic
 start: ``test.tracking_modes.offline``).
 
-Real masks: the green-screen clip chroma-keyed as benchmarks/domain_gap.py does it, written once to an .npz
+Real masks: the green-screen clip chroma-keyed as domain_gap.py does it, written once to an .npz
 (``--masks``; full-frame, the pipeline frames them). Run from the repository root (each run is bounded by
 ``--timeout``; about 10-25 min per mix on the shared 2-core machine, the mixes with copies twice the plain one):
 
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/appearance_tradeoff.py --runs /tmp/gap_tradeoff
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python studies/appearance_tradeoff/appearance_tradeoff.py \
+        --runs /tmp/gap_tradeoff
     # plot runs that already exist (e.g. started by hand with the same flags, one folder per mix):
-    PYTHONPATH=. python benchmarks/appearance_tradeoff.py --runs /tmp/gap_tradeoff --plot-only
+    python studies/appearance_tradeoff/appearance_tradeoff.py --runs /tmp/gap_tradeoff --plot-only
 """
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ import numpy as np
 REDUCED = ["--views", "4", "--max-centres", "400", "--beta-x-scales", "0.1", "--heading-weights", "10",
            "--beta-z-scales", "30", "--nus", "6e4", "--dampings", "0", "--closed-loop-rounds", "0",
            "--obs-beta-z-scales", "10", "--obs-nus", "3e3"]
-#: mix name -> (run folder, extra train.py flags)
+#: mix name -> (run folder, extra ``torchsil train`` flags)
 MIXES = {
     "plain": ("plain", ["--appearance-copies", "0"]),
     "plain+clothed": ("clothed1", ["--appearance-copies", "1", "--appearance-kind", "clothed"]),
@@ -53,11 +54,11 @@ MIXES = {
 
 def write_masks(path: Path) -> None:
     """The chroma-keyed green-screen clip (full frame, found frames only) as an .npz with 'masks'."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from domain_gap import chroma_key, find_video
-    from torchsil.runtime import video as V
+    from domain_gap import chroma_key, find_video  # the study's own module (this folder is first on sys.path)
 
-    frames, _ = V.read_video(find_video(), max_height=360)
+    from torchsil.runtime.video import read_video
+
+    frames, _ = read_video(find_video(), max_height=360)
     raw, found = chroma_key(frames)
     np.savez_compressed(path, masks=raw[found])
     print(f"wrote {path}: {int(found.sum())}/{len(found)} frames keyed")
@@ -66,7 +67,7 @@ def write_masks(path: Path) -> None:
 def run_mix(name: str, runs: Path, masks: Path, timeout: float) -> None:
     folder, extra = MIXES[name]
     out = runs / folder
-    cmd = [sys.executable, "train.py", *REDUCED, "--real-masks", str(masks), "--out", str(out), *extra]
+    cmd = [sys.executable, "-m", "torchsil", "train", *REDUCED, "--real-masks", str(masks), "--out", str(out), *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     print(f"[{name}] {' '.join(cmd)}", flush=True)
     with open(runs / f"{folder}.log", "w") as log:

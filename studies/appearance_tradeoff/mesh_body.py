@@ -4,7 +4,8 @@
 (CC0) inside its wheel. :func:`load_anny` reads the rest mesh (13,718 vertices, 27,420 triangles), the 104-bone
 rig's rest bone heads and the skinning weights for a few phenotypes. Nothing downloads: ``pip install anny``
 (benchmark-only; torchsil does not depend on it). The first call takes about 90 s (anny builds its blend
-shapes); the result is cached as ``.npz`` under ``~/.cache/torchsil``. ``python benchmarks/mesh_body.py`` draws
+shapes); the result is cached as ``.npz`` under ``~/.cache/torchsil``.
+``python studies/appearance_tradeoff/mesh_body.py`` draws
 ``docs/mesh_body.png`` (:func:`picture`).
 
 :class:`MeshBody` retargets a motion onto the mesh by *segments*: each of the motion's 13 DeepMimic-style

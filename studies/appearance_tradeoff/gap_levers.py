@@ -1,6 +1,6 @@
 """What else moves real silhouettes towards the training renders (issue 15), beyond the default's clothed copy.
 
-The reduced configuration of ``benchmarks/domain_gap.py`` (4 DeepMimic clips × 4 views, the camera sweeping
+The reduced configuration of ``domain_gap.py`` (4 DeepMimic clips × 4 views, the camera sweeping
 about each view as training does, the held-out ``walker/turn_left1`` as the synthetic test). The reference is
 the default recipe: the plain renders plus one clothed copy. Each *lever* changes that set in one way and is
 measured twice, with descriptor seeds 0 and 1 (k-means and the shape-context subsample), since the synthetic
@@ -35,15 +35,15 @@ whether the real frames moved. ``--plot PATH`` draws synthetic against real dist
 Run from the repository root (about 15 minutes on one idle thread for every lever, the mesh levers included; the
 first mesh run adds about 90 s while anny builds its body, cached after):
 
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/gap_levers.py --plot docs/gap_levers.png
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=. python benchmarks/gap_levers.py --levers reference +pose
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python studies/appearance_tradeoff/gap_levers.py \
+        --plot docs/studies/gap_levers.png
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python studies/appearance_tradeoff/gap_levers.py --levers reference +pose
 """
 from __future__ import annotations
 
 import argparse
 import importlib.util
 import math
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -53,23 +53,22 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from domain_gap import TEST, TRAIN, chroma_key, find_video, learned_masks, nn_median  # noqa: E402
+from domain_gap import TEST, TRAIN, chroma_key, find_video, learned_masks, nn_median  # the study's own module
 
-from torchsil.cli.track import training_framing  # noqa: E402
-from torchsil.descriptors.contour import outline_points_batch  # noqa: E402
-from torchsil.descriptors.descriptor import fit_descriptor  # noqa: E402
-from torchsil.mocap.motion import Motion  # noqa: E402
-from torchsil.mocap.pose import PoseCodec  # noqa: E402
-from torchsil.mocap.rotations import axis_angle_to_matrix, matrix_to_axis_angle  # noqa: E402
-from torchsil.mocap.sources import align_to_skeleton, load_motion  # noqa: E402
-from torchsil.render.augment import REAL_MASKS  # noqa: E402
-from torchsil.render.camera import Camera  # noqa: E402
-from torchsil.render.dataset import SequenceSpec, build_silhouette_set  # noqa: E402
-from torchsil.render.variation import BodyShape, Outfit  # noqa: E402
-from torchsil.runtime import video as V  # noqa: E402
-from torchsil.training.config import TrainConfig  # noqa: E402
-from torchsil.training.domain_gap import CLOTHED_SHOES, sweep_views, training_specs  # noqa: E402
+from torchsil.descriptors.contour import outline_points_batch
+from torchsil.descriptors.descriptor import fit_descriptor
+from torchsil.mocap.motion import Motion
+from torchsil.mocap.pose import PoseCodec
+from torchsil.mocap.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from torchsil.mocap.sources import align_to_skeleton, load_motion
+from torchsil.render.augment import REAL_MASKS
+from torchsil.render.camera import Camera
+from torchsil.render.dataset import SequenceSpec, build_silhouette_set
+from torchsil.render.variation import BodyShape, Outfit
+from torchsil.render.framing import training_framing
+from torchsil.runtime.video import read_video
+from torchsil.training.config import TrainConfig
+from torchsil.training.domain_gap import CLOTHED_SHOES, sweep_views, training_specs
 
 VIEWS = 4
 SEEDS = (0, 1)
@@ -183,7 +182,7 @@ class Setup:
         self.plain_specs = self.base_specs[: len(self.base_specs) // 2]
         self.test_masks = build_silhouette_set([SequenceSpec(test, 0.0)], self.codec, camera=self.camera,
                                                use_cache=False, progress=False).masks.numpy()
-        frames, _ = V.read_video(find_video(), max_height=360)
+        frames, _ = read_video(find_video(), max_height=360)
         framing = training_framing(self.codec, self.camera)
         raw = {"chroma": chroma_key(frames)}
         learned = learned_masks(frames)
@@ -192,9 +191,7 @@ class Setup:
         raw["segmenter"] = learned
         self._mesh: dict[tuple[str, int], np.ndarray] = {}
         self._reference: np.ndarray | None = None
-        self.real = {name: V.normalise_silhouettes(m, found, 128, framing.fill,
-                                                   centre=(framing.centre_u, framing.centre_v))[found]
-                     for name, (m, found) in raw.items()}
+        self.real = {name: framing.normalise(m, found)[found] for name, (m, found) in raw.items()}
 
     def mesh_masks(self, phenotype: str, dilate_px: int) -> np.ndarray:
         """The swept plain sequences rendered as the Anny mesh (256 px), framed as real masks are (128 px)."""
@@ -207,8 +204,7 @@ class Setup:
             for sp in sweep_views(self.base_specs, self.config, VIEWS)[: len(self.plain_specs)]:
                 m = body.render(sp.motion, sp.azimuths(), Camera(image_size=(256, 256)))
                 found = m.reshape(len(m), -1).any(1)
-                out.append(V.normalise_silhouettes(m, found, 128, framing.fill,
-                                                   centre=(framing.centre_u, framing.centre_v))[found])
+                out.append(framing.normalise(m, found)[found])
             masks = np.concatenate(out)
             if dilate_px:
                 disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))

@@ -1,27 +1,22 @@
-"""benchmarks/gap_levers.py's pose variation: identity at scale 1, exact scaling of each joint's deviation."""
+"""gap_levers.py's pose variation: identity at scale 1, exact scaling of each joint's deviation."""
 from __future__ import annotations
 
-import pytest
+import gap_levers as levers
 import torch
 
 from torchsil.mocap.rotations import matrix_to_axis_angle
 
 
-@pytest.fixture(scope="module")
-def levers(benchmark_module):
-    return benchmark_module("gap_levers")
-
-
 NO_OFFSET = {"arm": 0.0, "leg": 0.0, "spine": 0.0}
 
 
-def test_scale_one_without_offsets_is_the_identity(levers, walk):
+def test_scale_one_without_offsets_is_the_identity(walk):
     same = levers.vary_pose(walk, 3, arm=(1.0, 1.0), leg=(1.0, 1.0), spine=(1.0, 1.0), offset_deg=NO_OFFSET,
                             elbow_bend_deg=(0.0, 0.0))
     torch.testing.assert_close(same.joint_positions(), walk.joint_positions(), atol=1e-9, rtol=0)
 
 
-def test_each_joint_deviation_from_its_mean_is_scaled(levers, walk):
+def test_each_joint_deviation_from_its_mean_is_scaled(walk):
     s = 1.7
     out = levers.vary_pose(walk, 0, arm=(s, s), leg=(1.0, 1.0), spine=(1.0, 1.0), offset_deg=NO_OFFSET,
                            elbow_bend_deg=(0.0, 0.0))
@@ -40,7 +35,7 @@ def test_each_joint_deviation_from_its_mean_is_scaled(levers, walk):
     torch.testing.assert_close(out.root_positions, walk.root_positions)
 
 
-def test_defaults_are_seeded_and_keep_joint_sides(levers, walk):
+def test_defaults_are_seeded_and_keep_joint_sides(walk):
     a, b, c = (levers.vary_pose(walk, seed) for seed in (5, 5, 6))
     torch.testing.assert_close(a.euler_deg, b.euler_deg, atol=0, rtol=0)
     assert not torch.allclose(a.euler_deg, c.euler_deg)

@@ -2,8 +2,8 @@
 
 Run from the repository root:
 
-    PYTHONPATH=. python benchmarks/make_silhouette_strip.py            # -> docs/silhouettes.png
-    PYTHONPATH=. python benchmarks/make_silhouette_strip.py --out /tmp/strip.png --size 160
+    python studies/figures/make_silhouette_strip.py            # -> docs/silhouettes.png
+    python studies/figures/make_silhouette_strip.py --out /tmp/strip.png --size 160
 """
 from __future__ import annotations
 
