@@ -16,7 +16,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 _EXPORTS = {  # exactly the names the README's API tour uses; everything else lives in its subpackage
     "load_bvh": "mocap.bvh", "save_bvh": "mocap.bvh", "load_deepmimic": "mocap.deepmimic", "PoseCodec": "mocap.pose",
