@@ -24,14 +24,14 @@ default model (``benchmarks/bench_onnx.py`` times both in one run):
   through IOBinding). The two agree to rounding wherever ‖pair‖ ≥ 1e-6, and at pair = 0 (both give 0). A pair
   shorter than 1e-6 but not 0 (10⁻⁸ of the circle) differs in length only: torch shrinks it to r·‖pair‖/1e-6,
   the graph puts it on the circle; both keep its direction, so the decoded heading is the same
-  (``tests/runtime/test_step_graph.py`` checks the three cases). x̂_c (x̂ on its circle) is built only when the
+  (``tests/deploy/test_step_graph.py`` checks the three cases). x̂_c (x̂ on its circle) is built only when the
   kernel or C reads it;
 * the ``empty`` rows (they coast on x̂_c, activity 0) as ``where`` before the output's heading circle:
   ``x = circle(where(empty, x̂, x_regressed))``, which is ``where(empty, circle(x̂), circle(x_regressed))``.
 
 Dropping the x̂ columns (β_x = 0), the C term (C = 0) and the z columns (L = 0) is exact for finite inputs; the
 rest is the same algebra as ``Tracker.step`` in another order (float32 rounding apart:
-``tests/runtime/test_step_graph.py`` holds the graph against ``Tracker.step``, a per-kernel float64 loop and the
+``tests/deploy/test_step_graph.py`` holds the graph against ``Tracker.step``, a per-kernel float64 loop and the
 traced reference graph, in each of those cases, and in float64 to 1e-9). The default model (β_x = 0, C = 0, L ≠ 0,
 normalised, r > 0) gives 19 nodes.
 """

@@ -46,7 +46,7 @@ class AugmentPolicy:
     """Probabilities (``p_*``, each in [0, 1]) and maximum strengths of the augmentation steps.
 
     The default does nothing (all probabilities 0); :data:`REAL_MASKS` is a policy tuned on what the chroma-key
-    and learned-segmenter masks in ``benchmarks/domain_gap.py`` look like.
+    and learned-segmenter masks in ``studies/appearance_tradeoff/domain_gap.py`` look like.
     """
 
     p_shadow: float = 0.0
