@@ -16,7 +16,11 @@ the landmarker's presence is at least 0.5. Beside the tracker, with the same fra
 
 - **mean pose**: the training mean pose held still, its best of 8 headings per clip (the baseline to beat);
 - **peers**: kNN, kNN + 5-frame median and an MLP from the descriptor z of each frame, fitted on the model's own
-  training examples (the hypothesis model's z and x; the MLP's early stopping on every 10th example held out).
+  training examples (the hypothesis model's z and x; the MLP's early stopping on every 10th example held out);
+  with ``--cnn``, the ``cnn`` peer (:mod:`torchsil.learning.cnn_peer`) on the framed silhouettes themselves,
+  trained on the model's training renders (rendered again from its ``train_config``: the render cache makes that
+  quick) for ``--cnn-epochs`` epochs, the best epoch on its validation renders; its error on the default test
+  renders is reported beside.
 
 The rendered test sequence (the model's test motion, rendered at 640 × 360 by a camera following the walker) is
 scored the same way against its true joints, projected by the rendering camera: the figure the real clips are read
@@ -126,7 +130,7 @@ def mask_clip(path: Path, name: str, reference: np.ndarray, frames: np.ndarray |
 class Scorer:
     """Everything scored through one framing and one projection."""
 
-    def __init__(self, model: Path, quick: bool):
+    def __init__(self, model: Path, quick: bool, cnn_epochs: int | None = None):
         self.tracker = load_model(model)
         payload = read_model_file(model)
         self.camera = training_camera(payload)
@@ -141,6 +145,27 @@ class Scorer:
         names = ("knn", "knn_median") if quick else ("knn", "knn_median", "mlp")
         self.peers, _ = fit_peers(z[~val], x[~val], z[val], x[val], names=names,
                                   mlp_max_epochs=30 if quick else 300)
+        self.cnn = None
+        if cnn_epochs is not None:
+            self.cnn, self.cnn_info = self._fit_cnn(cnn_epochs)
+
+    def _fit_cnn(self, epochs: int):
+        """The cnn peer on the model's training renders; its eq.-5 error on the test renders."""
+        from torchsil.learning.cnn_peer import fit_cnn_peer, flip_map
+        from torchsil.mocap.pose import angle_error
+        from torchsil.training.config import TrainConfig
+        from torchsil.training.data import load_data, render_sets
+
+        cfg = TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.train_config.items()})
+        data = load_data(cfg, progress=False)
+        renders = render_sets(cfg, data, progress=False)
+        tr, va, te = renders.train, renders.val, renders.test
+        cnn, info = fit_cnn_peer(tr.masks, tr.x.float(), va.masks, va.x.float(), epochs=epochs,
+                                 mirror=flip_map(self.tracker.codec), seed=cfg.seed)
+        info["test_error_deg"] = angle_error(cnn.predict(te.masks), te.x.to(cnn.x_mean))
+        print(f"[real_video] cnn peer: {info['epochs']} epochs in {info['seconds']} s, validation "
+              f"{info['val_error_deg']:.2f} deg, default test {info['test_error_deg']:.2f} deg", flush=True)
+        return cnn, info
 
     def joints(self, x: torch.Tensor, transforms: np.ndarray) -> np.ndarray:
         """The 12 joints of poses ``x`` in frame pixels, through the track's normalisation."""
@@ -173,6 +198,8 @@ class Scorer:
         z, _ = self.tracker.describe(norm)
         for name, peer in self.peers.items():
             preds[name] = self.joints(peer.predict(z.double()), transforms)
+        if self.cnn is not None:
+            preds["cnn"] = self.joints(self.cnn.predict(torch.as_tensor(norm)), transforms)
         for name, p in preds.items():
             rows[name] = summary(keypoint_errors(p, clip.reference, box_h, PCK_AT), ok)
         group = f"{clip.name}: swap-invariant 2D error / box height ({rows['tracker']['frames']} frames)"
@@ -222,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-frames", type=int, help="use only the first N frames of each clip")
     ap.add_argument("--max-height", type=int, default=480, help="downscale taller videos (as torchsil track)")
     ap.add_argument("--sheets", type=Path, help="write a contact sheet per clip into this folder")
+    ap.add_argument("--cnn", action="store_true", help="also the cnn peer on the framed silhouettes")
+    ap.add_argument("--cnn-epochs", type=int, default=10, help="the cnn peer's training epochs (default 10)")
     args = ap.parse_args(argv)
     harness.set_threads(args.threads[0])
     clips = args.clips if args.clips else sorted(VIDEOS.glob("*.avi")) if VIDEOS.is_dir() else []
@@ -231,7 +260,11 @@ def main(argv: list[str] | None = None) -> int:
     report = harness.Report("real_video", args)
     if not clips:
         report.note(f"no clip given and none found at {VIDEOS}: only the rendered test sequence is scored")
-    scorer = Scorer(args.model, args.quick)
+    scorer = Scorer(args.model, args.quick, (1 if args.quick else args.cnn_epochs) if args.cnn else None)
+    if scorer.cnn is not None:
+        report.add("cnn peer", scorer.cnn_info["test_error_deg"], "deg", group="the cnn peer on the default test "
+                   "renders (eq. 5)", epochs=scorer.cnn_info["epochs"], seconds=scorer.cnn_info["seconds"],
+                   val_error_deg=round(scorer.cnn_info["val_error_deg"], 3))
     truth = dict(spec.split("=", 1) for spec in args.truth_masks)
     cfg = scorer.train_config
     sequences = [rendered_clip(scorer.tracker, cfg.get("test", "walker/turn_left1:x7"), float(cfg.get("fps", 30.0)),
