@@ -188,8 +188,8 @@ def test_track_onnx_folder_errors(tiny_model, tiny_export, masks_npz, tmp_path, 
     _edit_meta(no_framing, lambda m: (m.pop("framing"), m.pop("image_size")))
     one_line_error(*track(no_framing), "track", "framing")
     other = _broken_export(tiny_export, tmp_path, "other_model")
-    _edit_meta(other, lambda m: m.update(num_relevance=m["num_relevance"] + 1))
-    one_line_error(*track(other, "--model", tiny_model), "track", "not the same model", "num_relevance")
+    _edit_meta(other, lambda m: m.update(num_relevance=m["num_relevance"] + 1))  # now caught against its own graphs
+    one_line_error(*track(other, "--model", tiny_model), "track", "'num_relevance'", "graphs disagree")
     assert not out.exists()
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import cv2
@@ -164,12 +165,124 @@ def test_never_overwrites_input(capsys, frames_dir):
     assert {p.name: p.read_bytes() for p in frames_dir.iterdir()} == before  # nothing written
 
 
-def test_out_beside_jpgs_is_fine(capsys, tmp_path):
-    """Masks may go into the input folder when no input is a PNG of a mask's name (f.jpg → f.png)."""
+def test_out_holding_other_files_is_refused(capsys, tmp_path):
+    """--out is replaced whole, so a folder holding anything but masks (here the input images themselves, or a
+    note) is refused before any work, and left as it was."""
     d = tmp_path / "jpgs"
     d.mkdir()
     for t in range(3):
         cv2.imwrite(str(d / f"{t:03d}.jpg"), scene(t))
+    before = {p.name: p.read_bytes() for p in d.iterdir()}
     rc, err = run_cli(capsys, "--frames", d, "--out", d, "--segmenter", "median", "--quiet")
+    assert rc == 2 and "would overwrite the input images" in err and len(err.strip().splitlines()) == 1
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    cv2.imwrite(str(out / "photo.png"), scene(0))  # a colour PNG: not a mask
+    rc, err = run_cli(capsys, "--frames", d, "--out", out, "--segmenter", "median", "--quiet")
+    assert rc == 2 and "not masks of an earlier 'torchsil segment' run" in err and "name a new or empty" in err
+    assert {p.name: p.read_bytes() for p in d.iterdir()} == before
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "photo.png"]
+
+
+def _masks(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def _leftovers(folder: Path) -> list[str]:
+    from torchsil.runtime.atomic import TEMP_MARK
+
+    return [p.name for p in folder.iterdir() if TEMP_MARK in p.name]
+
+
+def test_rerun_replaces_the_folder_whole(capsys, video, tmp_path):
+    """A shorter rerun leaves exactly its own masks (none of the earlier run's extra ones)."""
+    out = tmp_path / "masks"
+    assert run_cli(capsys, "--video", video, "--out", out, "--segmenter", "median", "--quiet")[0] == 0
+    assert sorted(_masks(out)) == [f"{t:05d}.png" for t in range(6)]
+    rc, err = run_cli(capsys, "--video", video, "--out", out, "--segmenter", "median", "--max-frames", "3", "--quiet")
     assert rc == 0, err
-    assert sorted(p.name for p in d.iterdir()) == ["000.jpg", "000.png", "001.jpg", "001.png", "002.jpg", "002.png"]
+    assert sorted(_masks(out)) == [f"{t:05d}.png" for t in range(3)]
+    assert _leftovers(tmp_path) == []
+
+
+def test_interrupted_run_leaves_previous_masks(capsys, monkeypatch, video, tmp_path):
+    import torchsil.cli.segment as seg_cli
+
+    out = tmp_path / "masks"
+    assert run_cli(capsys, "--video", video, "--out", out, "--segmenter", "mog2", "--quiet")[0] == 0
+    before = _masks(out)
+    real, calls = seg_cli._write, []
+
+    def interrupted(path, mask):
+        calls.append(path.name)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # Ctrl-C after two masks of the new run
+        real(path, mask)
+
+    monkeypatch.setattr(seg_cli, "_write", interrupted)
+    try:  # the CLI turns Ctrl-C into a line and a nonzero status (or lets it through: either way nothing changes)
+        rc = main([str(a) for a in ("--video", video, "--out", out, "--segmenter", "median", "--quiet")])
+    except KeyboardInterrupt:
+        rc = 130
+    assert rc != 0 and len(calls) == 3
+    assert _masks(out) == before and _leftovers(tmp_path) == []
+
+
+def test_unreadable_frame_fails_before_writing(capsys, monkeypatch, tmp_path):
+    import torchsil.cli.segment as seg_cli
+
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    for t in range(30):
+        cv2.imwrite(str(shots / f"{t:02d}.png"), scene(t % 8))
+    out = tmp_path / "masks"
+    assert run_cli(capsys, "--frames", shots, "--out", out, "--segmenter", "median", "--quiet")[0] == 0
+    before = _masks(out)
+    (shots / "20.png").write_text("a text file named .png")
+    written = []
+    monkeypatch.setattr(seg_cli, "_write", lambda path, mask: written.append(path))
+    rc, err = run_cli(capsys, "--frames", shots, "--out", out, "--segmenter", "median", "--quiet")
+    assert rc == 2 and "'" + str(shots / "20.png") + "' cannot be read as an image" in err
+    assert len(err.strip().splitlines()) == 1 and written == []  # failed at the scan: not one mask written
+    assert _masks(out) == before and _leftovers(tmp_path) == []
+
+
+def test_write_error_is_one_line_and_keeps_previous_masks(capsys, monkeypatch, video, tmp_path):
+    """A full disk mid-way (ENOSPC from the 3rd mask): one line, exit 2, the earlier masks as they were."""
+    import errno
+
+    import torchsil.cli.segment as seg_cli
+
+    out = tmp_path / "masks"
+    assert run_cli(capsys, "--video", video, "--out", out, "--segmenter", "median", "--quiet")[0] == 0
+    before, real, calls = _masks(out), seg_cli._write, []
+
+    def full(path, mask):
+        calls.append(path)
+        if len(calls) >= 3:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        real(path, mask)
+
+    monkeypatch.setattr(seg_cli, "_write", full)
+    rc, err = run_cli(capsys, "--video", video, "--out", out, "--segmenter", "mog2", "--quiet")
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "No space left on device" in err
+    assert _masks(out) == before and _leftovers(tmp_path) == []
+
+
+def test_a_second_run_onto_the_same_out_is_refused(capsys, video, tmp_path):
+    """--out is locked for the run (torchsil.runtime.atomic.output_lock): while another run holds it, segment is
+    refused in one line and the folder is left as it was."""
+    from torchsil.runtime.atomic import output_lock
+
+    out = tmp_path / "masks"
+    assert torchsil_main(["segment", "--video", str(video), "--segmenter", "median", "--out", str(out),
+                          "--quiet"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+    with output_lock([out]):
+        rc = torchsil_main(["segment", "--video", str(video), "--segmenter", "median", "--out", str(out),
+                            "--max-frames", "3", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "being written by another torchsil run" in err and len(err.strip().splitlines()) == 1, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before

@@ -372,6 +372,30 @@ def test_read_video_options_and_errors(synthetic_video: SyntheticVideo, tmp_path
         V.read_video(synthetic_video.path, max_frames=0)
 
 
+def test_video_clip_streams_what_read_video_reads(synthetic_video: SyntheticVideo, tmp_path):
+    """VideoClip decodes afresh on each pass, frame by frame, the frames read_video stacks; count() and sample()
+    step over the frames they skip and agree with them."""
+    frames, fps = V.read_video(synthetic_video.path, max_frames=12, max_height=144)
+    clip = V.VideoClip(synthetic_video.path, 12, max_height=144)
+    assert clip.fps == fps
+    for _ in range(2):  # re-iterable
+        np.testing.assert_array_equal(np.stack(list(clip)), frames)
+    assert clip.count() == 12 and V.VideoClip(synthetic_video.path).count() == len(synthetic_video.truth)
+    np.testing.assert_array_equal(clip.sample([0, 5, 11]), frames[[0, 5, 11]])
+    np.testing.assert_array_equal(np.stack(list(V.iter_video(synthetic_video.path, 3))),
+                                  V.read_video(synthetic_video.path, 3)[0])
+    with pytest.raises(V.VideoError, match="no frame 12"):
+        clip.sample([3, 12])
+    with pytest.raises(ValueError, match="'indices'"):
+        clip.sample([5, 2])
+    with pytest.raises(V.VideoError, match="does not exist"):
+        V.VideoClip(tmp_path / "missing.avi")  # checked when the clip is made, before any pass
+    junk = tmp_path / "junk.avi"
+    junk.write_bytes(b"this is not a video" * 100)
+    with pytest.raises(V.VideoError, match="junk.avi"):
+        V.VideoClip(junk)
+
+
 def test_load_masks_folder_and_npz(tmp_path):
     rng = np.random.default_rng(4)
     masks = rng.random((12, 20, 30)) > 0.5

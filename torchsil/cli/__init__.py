@@ -11,8 +11,8 @@ Each command lives in its own module (``torchsil.cli.<command>``) with ``registe
 time (torch is imported inside ``run`` where needed), so ``torchsil track --onnx`` runs on the deployment install,
 which has no torch.
 
-Errors a user can cause print one line ``torchsil <command>: error: ...`` and exit with status 2; a bug still
-shows its traceback.
+Errors a user can cause print one line ``torchsil <command>: error: ...`` and exit with status 2; Ctrl-C prints
+one line and exits with 130 (128 + SIGINT, the shell's convention); a bug still shows its traceback.
 """
 from __future__ import annotations
 
@@ -24,7 +24,9 @@ from typing import Sequence
 
 from torchsil.cli._common import EXIT_USAGE, CLIError
 
-__all__ = ["main", "build_parser", "COMMANDS", "CLIError", "EXIT_USAGE"]
+__all__ = ["main", "build_parser", "COMMANDS", "CLIError", "EXIT_USAGE", "EXIT_INTERRUPTED"]
+
+EXIT_INTERRUPTED = 130  # Ctrl-C: 128 + SIGINT
 
 COMMANDS = ("train", "export", "track", "segment")  # one module torchsil/cli/<name>.py each
 
@@ -88,3 +90,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(_command_module(args.command).run(args))
     except CLIError as err:
         return fail(args.command, str(err))
+    except KeyboardInterrupt:  # Ctrl-C: every output is written as one set, so nothing half-written is left
+        print(f"torchsil {args.command}: interrupted; the earlier outputs are unchanged", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED

@@ -15,7 +15,8 @@ from typing import Iterable, Mapping
 
 __all__ = ["CLIError", "EXIT_USAGE", "say", "check_input_file", "check_input_dir", "check_output_file",
            "check_output_dir", "check_not_overwriting", "check_device", "check_fps", "require_torch",
-           "load_checked_model", "FPS_BOUNDS"]
+           "load_checked_model", "FPS_BOUNDS", "check_initial_poses", "check_init_poses", "INIT_HEADING_TOLERANCE",
+           "INIT_ANGLE_TOLERANCE_DEG"]
 
 EXIT_USAGE = 2  # bad input: the user's to fix
 FPS_BOUNDS = (1.0, 1000.0)  # frame rates accepted by --fps (and BVH Frame Time 0.001 .. 1 s)
@@ -141,6 +142,65 @@ def check_fps(fps: float | None, flag: str = "--fps") -> None:
         raise CLIError(f"{flag} must be between {lo:g} and {hi:g} frames per second, got {fps:g}")
 
 
+#: how far a given initial pose may lie from the codec's range (see :func:`check_initial_poses`)
+INIT_HEADING_TOLERANCE = 2.0  # the heading pair's norm within [scale / 2, 2 scale]
+INIT_ANGLE_TOLERANCE_DEG = 360.0  # every angle within one full turn of its training mean
+
+
+def check_initial_poses(init, decoder, name: str = "--init") -> None:
+    """Initial poses ``init [2, m]`` within the codec's range, else a ValueError naming ``name``, the frame and the
+    entry.
+
+    A pose vector is ``heading_scale·(cos θ, sin θ)``, the root tilt (a rotation vector's two components, degrees,
+    at most 180 in magnitude) and unwrapped Euler angles (degrees). So:
+
+    * the heading pair's norm must be within a factor :data:`INIT_HEADING_TOLERANCE` (2) of ``heading_scale``:
+      an encoded pose (``PoseCodec.encode``) and every tracked state (the tracker keeps the pair on its circle,
+      ``heading_radius``) have it to float rounding, a pair written to two digits or left unnormalised by a model
+      without ``heading_radius`` (the regressed pair shrinks, paper §4) stays well inside the factor, and the pair
+      must not be near 0 (θ = atan2 is undefined there);
+    * every other entry within :data:`INIT_ANGLE_TOLERANCE_DEG` (360°) of its training mean (the codec's
+      ``defaults``; 0 for the tilt): a human joint's unwrapped angle stays within half a turn of its mean, so one
+      full turn accepts every pose of the training range also when written with another branch (θ ± 360°), and
+      refuses what is no pose (1e30, or radians scaled as degrees a hundredfold).
+
+    Args:
+        init: [2, m] pose vectors of frames 0 and 1.
+        decoder: the model's :class:`torchsil.runtime.pose.PoseDecoder` (its ``heading_scale``, and ``defaults`` at
+            its ``channels``: the training means of x[4:]).
+    """
+    import numpy as np
+
+    heading_scale = float(decoder.heading_scale)
+    means = np.array([0.0, 0.0] + [decoder.defaults[j, c] for j, c in decoder.channels], dtype=np.float64)
+    init = np.asarray(init, dtype=np.float64)
+    if not np.isfinite(init).all():
+        raise ValueError(f"{name} must hold finite pose vectors, got nan/inf")
+    norms = np.hypot(init[:, 0], init[:, 1])
+    lo, hi = heading_scale / INIT_HEADING_TOLERANCE, heading_scale * INIT_HEADING_TOLERANCE
+    for t, r in enumerate(norms):
+        if not lo <= r <= hi:
+            raise ValueError(f"{name} frame {t}: the heading pair x[:2] = heading_scale * (cos, sin) must have a "
+                             f"norm near heading_scale = {heading_scale:g} (within {lo:g} .. {hi:g}), got {r:g}")
+    dev = np.abs(init[:, 2:] - means[None])
+    if dev.size and dev.max() > INIT_ANGLE_TOLERANCE_DEG:
+        t, k = np.unravel_index(int(np.argmax(dev)), dev.shape)
+        raise ValueError(f"{name} frame {t}: x[{k + 2}] = {init[t, k + 2]:g} degrees is more than "
+                         f"{INIT_ANGLE_TOLERANCE_DEG:g} from the training mean {means[k]:g}: not a pose of this "
+                         f"model's codec (angles are degrees)")
+
+
+def check_init_poses(init, backend, flag: str = "--init") -> None:
+    """CLIError unless the poses of ``--init`` lie within the model's codec range (:func:`check_initial_poses`);
+    ``backend``: the run's tracking backend (an ONNX export's decoder, or the torch model's codec)."""
+    trk = backend.tracker
+    decoder = trk.decoder if hasattr(trk, "decoder") else trk.codec.decoder()
+    try:
+        check_initial_poses(init, decoder, flag)
+    except ValueError as err:
+        raise CLIError(str(err)) from None
+
+
 def check_device(name: str, flag: str = "--device") -> str:
     """A torch device name that exists here: ``cpu``, ``cuda``, ``cuda:N`` (N < the GPU count) or ``mps``."""
     import torch
@@ -182,3 +242,33 @@ def load_checked_model(path: Path, flag: str = "--model"):
     except (KeyError, TypeError, ValueError, RuntimeError) as err:  # a payload of the right format, damaged inside
         raise CLIError(f"{flag} '{path}' is damaged or from another torchsil ({type(err).__name__}: {err})") from None
     return payload, tracker
+
+
+def lock_outputs(outputs: Mapping[Path, str], held, *, writable: Iterable[Path] = ()) -> None:
+    """Lock every output (``{path: its flag}``) until ``held`` (a :class:`contextlib.ExitStack`) closes
+    (:func:`torchsil.runtime.atomic.output_lock`: a second run onto one is refused; the leftovers of killed runs
+    beside them are cleaned), and create a file in each existing folder of ``writable`` (an existing read-only
+    folder fails here, before any work)."""
+    from torchsil.runtime.atomic import OutputBusy, check_writable, output_lock
+
+    outputs = {Path(p): f for p, f in outputs.items()}
+    try:
+        held.enter_context(output_lock(list(outputs)))
+    except OutputBusy as err:
+        flag, path = next(((f, p) for p, f in outputs.items() if os.path.abspath(p) == os.path.abspath(err.path)),
+                          next(iter(outputs.items()))[::-1])
+        who = f" (pid {err.pid})" if err.pid is not None else ""
+        raise CLIError(f"{flag} '{path}' is being written by another torchsil run{who}: wait for it to end or "
+                       f"choose another {flag}") from None
+    except OSError as err:
+        flag, path = next(iter(outputs.items()))[::-1]
+        raise CLIError(f"cannot lock {flag} '{path}' ({err.strerror or err})") from None
+    for folder in writable:
+        folder = Path(folder)
+        flag = outputs.get(folder, "--out")
+        try:
+            if folder.is_dir():
+                check_writable(folder)
+        except OSError as err:
+            raise CLIError(f"{flag} '{folder}' is not writable ({err.strerror or err})") from None
+

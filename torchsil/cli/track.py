@@ -15,11 +15,11 @@ flags, ``reprojection_iou``) and ``X.csv`` (one row per input frame). Every inpu
 frames without a silhouette coast on the dynamics and are flagged (``found = 0``, ``coasted = 1``).
 
 The stages (:func:`_run`): check the flags and paths, open the model(s) as
-:class:`~torchsil.runtime.backend.TrackBackend` s, read and segment the input (:mod:`torchsil.cli.track_input`), frame
-the silhouettes with the model's stored training framing (:class:`torchsil.runtime.framing.Framing`, measured once
-at training: tracking never renders to find it), track, render the track back (reprojection), write the outputs
-(:mod:`torchsil.cli.track_output`), the overlay, and the summary; each timed by
-:class:`torchsil.runtime.stages.StageTimer`.
+:class:`~torchsil.runtime.backend.TrackBackend` s, read, segment and frame the input frame by frame with the model's
+stored training framing (:mod:`torchsil.cli.track_input`, streamed: no frame is kept, only the framed silhouettes;
+:class:`torchsil.runtime.framing.Framing`, measured once at training: tracking never renders to find it), track,
+render the track back (reprojection), write the outputs (:mod:`torchsil.cli.track_output`), the overlay (a second
+pass over the input, decoded again), and the summary; each timed by :class:`torchsil.runtime.stages.StageTimer`.
 
 With ``--onnx DIR`` and no ``--model`` nothing imports torch (:class:`torchsil.runtime.backend.OnnxBackend`): the
 poses decode with :class:`torchsil.runtime.PoseDecoder`, the BVH is written by :mod:`torchsil.runtime.bvh`, and the
@@ -43,27 +43,36 @@ neither the global position nor the camera's direction.
 
 Checked before any work: the inputs exist, are files (or folders) of the right kind and can be read; no output
 (BVH, .npz, .csv, overlay) is an input file; the output folders exist or can be created and are writable;
---fps (and a video's own rate) in [1, 1000]; --init finite and of shape [2, m]; --device available. Every output
-is written atomically (:mod:`torchsil.runtime.atomic`): an interrupted run leaves the previous outputs as they
-were. User errors print one line ``torchsil track: error: ...`` and exit with status 2.
+--fps (and a video's own rate) in [1, 1000]; --init finite and of shape [2, m]; --device available. Then --out and
+--overlay are locked for the rest of the run (:func:`torchsil.runtime.atomic.output_lock`: a second run onto them
+is refused with exit status 2, naming the other run's pid). The outputs are one
+:func:`~torchsil.runtime.atomic.output_set`: each is written to a temporary file and read back (the BVH parsed, the
+.npz reopened, the CSV's rows counted, the overlay's frames counted by OpenCV), and all are renamed in together at
+the end, or none is: an interrupted run, a full disk or a write error leaves the previous outputs as they were (a
+write error is one line naming the output). User errors print one line ``torchsil track: error: ...`` and exit
+with status 2.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import cv2
 import numpy as np
 
-from torchsil.cli._common import (CLIError, FPS_BOUNDS, check_device, check_fps, check_input_dir, check_input_file,
-                                  check_not_overwriting, check_output_file, load_checked_model, require_torch, say)
-from torchsil.cli.track_input import TrackInput, load_input
+from torchsil.cli._common import (CLIError, FPS_BOUNDS, check_device, check_fps, check_init_poses, check_input_dir,
+                                  check_input_file, check_not_overwriting, check_output_file, load_checked_model,
+                                  lock_outputs, require_torch, say)
+from torchsil.cli.track_input import TrackInput, check_frames_folder, load_input
 from torchsil.cli.track_output import OVERLAY_FOURCC, write_overlay, write_tables
 from torchsil.runtime import quality as Q
 from torchsil.runtime import segment as S
+from torchsil.runtime.atomic import OutputError, OutputSet, check_bvh, check_video, output_set
 from torchsil.runtime.backend import OnnxBackend, TrackBackend, TrackOutput, x_names
 from torchsil.runtime.bvh import write_bvh
 from torchsil.runtime.framing import Framing
@@ -127,41 +136,45 @@ class _Models:
 def run(args: argparse.Namespace) -> int:
     """Run ``track`` (see the module docstring); return the exit status."""
     try:
-        return _run(args)
+        with contextlib.ExitStack() as held:  # the outputs' lock, held until the command ends
+            return _run(args, held)
     except VideoError as err:
         raise CLIError(str(err)) from None
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     quiet = bool(args.quiet)
     _check_arguments(args)
     segmenter = _segmenter_choice(args)
     _check_paths(args)
+    _lock_outputs(args, held)
     models = _open_models(args, quiet)
     init = _load_init(args.init, models.tracking.pose_dim)
+    if not isinstance(init, str):
+        check_init_poses(init, models.tracking)  # within the codec's range, before the input is read
     clock = StageTimer()
 
     say(quiet, f"input {args.video or args.masks or args.frames}" + (f", segmenter {segmenter}" if args.masks is None
                                                                       else ""))
-    with clock.stage("input"):
-        inp = _read_input(args, segmenter, quiet)
-    T = inp.masks.shape[0]
+    with clock.stage("input"):  # read, segment and frame, streamed: no frame is kept (cli/track_input.py)
+        inp = _read_input(args, segmenter, quiet, models.framing)
+    T = len(inp)
     say(quiet, f"{T} frames at {inp.fps:g} fps, person found in {int(inp.found.sum())}")
-    with clock.stage("framing"):
-        norm = models.framing.normalise(inp.masks, inp.found)
-        transforms = models.framing.transforms(inp.masks, inp.found)
+    norm, transforms = inp.norm, inp.transforms
     say(quiet, "tracking" + (f" with ONNX graphs in {args.onnx}" if args.onnx else ""))
     with clock.stage("track"):
         track = _track(models.tracking, norm, init, args, inp)
     with clock.stage("reprojection"):
         iou = _reprojection_iou(models, track.x, norm)
-    with clock.stage("write"):
-        npz, csv_path = _write_outputs(args, models, inp, track, transforms, iou)
+    with _output_set(args) as outs:  # the BVH, .npz, .csv and overlay are renamed in together, or none is
+        with clock.stage("write"):
+            npz, csv_path = _write_outputs(args, models, inp, track, transforms, iou, outs)
+        if args.overlay is not None:
+            with clock.stage("overlay"):
+                _write_overlay(args, models, inp, track, transforms, iou, quiet, outs)
     say(quiet, f"wrote {args.out}, {npz.name}, {csv_path.name} ({T} frames, started at frame {track.start_frame}, "
                f"{int(track.coasted.sum())} coasted, {int(track.reinitialised.sum())} re-initialised)")
     if args.overlay is not None:
-        with clock.stage("overlay"):
-            _write_overlay(args, models, inp, track, transforms, iou, quiet)
         say(quiet, f"wrote {args.overlay}")
     _summarise(quiet, models, inp, track, iou, clock)
     return 0
@@ -194,6 +207,7 @@ def _check_paths(args: argparse.Namespace) -> None:
         check_input_file(args.video, "--video", "video file")
     elif args.frames is not None:
         check_input_dir(args.frames, "--frames", "folder of images")
+        check_frames_folder(args.frames, args.max_frames)  # every image opens: a text file named .png fails here
     elif args.masks.is_dir():
         check_input_dir(args.masks, "--masks")
     else:
@@ -238,14 +252,16 @@ def _open_models(args: argparse.Namespace, quiet: bool) -> _Models:
     return _Models(tracking, torch_backend, framing)
 
 
-def _read_input(args: argparse.Namespace, segmenter: str, quiet: bool) -> TrackInput:
-    """The frames read and segmented (or the masks read); refused when there is nothing to track."""
+def _read_input(args: argparse.Namespace, segmenter: str, quiet: bool, framing: Framing) -> TrackInput:
+    """The frames read, segmented and framed, streamed (or the masks read and framed); the full-frame masks kept
+    (packed) only for the overlay; refused when there is nothing to track."""
     try:
-        inp = load_input(args.video, args.masks, frames=args.frames, fps=args.fps, max_frames=args.max_frames,
-                         max_height=args.max_height, segmenter=segmenter, progress=not quiet)
+        inp = load_input(args.video, args.masks, framing=framing, frames=args.frames, fps=args.fps,
+                         max_frames=args.max_frames, max_height=args.max_height, segmenter=segmenter,
+                         keep_masks=args.overlay is not None, progress=not quiet)
     except S.SegmenterError as err:
         raise CLIError(f"--segmenter {segmenter}: {err}") from None
-    T = inp.masks.shape[0]
+    T = len(inp)
     if T < 2:
         raise CLIError(f"'{inp.source}' has {T} frame; tracking needs at least 2 frames")
     check_fps(inp.fps, "the input's frame rate")
@@ -277,35 +293,65 @@ def _reprojection_iou(models: _Models, x: np.ndarray, norm: np.ndarray) -> np.nd
     return models.torch.reproject(x, norm)
 
 
+def _output_files(args: argparse.Namespace) -> dict[Path, str]:
+    """Every output of the run → the flag that names it."""
+    files = {p: "--out" for p in (args.out, args.out.with_suffix(".npz"), args.out.with_suffix(".csv"))}
+    if args.overlay is not None:
+        files[args.overlay] = "--overlay"
+    return files
+
+
+def _lock_outputs(args: argparse.Namespace, held: contextlib.ExitStack) -> None:
+    """Lock --out and --overlay for the rest of the command (:func:`torchsil.cli._common.lock_outputs`); a second
+    run onto them is refused."""
+    lock_outputs({args.out: "--out", **({args.overlay: "--overlay"} if args.overlay is not None else {})}, held)
+
+
+@contextlib.contextmanager
+def _output_set(args: argparse.Namespace) -> Iterator[OutputSet]:
+    """The run's outputs as one :func:`~torchsil.runtime.atomic.output_set`; a write error (disk full, EACCES,
+    EIO, a failed read-back) as one line naming the output."""
+    files = _output_files(args)
+    try:
+        with output_set(list(files)) as outs:
+            yield outs
+    except OutputError as err:
+        flag, path = next(((f, p) for p, f in files.items() if os.path.abspath(p) == str(err.path)),
+                          ("--out", err.path))
+        kept = "" if err.partial else "; the earlier outputs are unchanged"
+        raise CLIError(f"cannot write {flag} '{path}': {err.reason}{kept}") from None
+    except OSError as err:
+        raise CLIError(f"cannot write the outputs of --out '{args.out}': {err.strerror or err}; the earlier "
+                       f"outputs are unchanged") from None
+
+
 def _write_outputs(args: argparse.Namespace, models: _Models, inp: TrackInput, track: TrackOutput,
-                   transforms: np.ndarray, iou: np.ndarray) -> tuple[Path, Path]:
-    """The BVH (decoded by the torch model where there is one, else from the export's codec), .npz and .csv."""
+                   transforms: np.ndarray, iou: np.ndarray, outs: OutputSet) -> tuple[Path, Path]:
+    """The BVH (decoded by the torch model where there is one, else from the export's codec), .npz and .csv, into
+    the output set's temporaries, each read back."""
     out: Path = args.out
-    out.parent.mkdir(parents=True, exist_ok=True)
     backend = models.decoding
     try:
-        try:
-            motion = backend.decode(track.x, fps=inp.fps, name=inp.source.stem)
-        except ValueError as err:  # only the export's codec json can fail here
-            raise CLIError(f"--onnx '{args.onnx}': meta.json 'codec': {err}") from None
-        write_bvh(out, motion.hierarchy, motion.root_positions, motion.euler_deg, motion.frame_time, name=motion.name)
-        return write_tables(out, x=track.x, activity=track.activity, found=inp.found, coasted=track.coasted,
-                            reinitialised=track.reinitialised, start_frame=track.start_frame, fps=inp.fps,
-                            names=x_names(backend.angle_names), transforms=transforms, reprojection_iou=iou)
-    except OSError as err:
-        raise CLIError(f"cannot write outputs next to '{out}': {err}") from None
+        motion = backend.decode(track.x, fps=inp.fps, name=inp.source.stem)
+    except ValueError as err:  # only the export's codec json can fail here
+        raise CLIError(f"--onnx '{args.onnx}': meta.json 'codec': {err}") from None
+    with outs.writing(out) as tmp:
+        write_bvh(tmp, motion.hierarchy, motion.root_positions, motion.euler_deg, motion.frame_time, name=motion.name)
+        check_bvh(tmp, frames=track.x.shape[0])
+    return write_tables(out, x=track.x, activity=track.activity, found=inp.found, coasted=track.coasted,
+                        reinitialised=track.reinitialised, start_frame=track.start_frame, fps=inp.fps,
+                        names=x_names(backend.angle_names), transforms=transforms, reprojection_iou=iou, outs=outs)
 
 
 def _write_overlay(args: argparse.Namespace, models: _Models, inp: TrackInput, track: TrackOutput,
-                   transforms: np.ndarray, iou: np.ndarray, quiet: bool) -> None:
-    """The overlay video: the skeleton projected by the torch model, mapped back through each frame's framing."""
-    args.overlay.parent.mkdir(parents=True, exist_ok=True)
+                   transforms: np.ndarray, iou: np.ndarray, quiet: bool, outs: OutputSet) -> None:
+    """The overlay video: the skeleton projected by the torch model, mapped back through each frame's framing;
+    written to the output set's temporary and its frames counted back (OpenCV's writer fails silently)."""
     uv = models.torch.skeleton_uv(track.x, fps=inp.fps)
-    try:
-        write_overlay(args.overlay, inp, uv, transforms, models.torch.skeleton_edges(), track.coasted,
+    with outs.writing(args.overlay) as tmp:
+        write_overlay(tmp, inp, uv, transforms, models.torch.skeleton_edges(), track.coasted,
                       track.reinitialised, track.activity.sum(axis=1), progress=not quiet, reprojection_iou=iou)
-    except OSError as err:
-        raise CLIError(f"cannot write --overlay '{args.overlay}': {err}") from None
+        check_video(tmp, frames=track.x.shape[0])
 
 
 def _summarise(quiet: bool, models: _Models, inp: TrackInput, track: TrackOutput, iou: np.ndarray,
@@ -412,7 +458,9 @@ def _segmenter_choice(args: argparse.Namespace) -> str:
 
 def _refuse_lost_masks(inp: TrackInput) -> None:
     """CLIError when the masks cannot hold a person (:func:`torchsil.runtime.quality.check_masks`)."""
-    problem = Q.check_masks(inp.masks, inp.found)
+    # the input stage keeps, per frame, whether the mask covers the whole frame (Q.full_frame_masks), not the mask:
+    # a [T, 1, 1] stand-in holding that flag is "full frame" exactly where the mask was, so the verdict is the same
+    problem = Q.check_masks(inp.full_frame[:, None, None], inp.found)
     if problem is None:
         return
     if inp.segmenter is not None:

@@ -19,10 +19,15 @@ from torchsil.mocap.rotations import euler_to_matrix, matrix_to_euler_continuous
 from torchsil.mocap.skeleton import Skeleton
 from torchsil.runtime.conventions import MAX_MOTION_FRAMES
 
-__all__ = ["load_motion", "parse_spec", "parse_turn", "align_to_skeleton", "MIN_FPS", "MAX_FPS", "MAX_RESAMPLED_FRAMES"]
+__all__ = ["load_motion", "parse_spec", "parse_turn", "align_to_skeleton", "resampled_frames", "check_motion_frames",
+           "MIN_FPS", "MAX_FPS", "MAX_RESAMPLED_FRAMES", "MIN_MOTION_FRAMES"]
 
 MIN_FPS, MAX_FPS = 1.0, 1000.0  # the rates a motion may be resampled to
 MAX_RESAMPLED_FRAMES = MAX_MOTION_FRAMES  # frames one motion may have (torchsil.runtime.conventions; kept by this name)
+#: frames a training, validation or test motion needs at the training rate: the dynamics (paper eq. 2) predict
+#: x_t from x_{t-1} and x_{t-2}, so a motion of fewer than 3 frames gives no training triple, no dynamics residual
+#: for the scores' noise scales (validation) and no tracked frame (test)
+MIN_MOTION_FRAMES = 3
 
 _REPEAT = re.compile(r"^(?P<src>.+?):x(?P<n>\d+)$")
 _TURN = re.compile(r"^(?P<rest>.+?):turn(?P<deg>[-+]?(\d+(\.\d*)?|\.\d+))$")
@@ -112,12 +117,49 @@ def load_motion(spec: str, *, fps: float | None = 30.0) -> Motion:
     if turn:
         motion = motion.turned(turn)
     if fps is not None and abs(motion.fps - fps) > 1e-6:
-        n_new = int(math.floor(motion.duration * fps + 1e-6)) + 1  # as Motion.resample
+        n_new = resampled_frames(motion, fps)
         if n_new > MAX_RESAMPLED_FRAMES:
             raise ValueError(f"motion spec {spec!r}: {motion.duration:g} s at {fps:g} fps would be {n_new} frames, "
                              f"more than the {MAX_RESAMPLED_FRAMES} allowed")
         motion = motion.resample(fps)
     return motion
+
+
+def resampled_frames(motion: Motion, fps: float | None) -> int:
+    """The frame count of ``motion`` resampled to ``fps`` (as :meth:`Motion.resample`; None: its own), computed
+    without resampling.
+
+    Example:
+        >>> import torch
+        >>> from torchsil.mocap.skeleton import Skeleton
+        >>> sk = Skeleton(["hips"], [-1], torch.zeros(1, 3), ["ZXY"], {}, "y")
+        >>> m = Motion(sk, torch.zeros(31, 3), torch.zeros(31, 1, 3), 1 / 30)  # 1 s at 30 fps
+        >>> resampled_frames(m, 1.0), resampled_frames(m, 30.0), resampled_frames(m, None)
+        (2, 31, 31)
+    """
+    if fps is None or abs(motion.fps - fps) <= 1e-6:
+        return int(motion.num_frames)
+    return int(math.floor(motion.duration * fps + 1e-6)) + 1
+
+
+def check_motion_frames(motion: Motion, spec: str, fps: float | None, min_frames: int = MIN_MOTION_FRAMES) -> int:
+    """The frame count of ``motion`` (loaded from ``spec``) at ``fps``, checked against
+    [``min_frames``, :data:`MAX_RESAMPLED_FRAMES`].
+
+    Raises:
+        ValueError: too short or too long; the message names the spec (the file) and what it resolves to.
+    """
+    n = resampled_frames(motion, fps)
+    rate = f" at {fps:g} fps" if fps is not None else ""
+    if n < min_frames:
+        raise ValueError(f"motion spec {spec!r} is too short: {motion.num_frames} frame(s) in the file, "
+                         f"{motion.duration:g} s, so {n} frame(s){rate}; training needs at least {min_frames} "
+                         f"(the dynamics, eq. 2, predict each frame from the two before): give a longer motion"
+                         + (" or a higher --fps" if fps is not None and motion.num_frames >= min_frames else ""))
+    if n > MAX_RESAMPLED_FRAMES:
+        raise ValueError(f"motion spec {spec!r}: {motion.duration:g} s{rate} would be {n} frames, more than the "
+                         f"{MAX_RESAMPLED_FRAMES} allowed")
+    return n
 
 
 def align_to_skeleton(motion: Motion, skeleton: Skeleton) -> Motion:

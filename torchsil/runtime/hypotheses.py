@@ -58,7 +58,7 @@ import numpy as np
 
 from torchsil.runtime.checks import as_array, check_int, check_param
 
-__all__ = ["nearest_examples", "apply_mirror", "frame_candidates", "Candidates", "kde_unary", "transition_costs",
+__all__ = ["nearest_to", "NEAREST_CHUNK", "nearest_examples", "apply_mirror", "frame_candidates", "Candidates", "kde_unary", "transition_costs",
            "transition_cost", "viterbi_second_order", "ViterbiPath", "beam_search", "BeamResult", "BeamSource",
            "Predict", "Step", "HypothesisTables", "MirrorMap", "squared_distances"]
 
@@ -76,6 +76,28 @@ def squared_distances(z, z_train) -> np.ndarray:
     z_train, _ = as_array(z_train, "z_train", ["N", b["d"]], b, dtype=np.float64)
     d = (z ** 2).sum(1)[:, None] - 2.0 * z @ z_train.T + (z_train ** 2).sum(1)[None, :]
     return np.maximum(d, 0.0)
+
+
+#: frames whose distances to every training example are held at once by :func:`nearest_to` (bounds its memory at
+#: about NEAREST_CHUNK · N · 24 bytes, whatever the video's length)
+NEAREST_CHUNK = 256
+
+
+def nearest_to(z, z_train, k: int, chunk: int = NEAREST_CHUNK) -> np.ndarray:
+    """The k training examples nearest each frame's z: :func:`nearest_examples` of :func:`squared_distances`,
+    ``chunk`` frames at a time (so no ``[T, N]`` array is ever formed). Shape: ``[T, d]``, ``[N, d]`` → ``[T, k]``.
+
+    Example:
+        >>> z_train = np.array([[0.0], [1.0], [3.0]])
+        >>> nearest_to(np.array([[0.9], [2.9]]), z_train, 2, chunk=1).tolist()
+        [[1, 0], [2, 1]]
+    """
+    z, b = as_array(z, "z", ["T", "d"], dtype=np.float64)
+    chunk = check_int("chunk", chunk, 1)
+    out = np.zeros((b["T"], check_int("k", k, 1)), np.int64)
+    for s in range(0, b["T"], chunk):
+        out[s:s + chunk] = nearest_examples(squared_distances(z[s:s + chunk], z_train), k)
+    return out
 
 
 def nearest_examples(dist, k: int) -> np.ndarray:

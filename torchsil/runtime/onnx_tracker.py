@@ -31,12 +31,13 @@ import onnxruntime as ort
 
 from torchsil.runtime.checks import as_array as _check_array
 from torchsil.runtime.checks import check_int as _check_int
+from torchsil.runtime.atomic import UnsettledOutput, settle
 from torchsil.runtime.conventions import ONNX_FORMAT, ONNX_FORMAT_VERSION, RuntimeFormatError
 from torchsil.runtime.framing import Framing, FramingError
 from torchsil.runtime.outline import outline_points_array
 from torchsil.runtime.pose import PoseDecoder
 from torchsil.runtime.hypotheses import HypothesisTables
-from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, SequenceResult, track_modes
+from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, MODES, SequenceResult, check_masks_input, track_modes
 
 __all__ = ["OnnxTracker", "OnnxTrackResult", "PoseDecoder", "RuntimeFormatError", "RUNTIME_FORMAT"]
 
@@ -100,6 +101,53 @@ def _stored_framing(meta: dict, meta_path: Path) -> Framing | None:
     return framing
 
 
+_ORT_DTYPES = {"tensor(float)": np.dtype(np.float32), "tensor(double)": np.dtype(np.float64),
+               "tensor(float16)": np.dtype(np.float16), "tensor(bool)": np.dtype(np.bool_)}
+_MISSING = object()
+
+
+def _meta_field(meta: dict, key: str, kind: type, meta_path: Path, default=_MISSING):
+    """``meta[key]`` of type ``kind``; a RuntimeFormatError naming the field otherwise."""
+    if key not in meta:
+        if default is not _MISSING:
+            return default
+        raise RuntimeFormatError(f"{meta_path} lacks the field '{key}'; the export is damaged: export it again")
+    value = meta[key]
+    if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+        names = {dict: "mapping", list: "list", int: "integer", (int, float): "number"}
+        raise RuntimeFormatError(f"{meta_path}: '{key}' must be a {names.get(kind, kind)}, got {value!r}")
+    return value
+
+
+def _meta_number(meta: dict, key: str, meta_path: Path, *, low: float, high: float | None = None, kind=float,
+                 prefix: str = "", default=_MISSING) -> float:
+    """A finite number (``kind`` int: an integer) in [low, high] from meta.json; a RuntimeFormatError naming it."""
+    if key not in meta and default is not _MISSING:
+        return default
+    value = _meta_field(meta, key, (int, float) if kind is float else int, meta_path)
+    if not (np.isfinite(value) and value >= low and (high is None or value <= high)):
+        rng = f"[{low:g}, {high:g}]" if high is not None else f">= {low:g}"
+        what = "integer" if kind is int else "number"
+        raise RuntimeFormatError(f"{meta_path}: '{prefix}{key}' must be a finite {what} {rng}, got {value!r}")
+    return float(value) if kind is float else int(value)
+
+
+def _meta_choice(meta: dict, key: str, choices: Sequence[str], meta_path: Path, default: str) -> str:
+    value = meta.get(key, default)
+    if value not in choices:
+        raise RuntimeFormatError(f"{meta_path}: 'tracker_config.{key}' must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+def _meta_dtype(meta: dict, key: str, meta_path: Path) -> np.dtype:
+    """meta.json's float dtype name (``float32`` when absent: older exports); a RuntimeFormatError for any other."""
+    value = meta.get(key, "float32")
+    if value not in ("float32", "float64", "float16"):
+        raise RuntimeFormatError(f"{meta_path}: '{key}' must be float32, float64 or float16 (the graphs' float "
+                                 f"type), got {value!r}")
+    return np.dtype(value)
+
+
 class OnnxTracker:
     """The silhouette tracker on ONNX Runtime (numpy in, numpy out; never imports torch).
 
@@ -110,7 +158,10 @@ class OnnxTracker:
 
     Raises:
         FileNotFoundError: ``export_dir`` or one of its files does not exist.
-        RuntimeFormatError: ``meta.json`` is not a torchsil ONNX export's.
+        RuntimeFormatError: ``meta.json`` is not a torchsil ONNX export's; it was written by an older torchsil
+            (no export id: export again); a field is missing or out of range, or contradicts the graphs' input and
+            output names, sizes or dtypes (``pose_dim``, ``obs_dim``, ``num_relevance``, ``dtype``, ...: the
+            message names the field and the graph); the files come from different exports.
 
     Attributes:
         meta: the parsed meta.json. config: :class:`RuntimeConfig`. decoder: :class:`PoseDecoder`.
@@ -127,6 +178,10 @@ class OnnxTracker:
     def __init__(self, export_dir: str | Path, threads: int = 1, providers: Sequence[str] | None = None):
         _check_int("threads", threads, 1)
         root = Path(export_dir)
+        try:
+            settle(root)  # an export killed while its folder was swapped in is completed first
+        except UnsettledOutput as e:
+            raise RuntimeFormatError(f"{root}: {e.strerror}") from None
         meta_path = root / "meta.json"
         if not meta_path.is_file():
             raise FileNotFoundError(f"no torchsil ONNX export at {root} (missing meta.json); "
@@ -141,19 +196,34 @@ class OnnxTracker:
             raise RuntimeFormatError(f"{meta_path} has export format version {meta.get('format_version')}, "
                                      f"this torchsil reads version {RUNTIME_FORMAT_VERSION}")
         self.meta = meta
-        cfg = meta["tracker_config"]
-        self.config = RuntimeConfig(float(cfg["activity_floor"]), int(cfg["patience"]), int(cfg["auto_candidates"]),
-                                    int(cfg["n_points"]), float(cfg.get("heading_radius", 0.0)),
-                                    str(cfg.get("default_mode", "offline")))
-        self.decoder = PoseDecoder(meta["codec"])
-        self.pose_dim, self.obs_dim = int(meta["pose_dim"]), int(meta["obs_dim"])
-        self.num_relevance = int(meta["num_relevance"])
-        self.fps = float(meta["fps"])
-        self.angle_names = tuple(meta["angle_names"])
-        self.dtype = np.dtype(meta.get("dtype", "float32"))  # of the step and observation graphs
-        self.descriptor_dtype = np.dtype(meta.get("descriptor_dtype", "float32"))
+        if meta.get("export_id") is None:  # written before export ids tied the files together (torchsil < 0.2)
+            raise RuntimeFormatError(f"{root} was exported by an older torchsil (its meta.json has no 'export_id' "
+                                     f"tying the graphs together): export it again with 'torchsil export'")
+        files = _meta_field(meta, "files", dict, meta_path)
+        cfg = _meta_field(meta, "tracker_config", dict, meta_path)
+        self.config = RuntimeConfig(
+            _meta_number(cfg, "activity_floor", meta_path, low=0.0, prefix="tracker_config."),
+            int(_meta_number(cfg, "patience", meta_path, low=1, kind=int, prefix="tracker_config.")),
+            int(_meta_number(cfg, "auto_candidates", meta_path, low=1, kind=int, prefix="tracker_config.")),
+            int(_meta_number(cfg, "n_points", meta_path, low=3, kind=int, prefix="tracker_config.")),
+            _meta_number(cfg, "heading_radius", meta_path, low=0.0, prefix="tracker_config.", default=0.0),
+            _meta_choice(cfg, "default_mode", MODES, meta_path, "offline"))
+        try:
+            self.decoder = PoseDecoder(_meta_field(meta, "codec", dict, meta_path))
+        except RuntimeFormatError as e:
+            raise RuntimeFormatError(f"{meta_path}: 'codec': {e}") from None
+        self.pose_dim = int(_meta_number(meta, "pose_dim", meta_path, low=1, kind=int))
+        self.obs_dim = int(_meta_number(meta, "obs_dim", meta_path, low=1, kind=int))
+        self.num_relevance = int(_meta_number(meta, "num_relevance", meta_path, low=1, kind=int))
+        self.fps = _meta_number(meta, "fps", meta_path, low=1.0, high=1000.0)
+        self.angle_names = tuple(_meta_field(meta, "angle_names", list, meta_path))
+        self.dtype = _meta_dtype(meta, "dtype", meta_path)  # of the step and observation graphs
+        self.descriptor_dtype = _meta_dtype(meta, "descriptor_dtype", meta_path)
         if self.decoder.dim != self.pose_dim:
             raise RuntimeFormatError(f"{meta_path}: codec pose dim {self.decoder.dim} != pose_dim {self.pose_dim}")
+        if self.angle_names != self.decoder.angle_names:
+            raise RuntimeFormatError(f"{meta_path}: 'angle_names' ({len(self.angle_names)} names) differ from the "
+                                     f"codec's {len(self.decoder.angle_names)} (pose_dim - 1 = {self.pose_dim - 1})")
         self.framing = _stored_framing(meta, meta_path)
 
         options = ort.SessionOptions()
@@ -165,7 +235,10 @@ class OnnxTracker:
         providers = list(providers) if providers is not None else ["CPUExecutionProvider"]
         self.sessions: dict[str, ort.InferenceSession] = {}
         for key in ("tracker_step", "observation", "descriptor"):
-            path = root / meta["files"][key]
+            if not isinstance(files.get(key), str):
+                raise RuntimeFormatError(f"{meta_path}: 'files' must name the '{key}' graph, got "
+                                         f"{files.get(key)!r}")
+            path = root / files[key]
             if not path.is_file():
                 raise FileNotFoundError(f"the ONNX export at {root} lacks {path.name} (listed in meta.json)")
             self.sessions[key] = ort.InferenceSession(str(path), options, providers=providers)
@@ -174,9 +247,14 @@ class OnnxTracker:
         if len(set(ids.values())) > 1:  # graphs of another export copied in: refuse the mixture
             raise RuntimeFormatError(f"{root} mixes files of different exports (export ids {ids}); export the "
                                      f"folder again as a whole")
+        self._check_graphs(meta_path)
+        desc = meta.get("descriptor")
+        if isinstance(desc, dict) and "n_points" in desc and desc["n_points"] != self.config.n_points:
+            raise RuntimeFormatError(f"{meta_path}: 'tracker_config.n_points' is {self.config.n_points}, "
+                                     f"'descriptor.n_points' {desc['n_points']!r}; export the folder again")
         self.hypothesis_tables: HypothesisTables | None = None  # the offline / online modes' data (examples.npz)
-        if "examples" in meta["files"]:
-            path = root / meta["files"]["examples"]
+        if "examples" in files:
+            path = root / str(files["examples"])
             if not path.is_file():
                 raise FileNotFoundError(f"the ONNX export at {root} lacks {path.name} (listed in meta.json)")
             try:
@@ -192,7 +270,63 @@ class OnnxTracker:
                 self.hypothesis_tables = HypothesisTables.from_arrays(arrays)
             except ValueError as e:
                 raise RuntimeFormatError(f"{path}: {e}") from None
+            tz, tx = self.hypothesis_tables.z.shape[1], self.hypothesis_tables.x.shape[1]
+            if (tz, tx) != (self.obs_dim, self.pose_dim):
+                raise RuntimeFormatError(f"{path} holds examples of z [*, {tz}] and x [*, {tx}], meta.json says "
+                                         f"'obs_dim' {self.obs_dim} and 'pose_dim' {self.pose_dim}")
+            said = meta.get("hypotheses")
+            n_said = said.get("examples") if isinstance(said, dict) else None
+            if n_said is not None and n_said != self.hypothesis_tables.z.shape[0]:
+                raise RuntimeFormatError(f"{meta_path}: 'hypotheses.examples' is {n_said!r}, {path.name} holds "
+                                         f"{self.hypothesis_tables.z.shape[0]}; export the folder again")
         self._bound: _BoundStep | None = None
+
+    def _check_graphs(self, meta_path: Path) -> None:
+        """Every meta.json size and dtype against the graphs' inputs and outputs (names, static dims, dtypes); a
+        RuntimeFormatError naming the meta.json field and the graph it contradicts."""
+        m, d, p = self.pose_dim, self.obs_dim, self.num_relevance
+        p_obs = self.meta.get("num_relevance_observation")
+        if p_obs is not None:
+            p_obs = int(_meta_number(self.meta, "num_relevance_observation", meta_path, low=1, kind=int))
+        x, dsc, b = ("dtype", self.dtype), ("descriptor_dtype", self.descriptor_dtype), (None, np.dtype(np.bool_))
+        expected = {  # graph → [(input / output, name, [(meta field, size) | None per dim], (meta field, dtype))]
+            "tracker_step": [("input", "x_prev", [None, ("pose_dim", m)], x),
+                             ("input", "x_prev2", [None, ("pose_dim", m)], x),
+                             ("input", "z", [None, ("obs_dim", d)], x), ("input", "empty", [None], b),
+                             ("output", "x", [None, ("pose_dim", m)], x),
+                             ("output", "activity", [None, ("num_relevance", p)], x)],
+            "observation": [("input", "z", [None, ("obs_dim", d)], x), ("output", "x", [None, ("pose_dim", m)], x),
+                            ("output", "activity", [None, ("num_relevance_observation", p_obs)], x)],
+            "descriptor": [("input", "points", [None, ("tracker_config.n_points", self.config.n_points), None], dsc),
+                           ("input", "valid", [None, ("tracker_config.n_points", self.config.n_points)], b),
+                           ("output", "z", [None, ("obs_dim", d)], dsc)],
+        }
+        for key, specs in expected.items():
+            session = self.sessions[key]
+            args = {"input": {a.name: a for a in session.get_inputs()},
+                    "output": {a.name: a for a in session.get_outputs()}}
+            graph = self.meta["files"][key]
+            for io, name, dims, (dtype_field, dtype) in specs:
+                arg = args[io].get(name)
+                if arg is None:
+                    raise RuntimeFormatError(f"{meta_path}: the graph {graph} has no {io} '{name}' (its {io}s: "
+                                             f"{sorted(args[io])}); the export is damaged: export it again")
+                shape = list(arg.shape)
+                if len(shape) != len(dims):
+                    raise RuntimeFormatError(f"{meta_path}: the graph {graph}'s {io} '{name}' has {len(shape)} "
+                                             f"dimensions {shape}, expected {len(dims)}; export it again")
+                for have, want in zip(shape, dims):
+                    if want is None or want[1] is None or not isinstance(have, int):
+                        continue  # a dynamic dimension, or a size meta.json does not give
+                    if have != want[1]:
+                        raise RuntimeFormatError(f"{meta_path}: '{want[0]}' is {want[1]}, but the graph {graph}'s "
+                                                 f"{io} '{name}' has size {have} there {shape}; meta.json and the "
+                                                 f"graphs disagree: export the folder again")
+                have_dtype = _ORT_DTYPES.get(arg.type)
+                if have_dtype != dtype:
+                    field = f"'{dtype_field}' is {dtype.name}" if dtype_field else f"expected {dtype.name}"
+                    raise RuntimeFormatError(f"{meta_path}: {field}, but the graph {graph}'s {io} '{name}' is "
+                                             f"{arg.type}; meta.json and the graphs disagree: export the folder again")
 
     # ------------------------------------------------------------------ one frame
     def step(self, x_prev, x_prev2, z, empty=None) -> tuple[np.ndarray, np.ndarray]:
@@ -253,7 +387,14 @@ class OnnxTracker:
             hypotheses: K ≥ 1 (offline: nearest examples per frame; online: beam width).
             start_frame: mode single with ``init="auto"``: the frame to start from (default: chosen automatically).
             reinit: mode single: re-initialise from the observation-only estimate on track loss.
+
+        Raises:
+            ValueError: ``masks`` is not [T, H, W] with T >= 2 (an empty ``masks[:0]`` included; names 'masks');
+                ``init`` is neither ``"auto"`` nor poses [2, m] (names 'init'); a bad ``mode``,
+                ``hypotheses`` or ``start_frame``; no two consecutive frames with a silhouette to start from.
+            TypeError: ``masks`` is not an array.
         """
+        check_masks_input(masks)
         z, empty = self.describe(masks)
         return self.track_observations(z, empty, init, mode=mode, hypotheses=hypotheses, start_frame=start_frame,
                                        reinit=reinit)
@@ -261,7 +402,11 @@ class OnnxTracker:
     def track_observations(self, z, empty=None, init: str | np.ndarray = "auto", *, mode: str = "auto",
                            hypotheses: int = DEFAULT_HYPOTHESES, start_frame: int | None = None,
                            reinit: bool = True) -> OnnxTrackResult:
-        """:meth:`track` from descriptors z [T, d] (and empty [T] bool) instead of masks."""
+        """:meth:`track` from descriptors z [T, d] (and empty [T] bool) instead of masks.
+
+        Raises:
+            ValueError: as :meth:`track`, naming 'z' (fewer than 2 frames) instead of 'masks'.
+        """
         z, b = _check_array(z, "z", ["T", self.obs_dim], dtype=self.dtype)
         T = b["T"]
         if T < 2:

@@ -126,11 +126,13 @@ def refine_path(tables: HypothesisTables, z, X0, cand_x: Sequence, cand_z: Seque
     sets: list[_CandidateGroup] = []
     for ts in groups.values():
         C = np.stack([np.asarray(cand_x[t], np.float64) for t in ts])  # [G, K, m]
-        Zc = np.stack([np.asarray(cand_z[t], np.float64) for t in ts])  # [G, K, d]
-        if C.shape[:2] != Zc.shape[:2]:
-            raise ValueError("'cand_x' and 'cand_z' must pair each candidate with its descriptor, got "
-                             f"{C.shape[1]} poses and {Zc.shape[1]} descriptors")
-        ez = ((Zc - z[ts][:, None, :]) ** 2).sum(2) / (2.0 * float(tables.var_z))  # [G, K]
+        ez = np.empty(C.shape[:2])  # [G, K], frame by frame: no [G, K, d] array of descriptors
+        for g, t in enumerate(ts):
+            Zt = np.asarray(cand_z[t], np.float64)
+            if Zt.shape[0] != C.shape[1]:
+                raise ValueError("'cand_x' and 'cand_z' must pair each candidate with its descriptor, got "
+                                 f"{C.shape[1]} poses and {Zt.shape[0]} descriptors")
+            ez[g] = ((Zt - z[t][None, :]) ** 2).sum(1) / (2.0 * float(tables.var_z))
         if cand_w is not None:
             W = np.stack([np.asarray(cand_w[t], np.float64) for t in ts])  # [G, K]
             if W.shape != ez.shape:
@@ -189,10 +191,12 @@ class _SmootherFactor:
     block-banded factorisation, O(T m³), made once for all the MM iterations (H does not change)."""
 
     def __init__(self, blocks: SmootherBlocks, free: np.ndarray):
-        D, E1, E2 = (b.copy() for b in blocks)
-        T, m = D.shape[0], D.shape[1]
-        self.free, self.blocks = free, blocks
         held = ~free
+        # the blocks are edited only at held frames, and read again (by solve) only when there are some: copied and
+        # kept then, used in place otherwise (the factor then holds its three block arrays, not six)
+        D, E1, E2 = (b.copy() for b in blocks) if held.any() else blocks
+        T, m = D.shape[0], D.shape[1]
+        self.free, self.blocks = free, (blocks if held.any() else None)
         # a held frame: identity row and column (its value enters the right-hand side in solve)
         for t in np.flatnonzero(held):
             D[t] = np.eye(m)
@@ -223,12 +227,12 @@ class _SmootherFactor:
 
     def solve(self, rhs: np.ndarray, given: np.ndarray) -> np.ndarray:
         """x [T, m] with the held frames at ``given`` [T, m] and H x = rhs on the free frames."""
-        D, E1, E2 = self.blocks
         T = rhs.shape[0]
         held = ~self.free
         b = np.where(self.free[:, None], rhs, 0.0)
         g = np.where(held[:, None], given, 0.0)
         if held.any():  # move the held frames' coupling to the right-hand side: b −= H[:, held] g
+            D, E1, E2 = self.blocks
             Hg = np.einsum("tij,tj->ti", D, g)
             Hg[1:] += np.einsum("tij,tj->ti", E1, g[:-1])
             Hg[:-1] += np.einsum("tji,tj->ti", E1, g[1:])

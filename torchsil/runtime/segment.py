@@ -44,7 +44,9 @@ person who stands still. Three backends share one interface,
 
 ``median`` and ``mog2`` (:class:`BackgroundSegmenter`)
     :func:`torchsil.runtime.background.extract_silhouettes` with ``method="median"`` / ``"mog2"``: static camera only,
-    they need the whole clip (a per-pixel temporal median, or a MOG2 learning pass) before the first mask.
+    they need the whole clip (a per-pixel temporal median, or a MOG2 learning pass) before the first mask; their
+    :meth:`~Segmenter.stream_masks` reads a re-iterable clip twice (the background, then the masks) and holds one
+    frame at a time.
 
 The matrices of the warps follow OpenCV's convention (pixel centres at integer coordinates), so that crop and
 inverse warp meet exactly. This module uses numpy, OpenCV and onnxruntime only and never imports torch.
@@ -59,6 +61,7 @@ Example:
 from __future__ import annotations
 
 import abc
+import inspect
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator
@@ -112,10 +115,36 @@ def _check_frames(frames: Any) -> dict[str, int]:
     return _check_array(frames, "frames", ["T", "H", "W", 3], (np.uint8,))
 
 
+def _clip_length(clip: Any) -> int:
+    """The number of frames of a re-iterable clip: its ``len``, else ``count()`` (a
+    :class:`~torchsil.runtime.video.VideoClip` steps over the frames undecoded), else one pass."""
+    if isinstance(clip, np.ndarray):
+        return int(clip.shape[0])
+    if hasattr(clip, "__len__"):
+        return len(clip)
+    if callable(getattr(clip, "count", None)):
+        return int(clip.count())
+    return sum(1 for _ in clip)
+
+
+def _clip_sample(clip: Any, indices: np.ndarray) -> np.ndarray:
+    """The frames at increasing ``indices`` of a re-iterable clip, stacked ``[n, H, W, 3]`` (``sample()`` where the
+    clip has one: a :class:`~torchsil.runtime.video.VideoClip` decodes only those)."""
+    if isinstance(clip, np.ndarray):
+        return clip[indices]
+    if callable(getattr(clip, "sample", None)):
+        return np.asarray(clip.sample([int(i) for i in indices]))
+    if isinstance(clip, (list, tuple)):
+        return np.stack([clip[int(i)] for i in indices])
+    want = set(int(i) for i in indices)
+    return np.stack([f for t, f in enumerate(clip) if t in want])
+
+
 class Segmenter(abc.ABC):
     """Person masks of a clip: ``segment(frames [T, H, W, 3] uint8 BGR) -> [T, H, W] bool``, one per frame.
 
     Frames without a person get an all-False mask; no frame is dropped. ``name`` is the backend's name.
+    :meth:`stream_masks` gives the same masks one at a time from a clip that is never held whole.
     """
 
     name: str = ""
@@ -124,6 +153,23 @@ class Segmenter(abc.ABC):
     @abc.abstractmethod
     def segment(self, frames: np.ndarray, *, progress: bool = False) -> np.ndarray:
         """Masks of ``frames``; see the class docstring."""
+
+    @abc.abstractmethod
+    def stream_masks(self, clip: Iterable[np.ndarray], *, progress: bool = False) -> Iterator[np.ndarray]:
+        """The masks of :meth:`segment`, bit for bit, one ``[H, W]`` bool mask per frame, lazily.
+
+        Args:
+            clip: the frames, uint8 BGR ``[H, W, 3]`` each, in order. ``per_frame`` backends take any iterable
+                (one pass); background subtraction needs a *re-iterable* clip (an array, a list, or a
+                :class:`~torchsil.runtime.video.VideoClip`, which decodes afresh on each pass), since its
+                background comes first: ``median`` counts the frames and reads the sampled ones
+                (``VideoClip.count`` / ``sample`` step over the others undecoded), ``mog2`` learns over every
+                frame; then a second pass labels the frames.
+            progress: a tqdm bar over the labelled frames.
+
+        Memory: one frame at a time, plus the background model (``median``: its sampled frames while the median
+        is taken).
+        """
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
@@ -157,6 +203,89 @@ class BackgroundSegmenter(Segmenter):
         _check_param("progress", progress, kind=bool)
         return _background.extract_silhouettes(frames, method=self.name, progress=progress, **self.options).masks
 
+    def stream_masks(self, clip: Iterable[np.ndarray], *, progress: bool = False) -> Iterator[np.ndarray]:
+        """The masks of :func:`~torchsil.runtime.background.extract_silhouettes`, in two passes over ``clip``
+        (see :meth:`Segmenter.stream_masks`): the background first, then each frame's mask in turn.
+
+        The per-frame steps are those of ``extract_silhouettes`` (raw foreground, opening, closing,
+        :func:`~torchsil.runtime.background.largest_person_component`,
+        :func:`~torchsil.runtime.background.refine_edges`); ``tests/cli/test_streaming.py`` holds the two equal.
+        The median background is bit-identical too: it is the median of the same sampled frames, which the
+        first pass picks by index once it has counted the clip.
+        """
+        _check_param("progress", progress, kind=bool)
+        if iter(clip) is clip:  # type: ignore[call-overload]
+            raise TypeError(f"The 'clip' parameter of the '{self.name}' segmenter must be re-iterable (an array, a "
+                            f"list or a VideoClip: the background is learned in a first pass), got "
+                            f"{type(clip).__name__} instead")
+        _background.extract_silhouettes(np.zeros((1, 8, 8, 3), np.uint8), method=self.name,
+                                        **self.options)  # every option checked as the whole-clip path checks it
+        return self._stream(clip, progress)
+
+    def _stream(self, clip: Iterable[np.ndarray], progress: bool) -> Iterator[np.ndarray]:
+        o = {**_EXTRACT_DEFAULTS, **self.options}
+        fg_args = {k: o[k] for k in ("threshold", "noise_factor", "shadow_ratio", "shadow_chroma",
+                                     "highlight_ratio")}
+        component_args = {k: o[k] for k in ("min_area", "max_area", "aspect", "fill_holes", "max_hole")}
+        mog = None
+        if self.name == "median":
+            bg = o["background"] if o["background"] is not None else self._median_background(clip, o["bg_samples"])
+        else:
+            mog = cv2.createBackgroundSubtractorMOG2(history=o["mog2_history"], detectShadows=True)
+            T, shape = 0, None
+            for frame in clip:  # learning pass
+                shape = _check_clip_frame(frame, shape, T, self.name)
+                mog.apply(frame)
+                T += 1
+            if T == 0:
+                raise ValueError("The 'clip' parameter must hold at least one frame, got none")
+            bg = mog.getBackgroundImage()
+            if bg is None or bg.shape != shape:
+                bg = self._median_background(clip, o["bg_samples"], T)
+        H, W = bg.shape[:2]
+        diag = float(np.hypot(H, W))
+        k_open = _background._odd_kernel(o["open_frac"] * diag) if o["open_frac"] > 0 else None
+        k_close = _background._odd_kernel(o["close_frac"] * diag) if o["close_frac"] > 0 else None
+        for t, frame in enumerate(_progress(clip, progress, "silhouettes")):
+            _check_clip_frame(frame, bg.shape, t, self.name)
+            if mog is None:
+                fg = _background.foreground_mask(frame, bg, **fg_args)
+            else:
+                fg = mog.apply(frame, learningRate=0.0) == 255  # 127 = MOG2's shadow label, 0 = background
+            fg8 = fg.astype(np.uint8)
+            if k_open is not None:
+                fg8 = cv2.morphologyEx(fg8, cv2.MORPH_OPEN, k_open)
+            if k_close is not None:
+                fg8 = cv2.morphologyEx(fg8, cv2.MORPH_CLOSE, k_close)
+            person, box = _background.largest_person_component(fg8 > 0, **component_args)
+            if box is not None and o["edge_band"] > 0:
+                person = _background.refine_edges(frame, bg, person, band=o["edge_band"])
+            yield person
+
+    @staticmethod
+    def _median_background(clip: Iterable[np.ndarray], samples: int, T: int | None = None) -> np.ndarray:
+        """:func:`~torchsil.runtime.background.estimate_background` of the clip, from its sampled frames only."""
+        T = _clip_length(clip) if T is None else T
+        if T == 0:
+            raise ValueError("The 'clip' parameter must hold at least one frame, got none")
+        idx = np.unique(np.round(np.linspace(0, T - 1, min(samples, T))).astype(np.int64))  # as estimate_background
+        sampled = _clip_sample(clip, idx)
+        _check_array(sampled, "clip", ["S", "H", "W", 3], (np.uint8,))
+        return _background.estimate_background(sampled, samples=int(idx.size))  # the same frames: the same median
+
+
+_EXTRACT_DEFAULTS = {k: v.default for k, v in inspect.signature(_background.extract_silhouettes).parameters.items()
+                     if v.default is not inspect.Parameter.empty}
+
+
+def _check_clip_frame(frame: Any, shape: tuple[int, ...] | None, t: int, name: str) -> tuple[int, ...]:
+    """Frame ``t`` of a streamed clip is uint8 BGR ``[H, W, 3]`` of the first frame's size; returns its shape."""
+    _check_array(frame, f"clip[{t}]", ["H", "W", 3], (np.uint8,))
+    if shape is not None and frame.shape != tuple(shape):
+        raise ValueError(f"The 'clip' parameter must hold frames of one size for the '{name}' segmenter: frame {t} "
+                         f"is {frame.shape[1]}x{frame.shape[0]}, frame 0 {shape[1]}x{shape[0]}")
+    return frame.shape
+
 
 # --------------------------------------------------------------------------------------------------------------
 # learned: MediaPipe selfie segmenter (where) + pose landmarker segmentation (what), on ONNX Runtime
@@ -176,6 +305,9 @@ class FrameSegmentation:
         next_roi: the ROI for the next frame, from this frame's landmarks (:func:`landmark_roi`), or ``None`` when
             there is no person.
         detected: whether stage 1 (the selfie segmenter) ran on this frame (False: the crop followed ``roi``).
+        landmarks: ``[33, 2]`` float64 the pose model's body landmarks (MediaPipe Pose's 33, in its order) in frame
+            pixels (continuous: pixel edges at integers), or ``None`` when no crop was run; read them where
+            ``presence`` is high (``benchmarks/real_video.py`` scores tracks against them).
     """
 
     mask: np.ndarray
@@ -184,6 +316,7 @@ class FrameSegmentation:
     presence: float
     next_roi: np.ndarray | None = None
     detected: bool = True
+    landmarks: np.ndarray | None = None
 
 
 @dataclass
@@ -595,12 +728,13 @@ class LearnedSegmenter(Segmenter):
         H, W = frame.shape[:2]
         prob = self._full(r, (H, W))
         if r.presence < self.min_presence:
-            return FrameSegmentation(np.zeros((H, W), bool), prob, box, r.presence, None, detected)
+            return FrameSegmentation(np.zeros((H, W), bool), prob, box, r.presence, None, detected,
+                                     r.landmarks[:33].copy())
         if self.refine:
             prob = self.refine_probability(frame, prob, r.side)
         mask = person_in_window(prob > self.threshold, **self.component_args)
         roi = landmark_roi(r.landmarks) if mask.any() else None
-        return FrameSegmentation(mask, prob, box, r.presence, roi, detected)
+        return FrameSegmentation(mask, prob, box, r.presence, roi, detected, r.landmarks[:33].copy())
 
     def _detect(self, frame: np.ndarray) -> FrameSegmentation:
         """Stage 1, then stage 2 on each candidate box until one holds a person (with the wide retry).
@@ -687,6 +821,11 @@ class LearnedSegmenter(Segmenter):
             out = self.segment_frame(frame, roi)
             roi = out.next_roi if self.track else None
             yield out
+
+    def stream_masks(self, clip: Iterable[np.ndarray], *, progress: bool = False) -> Iterator[np.ndarray]:
+        """The masks of :meth:`stream` (following the person from frame to frame), one pass over any iterable."""
+        _check_param("progress", progress, kind=bool)
+        return (out.mask for out in self.stream(_progress(clip, progress, "segment")))
 
     def segment(self, frames: np.ndarray, *, progress: bool = False) -> np.ndarray:
         dims = _check_frames(frames)

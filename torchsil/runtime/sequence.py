@@ -54,13 +54,12 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from torchsil.runtime.checks import as_array, check_int, check_param
-from torchsil.runtime.hypotheses import (beam_search, kde_unary, nearest_examples, squared_distances,
-                                         viterbi_second_order)
+from torchsil.runtime.hypotheses import beam_search, kde_unary, nearest_to, viterbi_second_order
 from torchsil.runtime.refinement import refine_path
 
 __all__ = ["SequenceResult", "Step", "run_sequence", "track_sequence", "candidate_starts", "track_score",
            "ACTIVITY_EPS", "MODES", "DEFAULT_HYPOTHESES", "resolve_mode", "nearest_count", "track_offline",
-           "track_online", "track_modes", "path_activity"]
+           "track_online", "track_modes", "path_activity", "check_masks_input"]
 
 #: Step(x_prev [B, m], x_prev2 [B, m], z [B, d], empty [B] bool) -> (x [B, m], activity [B, p])
 Step = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], "tuple[np.ndarray, np.ndarray]"]
@@ -263,6 +262,18 @@ def _segments(empty: np.ndarray) -> list[tuple[int, int]]:
     return out
 
 
+class _CandidateDescriptors:
+    """A frame's candidate descriptors, gathered from the tables when read (``np.asarray``) instead of held: the
+    offline path keeps one per frame, and ``2K · d`` float64 each would grow with the video."""
+
+    def __init__(self, tables, idx: np.ndarray):
+        self.tables, self.idx = tables, idx
+
+    def __array__(self, dtype=None, copy=None):
+        z = self.tables.candidates(self.idx).z
+        return z if dtype is None else z.astype(dtype, copy=False)
+
+
 def _frame_sets(tables, z, idx, t, obs_x, observation_candidate):
     X, Z = tables.candidates(idx[t])
     if observation_candidate:
@@ -315,7 +326,7 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
     idx = np.zeros((T, K), np.int64)
     live = np.flatnonzero(~empty)
     if live.size:
-        idx[live] = nearest_examples(squared_distances(z[live], tables.z), K)
+        idx[live] = nearest_to(z[live], tables.z, K)
     x = np.zeros((T, m))
     src = np.full(T, -2, np.int64)
     for s, e in _segments(~seen):
@@ -334,7 +345,7 @@ def track_offline(tables, z, empty, obs_x, init=None, *, hypotheses: int = DEFAU
             Xs.append(X)
             U.append(kde_unary(z[t], X, Z, Xk, float(tables.var_z), tables.prec_x, weights))
             cand_x.append(Xk)
-            cand_z.append(Z)
+            cand_z.append(_CandidateDescriptors(tables, idx[t]))  # rebuilt when read: not held for every frame
             cand_w.append(weights)
         path, _ = viterbi_second_order(U, lambda t: tables.transition_costs(Xs[t - 2], Xs[t - 1], Xs[t]))
         for i, k in enumerate(path.tolist()):
@@ -374,7 +385,7 @@ def track_online(tables, step: Step, z, empty, obs_x, init=None, *, hypotheses: 
     idx = np.zeros((T, P), np.int64)
     live = np.flatnonzero(~empty)
     if live.size:
-        idx[live] = nearest_examples(squared_distances(z[live], tables.z), P)
+        idx[live] = nearest_to(z[live], tables.z, P)
     sets = {}
 
     def frame(t):
@@ -408,6 +419,28 @@ def path_activity(step: Step, x: np.ndarray, z, empty, activity_dim: int) -> np.
         return np.zeros((T, 0), x.dtype)
     _, a = step(prev, prev2, np.asarray(z, x.dtype), np.asarray(empty, bool))
     return np.array(a, dtype=x.dtype)
+
+
+def check_masks_input(masks: Any, name: str = "masks") -> int:
+    """The frame count T of a silhouette sequence ``[T, H, W]`` (numpy or torch: only ``.shape`` is read), the
+    input of both trackers' ``track``; a ValueError naming ``name`` for anything with fewer than 2 frames or
+    another number of dimensions (an empty ``masks[:0]`` included), before anything is described.
+
+    Example:
+        >>> check_masks_input(np.zeros((3, 8, 8), bool))
+        3
+    """
+    try:
+        shape = np.shape(masks)  # .shape where there is one (torch, numpy), else of the array it makes
+    except (TypeError, ValueError):
+        raise TypeError(f"'{name}' must be an array [T, H, W] of silhouettes, got {type(masks).__name__} "
+                        f"instead") from None
+    if len(shape) != 3:
+        raise ValueError(f"'{name}' must have shape [T, H, W], got {list(shape)} instead")
+    if shape[0] < 2:
+        raise ValueError(f"'{name}' must hold at least 2 frames [T, H, W] to track, got {list(shape)} instead")
+    return int(shape[0])
+
 
 
 def track_modes(step: Step, z, empty, obs_x, init: str | np.ndarray = "auto", *, mode: str = "auto",

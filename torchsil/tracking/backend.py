@@ -61,14 +61,18 @@ class TorchBackend:
         return DecodedMotion(hierarchy_of(m.skeleton), m.root_positions.detach().cpu().double().numpy(),
                              m.euler_deg.detach().cpu().double().numpy(), m.frame_time, m.name)
 
-    def reproject(self, x: np.ndarray, silhouettes: np.ndarray) -> np.ndarray:
-        """:func:`torchsil.tracking.quality.reprojection_iou` of the poses, reframed with the training framing."""
+    def reproject(self, x: np.ndarray, silhouettes: np.ndarray, chunk: int = 256) -> np.ndarray:
+        """:func:`torchsil.tracking.quality.reprojection_iou` of the poses, reframed with the training framing,
+        ``chunk`` frames at a time (each frame's figure is its own: the memory stays that of one chunk)."""
         from torchsil.tracking.quality import reprojection_iou
 
-        iou = reprojection_iou(self.tracker, torch.as_tensor(x, device=self.device),
-                               torch.as_tensor(silhouettes, device=self.device), camera=self.camera,
-                               framing=self.framing)
-        return iou.cpu().numpy()
+        out = np.full(x.shape[0], np.nan)
+        for s in range(0, x.shape[0], chunk):
+            iou = reprojection_iou(self.tracker, torch.as_tensor(x[s:s + chunk], device=self.device),
+                                   torch.as_tensor(silhouettes[s:s + chunk], device=self.device), camera=self.camera,
+                                   framing=self.framing)
+            out[s:s + chunk] = iou.cpu().numpy()
+        return out
 
     def skeleton_uv(self, x: np.ndarray, *, fps: float) -> np.ndarray:
         """Every body point of the poses projected into the normalised image: ``[T, J + E, 2]`` (u, v) pixels."""

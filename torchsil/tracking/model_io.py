@@ -17,8 +17,9 @@ training): ``torchsil track`` and the ONNX export read it from here. A file writ
 """
 from __future__ import annotations
 
-from dataclasses import asdict
+import math
 import warnings
+from dataclasses import asdict, fields
 from pathlib import Path
 
 import torch
@@ -32,7 +33,7 @@ from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.runtime.conventions import MODEL_FORMAT, MODEL_FORMAT_VERSION
 from torchsil.runtime.framing import Framing, FramingError
 from torchsil.tracking.tracker import Tracker, TrackerConfig
-from torchsil.runtime.atomic import atomic_path
+from torchsil.runtime.atomic import UnsettledOutput, atomic_path, settle
 
 __all__ = ["save_model", "load_model", "read_model_file", "training_camera", "ModelFormatError", "MODEL_FORMAT",
            "MODEL_FORMAT_VERSION"]
@@ -75,8 +76,16 @@ def save_model(tracker: Tracker, path: str | Path, *, train_config: dict | None 
 
 
 def read_model_file(path: str | Path) -> dict:
-    """Load and check the raw payload of a model file (see the module docstring for its layout)."""
+    """Load and check the raw payload of a model file (see the module docstring for its layout).
+
+    A training run killed while it renamed its outputs in is completed first (:func:`torchsil.runtime.atomic.settle`),
+    so model.pt is never read beside another run's report.
+    """
     path = Path(path)
+    try:
+        settle(path)
+    except UnsettledOutput as err:
+        raise ModelFormatError(f"{path}: {err.strerror}") from None
     if path.is_dir():
         raise IsADirectoryError(f"{path} is a directory, not a model file")
     if not path.is_file():
@@ -97,22 +106,98 @@ def read_model_file(path: str | Path) -> dict:
 def load_model(path: str | Path, *, device: str | torch.device = "cpu") -> Tracker:
     """Rebuild a :class:`Tracker` from ``model.pt`` (no training data needed).
 
+    Every part is checked before it is used: the keys the layout above lists, no field the tracker config does not
+    know, and every weight finite (a NaN weight would track and fail only when the poses are rendered).
+
     Raises:
         FileNotFoundError: no file at ``path``.
-        ModelFormatError: the file is not a torchsil model, or its stored framing is damaged.
+        IsADirectoryError: ``path`` is a folder.
+        ModelFormatError: the file is not a torchsil model; a key is missing (named); ``tracker_config`` or the
+            descriptor's config has a field this torchsil does not know (named); a tensor holds NaN or inf
+            (named, e.g. ``'regressor.D'``); or its stored framing is damaged.
     """
+    path = Path(path)
     payload = read_model_file(path)
-    codec = PoseCodec.from_dict(payload["codec"])
+    _check_layout(payload, path)
+    codec = _rebuild(path, "codec", lambda: PoseCodec.from_dict(payload["codec"]))
     desc = payload["descriptor"]
-    descriptor = SilhouetteDescriptor(desc["state"]["soft_histogram.centres"], **desc["config"])
-    dynamics = Dynamics(payload["dynamics"]["A"], payload["dynamics"]["B"])
-    regressor = SparseKernelRegressor.from_state_dict(payload["regressor"])
-    obs = SparseKernelRegressor.from_state_dict(payload["observation_regressor"])
+    descriptor = _rebuild(path, "descriptor", lambda: SilhouetteDescriptor(desc["state"]["soft_histogram.centres"],
+                                                                          **desc["config"]))
+    dynamics = _rebuild(path, "dynamics", lambda: Dynamics(payload["dynamics"]["A"], payload["dynamics"]["B"]))
+    regressor = _rebuild(path, "regressor", lambda: SparseKernelRegressor.from_state_dict(payload["regressor"]))
+    obs = _rebuild(path, "observation_regressor",
+                   lambda: SparseKernelRegressor.from_state_dict(payload["observation_regressor"]))
     hyp = payload.get("hypothesis_model")
-    hyp = HypothesisModel.from_state_dict(hyp) if hyp is not None else None
-    tracker = Tracker(descriptor, dynamics, regressor, obs, codec=codec, config=TrackerConfig(**payload["tracker_config"]),
-                      hypothesis_model=hyp, framing=stored_framing(payload, path))
+    hyp = _rebuild(path, "hypothesis_model", lambda: HypothesisModel.from_state_dict(hyp)) if hyp is not None else None
+    config = _rebuild(path, "tracker_config", lambda: TrackerConfig(**payload["tracker_config"]))
+    tracker = _rebuild(path, "the model", lambda: Tracker(descriptor, dynamics, regressor, obs, codec=codec,
+                                                          config=config, hypothesis_model=hyp,
+                                                          framing=stored_framing(payload, path)))
     return tracker.to(device).eval()
+
+
+#: the parts of a payload and the keys each must hold (the module docstring's layout)
+_REQUIRED = {"codec": ("skeleton", "channels", "defaults", "heading_scale"), "tracker_config": (),
+             "descriptor": ("config", "state"), "dynamics": ("A", "B"),
+             "regressor": ("x_k", "z_k", "D", "C", "bias", "beta_x", "beta_z"),
+             "observation_regressor": ("x_k", "z_k", "D", "C", "bias", "beta_x", "beta_z")}
+_WEIGHTS = ("codec", "descriptor", "dynamics", "regressor", "observation_regressor", "hypothesis_model")
+
+
+def _check_layout(payload: dict, path: Path) -> None:
+    """Every required key present, no unknown tracker-config field, every tensor and number finite; else a
+    ModelFormatError naming the key."""
+    for part, keys in _REQUIRED.items():
+        if not isinstance(payload.get(part), dict):
+            raise ModelFormatError(f"{path}: the model lacks the key '{part}' (or it is not a mapping); the file is "
+                                   f"damaged or was not written by torchsil.save_model")
+        for key in keys:
+            if key not in payload[part]:
+                raise ModelFormatError(f"{path}: the model's '{part}' lacks the key '{key}'; the file is damaged or "
+                                       f"was not written by torchsil.save_model")
+    if "soft_histogram.centres" not in payload["descriptor"]["state"]:
+        raise ModelFormatError(f"{path}: the model's 'descriptor.state' lacks the key 'soft_histogram.centres'")
+    known = {f.name for f in fields(TrackerConfig)}
+    unknown = sorted(set(payload["tracker_config"]) - known)
+    if unknown:
+        raise ModelFormatError(f"{path}: the model's 'tracker_config' has the field(s) {unknown} this torchsil "
+                               f"({__version__}) does not know (known: {sorted(known)}); a model from another version?")
+    for part in _WEIGHTS:
+        if part in payload and payload[part] is not None:
+            _check_finite(payload[part], part, path)
+    _check_finite(payload["tracker_config"], "tracker_config", path)
+
+
+def _check_finite(value, name: str, path: Path) -> None:
+    """Every tensor (and float) under ``value`` finite; a ModelFormatError naming the first that is not."""
+    if isinstance(value, torch.Tensor):
+        if (value.is_floating_point() or value.is_complex()) and not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise ModelFormatError(f"{path}: the tensor '{name}' holds {bad} NaN/inf value(s) of {value.numel()}; "
+                                   f"the model is damaged (retrain it, or load an earlier copy)")
+    elif isinstance(value, float):
+        if not math.isfinite(value):
+            raise ModelFormatError(f"{path}: '{name}' is {value!r}; the model is damaged")
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _check_finite(v, f"{name}.{k}", path)
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_finite(v, f"{name}[{i}]", path)
+
+
+def _rebuild(path: Path, part: str, build):
+    """``build()``, its KeyError / TypeError / ValueError turned into a ModelFormatError naming ``part``."""
+    try:
+        return build()
+    except ModelFormatError:
+        raise
+    except KeyError as err:
+        raise ModelFormatError(f"{path}: the model's '{part}' lacks the key {err}; the file is damaged or from "
+                               f"another torchsil") from None
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise ModelFormatError(f"{path}: the model's '{part}' is damaged or from another torchsil "
+                               f"({type(err).__name__}: {err})") from None
 
 
 def training_camera(payload: dict):

@@ -35,7 +35,7 @@ from torchsil.learning.hypothesis_model import HypothesisModel
 from torchsil.mocap.pose import PoseCodec
 from torchsil.learning.regressor import SparseKernelRegressor
 from torchsil.runtime.framing import Framing
-from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, MODES, SequenceResult, track_modes
+from torchsil.runtime.sequence import DEFAULT_HYPOTHESES, MODES, SequenceResult, check_masks_input, track_modes
 
 __all__ = ["Tracker", "TrackerConfig", "TrackResult", "on_heading_circle"]
 
@@ -54,6 +54,10 @@ def on_heading_circle(x: Tensor, radius: float) -> Tensor:
     pair = x[:, :2]
     pair = pair * (radius / pair.norm(dim=1, keepdim=True).clamp_min(1e-6))
     return torch.cat([pair, x[:, 2:]], dim=1)
+
+
+#: silhouettes described at once by :meth:`Tracker.describe` (its temporaries are n_points² per silhouette)
+DESCRIBE_CHUNK = 32
 
 
 @dataclass
@@ -152,11 +156,18 @@ class Tracker(nn.Module):
         return self.observation_regressor(z.new_zeros(z.shape[0], self.pose_dim), z)
 
     # ------------------------------------------------------------------ observations
-    def describe(self, masks) -> tuple[Tensor, Tensor]:
-        """Masks [T, H, W] (numpy or torch) → z [T, d] and empty [T] bool (on the descriptor's device)."""
+    def describe(self, masks, chunk: int = DESCRIBE_CHUNK) -> tuple[Tensor, Tensor]:
+        """Masks [T, H, W] (numpy or torch) → z [T, d] and empty [T] bool (on the descriptor's device).
+
+        The descriptor runs ``chunk`` silhouettes at a time: its pairwise temporaries (``n_points²`` per silhouette)
+        then take the same memory whatever the video's length.
+        """
+        check_param("chunk", chunk, kind=int, low=1)
         points, valid, empty = outline_points_batch(masks, n_points=self.config.n_points)
         ref = next(self.descriptor.buffers())
-        z = self.descriptor(points.to(ref), valid.to(ref.device))
+        parts = [self.descriptor(points[s:s + chunk].to(ref), valid[s:s + chunk].to(ref.device))
+                 for s in range(0, points.shape[0], chunk)]
+        z = torch.cat(parts) if parts else self.descriptor(points.to(ref), valid.to(ref.device))
         return z, empty.to(ref.device)
 
     # ------------------------------------------------------------------ a sequence
@@ -177,7 +188,14 @@ class Tracker(nn.Module):
             hypotheses: K ≥ 1 (offline: nearest examples per frame; online: beam width).
             start_frame: mode single with ``init="auto"``: the frame to start from (default: chosen automatically).
             reinit: mode single: re-initialise from the observation-only estimate on track loss.
+
+        Raises:
+            ValueError: ``masks`` is not [T, H, W] with T >= 2 (an empty ``masks[:0]`` included; names 'masks');
+                ``init`` is neither ``"auto"`` nor poses [2, m] (names 'init'); a bad ``mode``,
+                ``hypotheses`` or ``start_frame``; no two consecutive frames with a silhouette to start from.
+            TypeError: ``masks`` is not an array.
         """
+        check_masks_input(masks)
         z, empty = self.describe(masks)
         return self.track_observations(z, empty, init, mode=mode, hypotheses=hypotheses, start_frame=start_frame,
                                        reinit=reinit)
@@ -186,7 +204,11 @@ class Tracker(nn.Module):
     def track_observations(self, z: Tensor, empty: Tensor | None = None, init: str | Tensor = "auto", *,
                            mode: str = "auto", hypotheses: int = DEFAULT_HYPOTHESES, start_frame: int | None = None,
                            reinit: bool = True) -> TrackResult:
-        """:meth:`track` from descriptors z [T, d] (and empty [T] bool) instead of masks."""
+        """:meth:`track` from descriptors z [T, d] (and empty [T] bool) instead of masks.
+
+        Raises:
+            ValueError: as :meth:`track`, naming 'z' (fewer than 2 frames) instead of 'masks'.
+        """
         T = check_shape(z, "z", ["T", "d"])["T"]
         if T < 2:
             raise ValueError(f"'z' must hold at least 2 frames to track, got {T}")

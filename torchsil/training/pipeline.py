@@ -46,6 +46,7 @@ from tqdm.auto import tqdm
 from torchsil.mocap.pose import angle_error
 from torchsil.tracking.quality import reference_reprojection_iou
 from torchsil.render.framing import training_framing
+from torchsil.runtime.atomic import output_set
 from torchsil.runtime.stages import StageTimer
 from torchsil.tracking.tracker import Tracker
 from torchsil.training.baselines import fit_peer_models
@@ -55,7 +56,7 @@ from torchsil.training.domain_gap import check_appearance_config, domain_gap_rep
 from torchsil.training.data import (describe_silhouettes, fit_training_descriptor, load_data, mirror_features,
                                     render_sets)
 from torchsil.training.evaluation import evaluate, evaluate_modes, measure_autoinit, sweep_damping
-from torchsil.training.report import build_report, save_outputs, summary_table, write_json
+from torchsil.training.report import build_report, save_outputs, stale_plots, summary_table, write_json
 from torchsil.training.closed_loop_refits import refit_closed_loop, refit_skip_reason
 from torchsil.training.dynamics_fit import fit_dynamics_stage, reference_widths
 from torchsil.training.hypothesis_stage import hypothesis_stage
@@ -166,12 +167,18 @@ def train(config: TrainConfig | None = None, *, progress: bool = True) -> tuple[
                           tracker=tracker, evaluation=evaluation, autoinit=autoinit, damping_sweep=damping_rows,
                           peers=peers, selection=selection)
     report["domain_gap"] = gap
-    with timer.stage("save"):
-        save_outputs(cfg, tracker, renders=renders, features=features, evaluation=evaluation,
-                     damping_sweep=damping_rows)
-    report["test"]["tracking_modes"] = modes
-    report["hypotheses"] = {"candidates": cfg.hypotheses, **hypothesis_info}
-    report["test"]["reprojection_iou"] = reprojection  # the reference for a video's per-frame reprojection_iou
-    report["timings_s"] = {**timer.times, "total": timer.total()}
-    write_json(Path(cfg.out) / "report.json", report)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    # model.pt, report.json and the plots are one output set: renamed in together, or (on an error or an
+    # interrupt) none is and the earlier run's files stay
+    with output_set([out / "model.pt", out / "report.json"], remove=stale_plots(out, sweep=bool(damping_rows))) \
+            as outs:
+        with timer.stage("save"):
+            save_outputs(cfg, tracker, renders=renders, features=features, evaluation=evaluation,
+                         damping_sweep=damping_rows, outs=outs)
+        report["test"]["tracking_modes"] = modes
+        report["hypotheses"] = {"candidates": cfg.hypotheses, **hypothesis_info}
+        report["test"]["reprojection_iou"] = reprojection  # the reference for a video's per-frame reprojection_iou
+        report["timings_s"] = {**timer.times, "total": timer.total()}
+        write_json(out / "report.json", report, outs=outs)
     return tracker, report

@@ -3,13 +3,21 @@
 
 ``build_report``  the report dict from every stage's result (the content of report.json, less ``timings_s``)
 ``save_outputs``  model.pt (with the config inside) and the plots
-``write_json``    report.json, written atomically
+``write_json``    report.json
 ``summary_table`` a short human-readable summary of a report
+
+The three are one output set (:func:`torchsil.runtime.atomic.output_set`, opened by
+:func:`torchsil.training.pipeline.train`): each file goes to a temporary name and is read back (model.pt loaded
+with ``torch.load(weights_only=True)``, the plots whole PNGs, report.json parsed), and all are renamed in together,
+so a new model.pt never sits beside an old report.json. Called without a set, ``save_outputs`` and ``write_json``
+open one of their own.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import platform
 from dataclasses import asdict
 from pathlib import Path
@@ -18,6 +26,7 @@ import torch
 from torch import Tensor
 
 from torchsil import __version__
+from torchsil.runtime.atomic import OutputError, OutputSet, check_json, check_png, output_set, scratch_dir
 from torchsil.mocap.pose import angle_error, per_angle_error
 from torchsil.tracking.model_io import save_model
 from torchsil.tracking.tracker import Tracker
@@ -31,7 +40,9 @@ from torchsil.training.joint_search import JointSearch
 from torchsil.training.observation_fit import ObservationFit
 from torchsil.training.shipping import Selection
 
-__all__ = ["build_report", "save_outputs", "write_json", "summary_table", "jsonable"]
+__all__ = ["build_report", "save_outputs", "write_json", "summary_table", "jsonable", "stale_plots"]
+
+OPTIONAL_PLOTS = ("fig3_damping.png",)  # written by plot_report only with a damping sweep
 
 
 def jsonable(obj):
@@ -49,12 +60,30 @@ def jsonable(obj):
     return str(obj)
 
 
-def write_json(path: Path, data: dict) -> None:
-    """Write ``data`` as indented JSON, atomically (:func:`torchsil.runtime.atomic.write_text`: a temporary file in
-    the same folder, fsync, rename; the temporary file removed on failure and on interrupt)."""
-    from torchsil.runtime.atomic import write_text
+def write_json(path: Path, data: dict, *, outs: OutputSet | None = None) -> None:
+    """Write ``data`` as indented JSON to ``path``'s temporary in ``outs`` (or an output set of its own), and read
+    it back; a write error is an :class:`~torchsil.runtime.atomic.OutputError` naming ``path``."""
+    with contextlib.ExitStack() as own:
+        if outs is None:
+            outs = own.enter_context(output_set([path]))
+        with outs.writing(path) as tmp:
+            with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(json.dumps(data, indent=2))
+            check_json(tmp)
 
-    write_text(Path(path), json.dumps(data, indent=2))
+
+def stale_plots(out: Path, *, sweep: bool) -> list[Path]:
+    """The plots of an earlier run in ``out`` that this run does not write (removed with its commit)."""
+    return [] if sweep else [Path(out) / name for name in OPTIONAL_PLOTS]
+
+
+def _check_model(path: Path) -> None:
+    """model.pt loads back with ``torch.load(weights_only=True)`` (raised as OSError so that the set names it)."""
+    try:
+        torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - any failure to load means the file is not whole
+        raise OSError(f"model.pt does not load back ({type(err).__name__}: {str(err).splitlines()[0][:200]}; "
+                      f"is the disk full?)") from None
 
 
 def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, features: Features,
@@ -142,13 +171,39 @@ def build_report(config: TrainConfig, *, data: MotionData, renders: Renders, fea
 
 
 def save_outputs(config: TrainConfig, tracker: Tracker, *, renders: Renders, features: Features,
-                 evaluation: Evaluation, damping_sweep: list[dict]) -> None:
-    """Write ``model.pt`` (the config inside) and the report's plots to ``config.out``."""
+                 evaluation: Evaluation, damping_sweep: list[dict], outs: OutputSet | None = None) -> None:
+    """Write ``model.pt`` (the config inside) and the report's plots to ``config.out``: into the temporaries of
+    ``outs`` (which must hold ``model.pt``; the plots are added to it), or an output set of their own; each read
+    back. A write error (a full disk included: torch.save's RuntimeError) is an
+    :class:`~torchsil.runtime.atomic.OutputError` naming the file."""
     out = Path(config.out)
-    save_model(tracker, out / "model.pt", train_config=jsonable(asdict(config)))
-    from torchsil.training.plots import plot_report  # matplotlib only here
-    plot_report(out, codec=tracker.codec, x_test=features.x_test, estimates=evaluation.estimates,
-                joint=evaluation.joint, test_set=renders.test, camera=renders.camera, sweep=damping_sweep)
+    out.mkdir(parents=True, exist_ok=True)
+    model = out / "model.pt"
+    with contextlib.ExitStack() as own:
+        if outs is None:
+            outs = own.enter_context(output_set([model], remove=stale_plots(out, sweep=bool(damping_sweep))))
+        with outs.writing(model) as tmp:
+            try:
+                save_model(tracker, tmp, train_config=jsonable(asdict(config)))
+            except RuntimeError as err:  # torch.save's writer on a full disk: "PytorchStreamWriter failed ..."
+                raise OSError(f"torch.save failed ({str(err).splitlines()[0][:200]}; is the disk full?)") from None
+            _check_model(tmp)
+        from torchsil.training.plots import plot_report  # matplotlib only here
+
+        with scratch_dir(out) as stage:  # plot_report writes fixed names into a folder: move them into the set
+            try:
+                plots = plot_report(stage, codec=tracker.codec, x_test=features.x_test, estimates=evaluation.estimates,
+                                    joint=evaluation.joint, test_set=renders.test, camera=renders.camera,
+                                    sweep=damping_sweep)
+            except OSError as err:
+                raise OutputError(out / "plots", err.strerror or str(err), err.errno) from err
+            for p in plots:
+                final = out / p.name
+                if final not in outs:
+                    outs.add(final)
+                with outs.writing(final) as tmp:
+                    os.replace(p, tmp)
+                    check_png(tmp)
 
 
 def summary_table(report: dict) -> str:
