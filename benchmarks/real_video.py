@@ -24,8 +24,8 @@ the landmarker's presence is at least 0.5. Beside the tracker, with the same fra
 
 The rendered test sequence (the model's test motion, rendered at 640 × 360 by a camera following the walker) is
 scored the same way against its true joints, projected by the rendering camera: the figure the real clips are read
-against. Per clip a contact sheet (``--sheets DIR``) shows frames with the reference (green) and the tracked joints
-(red).
+against. Per clip a contact sheet (``--sheets DIR``) shows frames with the reference (white), the tracked joints
+(red) and the mean pose's (grey).
 
     python benchmarks/real_video.py --model runs/default/model.pt --sheets docs/real_video
     python benchmarks/real_video.py --model runs/default/model.pt --quick        # 1 clip, 40 frames
@@ -214,7 +214,7 @@ class Scorer:
 
 # ------------------------------------------------------------------------------------------------- the picture
 def contact_sheet(clip: Clip, preds: dict[str, np.ndarray], ok: np.ndarray, path: Path, n: int = 6) -> None:
-    """``n`` evenly spaced scored frames: reference joints green, tracked red, mean pose grey; BGR PNG."""
+    """``n`` evenly spaced scored frames: reference joints white, tracked red, mean pose grey (a JPEG: photos)."""
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return
@@ -223,11 +223,13 @@ def contact_sheet(clip: Clip, preds: dict[str, np.ndarray], ok: np.ndarray, path
     for t in pick:
         img = (clip.frames[t].copy() if clip.frames is not None else
                np.where(clip.masks[t][..., None], 120, 30).astype(np.uint8).repeat(3, axis=2))
-        for pts, colour in ((preds["mean pose"][t], (160, 160, 160)), (clip.reference[t], (0, 200, 0)),
+        for pts, colour in ((preds["mean pose"][t], (150, 150, 150)), (clip.reference[t], (255, 255, 255)),
                             (preds["tracker"][t], (0, 0, 255))):
             for u, v in pts:
                 if np.isfinite(u) and np.isfinite(v):
-                    cv2.circle(img, (int(round(u - 0.5)), int(round(v - 0.5))), 4, colour, -1, cv2.LINE_AA)
+                    c = (int(round(u - 0.5)), int(round(v - 0.5)))
+                    cv2.circle(img, c, 5, (0, 0, 0), -1, cv2.LINE_AA)
+                    cv2.circle(img, c, 4, colour, -1, cv2.LINE_AA)
         cv2.putText(img, f"{clip.name} {t}", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1,
                     cv2.LINE_AA)
         tiles.append(cv2.resize(img, (320, int(round(320 * img.shape[0] / img.shape[1])))))
@@ -237,7 +239,7 @@ def contact_sheet(clip: Clip, preds: dict[str, np.ndarray], ok: np.ndarray, path
     w = max(r.shape[1] for r in rows)
     rows = [np.pad(r, ((0, 0), (0, w - r.shape[1]), (0, 0))) for r in rows]
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), np.concatenate(rows, axis=0))
+    cv2.imwrite(str(path), np.concatenate(rows, axis=0), [cv2.IMWRITE_JPEG_QUALITY, 85])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -279,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[real_video] {clip.name}: {len(clip.masks)} frames", flush=True)
         res = scorer.score(clip, report)
         if args.sheets is not None:
-            contact_sheet(clip, res["preds"], res["ok"], args.sheets / f"{clip.name.replace(' ', '_')}.png")
+            contact_sheet(clip, res["preds"], res["ok"], args.sheets / f"{clip.name.replace(' ', '_')}.jpg")
     report.note("error: mean over the 12 limb joints of the distance to the reference / the mask's box height, the "
                 "smaller of plain and left/right-swapped per frame; plain and PCK@0.1 in the columns; ratio: / the "
                 "mean pose's (best of 8 headings per clip)")
