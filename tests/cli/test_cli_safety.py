@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
+from cli_helpers import one_line_error
 from synthetic_video import SyntheticVideo
 from torchsil.cli import main
 from torchsil.mocap.bvh import load_bvh
@@ -24,14 +25,6 @@ N_FRAMES = 14
 # runs `python -m torchsil ...` with torch and kornia unimportable (as on the deployment install)
 NO_TORCH = ("import runpy, sys; sys.modules['torch'] = None; sys.modules['kornia'] = None; "
             "sys.argv = ['torchsil'] + sys.argv[1:]; runpy.run_module('torchsil', run_name='__main__')")
-
-
-def one_line_error(rc: int, err: str, command: str, *needles: str) -> str:
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert rc == 2 and len(lines) == 1 and lines[0].startswith(f"torchsil {command}: error:"), (rc, err)
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
-    return lines[0]
 
 
 def run_main(capsys, *argv) -> tuple[int, str]:

@@ -18,20 +18,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from cli_helpers import one_line_error
 from synthetic_video import SyntheticVideo
 from torchsil.cli import main
 from torchsil.runtime.atomic import TEMP_MARK, pending_journals
 
 REPO = Path(__file__).resolve().parents[2]
 N_FRAMES = 8
-
-
-def one_line_error(rc: int, err: str, command: str, *needles: str) -> str:
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert rc == 2 and len(lines) == 1 and lines[0].startswith(f"torchsil {command}: error:"), (rc, err)
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
-    return lines[0]
 
 
 def leftovers(folder: Path) -> list[str]:
