@@ -312,7 +312,7 @@ def viterbi_second_order(unary: Sequence, transition: Callable[[int], np.ndarray
         tot = D[:, :, None] + V  # [i, j, k]
         arg = tot.argmin(0)  # [j, k]
         D = np.take_along_axis(tot, arg[None], 0)[0] + us[t][None, :]
-        back.append(arg)
+        back.append(arg.astype(np.int16) if arg.size and arg.max() < 32767 else arg)  # 2 bytes an entry, not 8
     j, k = np.unravel_index(int(np.argmin(D)), D.shape)
     cost = float(D[j, k])
     path = [int(k), int(j)]

@@ -53,6 +53,9 @@ class _CandidateGroup(NamedTuple):
     ez: np.ndarray      # [G, K] their descriptor term ||z_t − z_n||²/(2σ_z²) − log w_n (fixed over the iterations)
 
 
+_CHUNK = 256  # frames whose candidate temporaries the refinement holds at once
+
+
 def path_cost(tables: HypothesisTables, z, X, cand_x: Sequence, cand_z: Sequence, free,
               cand_w: Sequence | None = None) -> float:
     """The offline posterior cost Σ_t U_t(x_t) + Σ_{t≥2} V(x_{t-2}, x_{t-1}, x_t) of poses ``X`` [T, m] (any
@@ -142,10 +145,12 @@ def refine_path(tables: HypothesisTables, z, X0, cand_x: Sequence, cand_z: Seque
         sets.append(_CandidateGroup(frames=np.asarray(ts), x=C, ez=ez))
     for _ in range(iterations):
         mu = np.zeros((T, m))
-        for g in sets:  # responsibilities at the current poses, then their means
-            e = g.ez + 0.5 * (((g.x - X[g.frames][:, None, :]) ** 2) * px).sum(2)
-            w = np.exp(-(e - e.min(1, keepdims=True)))
-            mu[g.frames] = np.einsum("gk,gkm->gm", w / w.sum(1, keepdims=True), g.x)
+        for g in sets:  # responsibilities at the current poses, then their means (in chunks of frames, so that the
+            for a in range(0, len(g.frames), _CHUNK):  # [G, K, m] temporaries stay the size of one chunk)
+                f, gx = g.frames[a:a + _CHUNK], g.x[a:a + _CHUNK]
+                e = g.ez[a:a + _CHUNK] + 0.5 * (((gx - X[f][:, None, :]) ** 2) * px).sum(2)
+                w = np.exp(-(e - e.min(1, keepdims=True)))
+                mu[f] = np.einsum("gk,gkm->gm", w / w.sum(1, keepdims=True), gx)
         X = factor.solve(mu * P, X0)
     if heading_circle and m >= 2:
         r0 = np.linalg.norm(X0[:, :2], axis=1)
@@ -192,8 +197,8 @@ class _SmootherFactor:
 
     def __init__(self, blocks: SmootherBlocks, free: np.ndarray):
         held = ~free
-        # the blocks are edited only at held frames, and read again (by solve) only when there are some: copied and
-        # kept then, used in place otherwise (the factor then holds its three block arrays, not six)
+        # the blocks are edited at held frames and read again (by solve) only when there are some: copied and kept
+        # then; otherwise the factor consumes them (a caller passes fresh blocks: smoother_blocks' result)
         D, E1, E2 = (b.copy() for b in blocks) if held.any() else blocks
         T, m = D.shape[0], D.shape[1]
         self.free, self.blocks = free, (blocks if held.any() else None)
@@ -208,21 +213,22 @@ class _SmootherFactor:
                 E2[t] = 0.0
             if t >= 2:
                 E2[t - 2] = 0.0
-        Li = np.zeros((T, m, m))  # inverse of the diagonal factor L[t, t]
-        L1 = np.zeros_like(E1)     # L[t+1, t]
-        L2 = np.zeros_like(E2)     # L[t+2, t]
+        # factored in place: step t reads D[t], E1[t], E2[t] and the factor's earlier rows only, so each block is
+        # overwritten by its factor block once read (the factor then takes the blocks' memory, not three more arrays)
+        Li, L1, L2 = D, E1, E2  # Li[t]: inverse of the diagonal factor L[t, t]; L1[t] = L[t+1, t]; L2[t] = L[t+2, t]
         for t in range(T):
             S = D[t].copy()
             if t >= 1:
                 S -= L1[t - 1] @ L1[t - 1].T
             if t >= 2:
                 S -= L2[t - 2] @ L2[t - 2].T
-            Li[t] = np.linalg.inv(np.linalg.cholesky(S))
+            inv = np.linalg.inv(np.linalg.cholesky(S))
             if t + 1 < T:
                 G = E1[t] - (L2[t - 1] @ L1[t - 1].T if t >= 1 else 0.0)
-                L1[t] = G @ Li[t].T
+                L1[t] = G @ inv.T
             if t + 2 < T:
-                L2[t] = E2[t] @ Li[t].T
+                L2[t] = E2[t] @ inv.T
+            Li[t] = inv
         self.Li, self.L1, self.L2 = Li, L1, L2
 
     def solve(self, rhs: np.ndarray, given: np.ndarray) -> np.ndarray:
