@@ -6,6 +6,7 @@
 ``regressor``      :class:`SparseKernelRegressor` (eqs. 3-4), relevance vectors as buffers
 ``regressor_fit``  training pairs (dynamics predictions + jitter) and :func:`fit_regressor`
 ``peers``          per-frame baselines z → x: kNN, kNN + temporal median, ridge, MLP (:func:`fit_peers`)
+``cnn_peer``       a stronger per-frame baseline: a small CNN on the framed silhouette (:func:`fit_cnn_peer`)
 ``kernels``        the one squared kernel distance (direct and float64-expansion paths) and the folded kernel
 ``hypothesis_model`` :func:`fit_hypothesis_model`: training examples + score noise scales for multiple hypotheses
 """

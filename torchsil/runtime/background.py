@@ -36,7 +36,7 @@ from torchsil.runtime.checks import check_array as _check_array
 from torchsil.runtime.checks import check_param as _check_param
 
 __all__ = ["SilhouetteTrack", "estimate_background", "foreground_mask", "largest_person_component", "refine_edges",
-           "extract_silhouettes"]
+           "person_from_foreground", "extract_silhouettes"]
 
 
 def estimate_background(frames: np.ndarray, samples: int = 60) -> np.ndarray:
@@ -290,6 +290,24 @@ def _odd_kernel(size_px: float) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
 
 
+def person_from_foreground(fg: np.ndarray, frame: np.ndarray, background: np.ndarray, *, k_open: np.ndarray | None,
+                           k_close: np.ndarray | None, component_args: dict, edge_band: int
+                           ) -> tuple[np.ndarray, np.ndarray | None]:
+    """One frame's clean-up of :func:`extract_silhouettes` (shared with the streamed segmenters): the raw foreground
+    opened and closed by the kernels, its :func:`largest_person_component`, the edges refined over ``edge_band``
+    pixels (:func:`refine_edges`). Returns the person mask ``[H, W]`` and its box (``None``: no person)."""
+    fg8 = fg.astype(np.uint8)
+    if k_open is not None:
+        fg8 = cv2.morphologyEx(fg8, cv2.MORPH_OPEN, k_open)
+    if k_close is not None:
+        fg8 = cv2.morphologyEx(fg8, cv2.MORPH_CLOSE, k_close)
+    person, box = largest_person_component(fg8 > 0, **component_args)
+    if box is not None and edge_band > 0:
+        person = refine_edges(frame, background, person, band=edge_band)
+        box = _box(person)
+    return person, box
+
+
 def extract_silhouettes(frames: np.ndarray, *, method: str = "median", background: np.ndarray | None = None,
                         bg_samples: int = 60, threshold: float = 30.0, noise_factor: float = 4.0,
                         shadow_ratio: tuple[float, float] = (0.3, 0.97), shadow_chroma: float = 0.06,
@@ -368,15 +386,8 @@ def extract_silhouettes(frames: np.ndarray, *, method: str = "median", backgroun
             fg = foreground_mask(frames[t], bg, **fg_args)
         else:
             fg = mog.apply(frames[t], learningRate=0.0) == 255  # 127 = MOG2's shadow label, 0 = background
-        fg8 = fg.astype(np.uint8)
-        if k_open is not None:
-            fg8 = cv2.morphologyEx(fg8, cv2.MORPH_OPEN, k_open)
-        if k_close is not None:
-            fg8 = cv2.morphologyEx(fg8, cv2.MORPH_CLOSE, k_close)
-        person, box = largest_person_component(fg8 > 0, **component_args)
-        if box is not None and edge_band > 0:
-            person = refine_edges(frames[t], bg, person, band=edge_band)
-            box = _box(person)
+        person, box = person_from_foreground(fg, frames[t], bg, k_open=k_open, k_close=k_close,
+                                             component_args=component_args, edge_band=edge_band)
         if box is not None:
             masks[t], boxes[t], found[t] = person, box, True
     return SilhouetteTrack(masks=masks, boxes=boxes, found=found, background=bg, method=method)

@@ -207,9 +207,9 @@ class BackgroundSegmenter(Segmenter):
         """The masks of :func:`~torchsil.runtime.background.extract_silhouettes`, in two passes over ``clip``
         (see :meth:`Segmenter.stream_masks`): the background first, then each frame's mask in turn.
 
-        The per-frame steps are those of ``extract_silhouettes`` (raw foreground, opening, closing,
-        :func:`~torchsil.runtime.background.largest_person_component`,
-        :func:`~torchsil.runtime.background.refine_edges`); ``tests/cli/test_streaming.py`` holds the two equal.
+        The per-frame steps are ``extract_silhouettes``' own
+        (:func:`~torchsil.runtime.background.person_from_foreground`); ``tests/cli/test_streaming.py`` holds the two
+        equal.
         The median background is bit-identical too: it is the median of the same sampled frames, which the
         first pass picks by index once it has counted the clip.
         """
@@ -252,15 +252,8 @@ class BackgroundSegmenter(Segmenter):
                 fg = _background.foreground_mask(frame, bg, **fg_args)
             else:
                 fg = mog.apply(frame, learningRate=0.0) == 255  # 127 = MOG2's shadow label, 0 = background
-            fg8 = fg.astype(np.uint8)
-            if k_open is not None:
-                fg8 = cv2.morphologyEx(fg8, cv2.MORPH_OPEN, k_open)
-            if k_close is not None:
-                fg8 = cv2.morphologyEx(fg8, cv2.MORPH_CLOSE, k_close)
-            person, box = _background.largest_person_component(fg8 > 0, **component_args)
-            if box is not None and o["edge_band"] > 0:
-                person = _background.refine_edges(frame, bg, person, band=o["edge_band"])
-            yield person
+            yield _background.person_from_foreground(fg, frame, bg, k_open=k_open, k_close=k_close,
+                                                     component_args=component_args, edge_band=o["edge_band"])[0]
 
     @staticmethod
     def _median_background(clip: Iterable[np.ndarray], samples: int, T: int | None = None) -> np.ndarray:

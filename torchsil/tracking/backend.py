@@ -11,9 +11,10 @@ import torch
 from torchsil.mocap.bvh import hierarchy_of
 from torchsil.render.camera import Camera
 from torchsil.runtime.backend import DecodedMotion, TrackOutput
+from torchsil.tracking.projection import project_skeleton
 from torchsil.tracking.tracker import Tracker
 
-__all__ = ["TorchBackend", "skeleton_edges", "project_skeleton"]
+__all__ = ["TorchBackend", "skeleton_edges"]
 
 
 class TorchBackend:
@@ -89,25 +90,3 @@ def skeleton_edges(skeleton) -> list[tuple[int, int]]:
     J = skeleton.num_joints
     edges += [(j, J + k) for k, j in enumerate(sorted(skeleton.end_sites))]
     return edges
-
-
-def project_skeleton(motion, camera: Camera) -> np.ndarray:
-    """Pixel positions of every body point in the training camera at azimuth 0, framed as the training renders.
-
-    The camera looks at :func:`torchsil.render.silhouettes.standing_centre` and scales the body's stature to
-    ``camera.fill``, as :func:`torchsil.render.dataset.build_silhouette_set` renders training silhouettes.
-
-    Shape:
-        ``[T, J + E, 2]`` (u, v) continuous pixel coordinates of the normalised image.
-    """
-    from torchsil.render.body import body_model, body_points
-    from torchsil.render.camera import project
-    from torchsil.render.silhouettes import standing_centre
-
-    up = motion.skeleton.up
-    body = body_model(motion.skeleton)
-    pts = body_points(motion)  # [T, P, 3]
-    T = pts.shape[0]
-    uv, _ = project(pts, standing_centre(pts, body, up), torch.zeros(T, dtype=pts.dtype, device=pts.device),
-                    camera, up, body.stature)
-    return uv.cpu().numpy()

@@ -21,7 +21,29 @@ from torchsil._checks import check_shape, check_tensor
 from torchsil.render.camera import Camera
 from torchsil.runtime.framing import Framing
 
-__all__ = ["framed_points", "to_frame"]
+__all__ = ["project_skeleton", "framed_points", "to_frame"]
+
+def project_skeleton(motion, camera: Camera) -> np.ndarray:
+    """Pixel positions of every body point in the training camera at azimuth 0, framed as the training renders.
+
+    The camera looks at :func:`torchsil.render.silhouettes.standing_centre` and scales the body's stature to
+    ``camera.fill``, as :func:`torchsil.render.dataset.build_silhouette_set` renders training silhouettes.
+
+    Shape:
+        ``[T, J + E, 2]`` (u, v) continuous pixel coordinates of the normalised image.
+    """
+    from torchsil.render.body import body_model, body_points
+    from torchsil.render.camera import project
+    from torchsil.render.silhouettes import standing_centre
+
+    up = motion.skeleton.up
+    body = body_model(motion.skeleton)
+    pts = body_points(motion)  # [T, P, 3]
+    T = pts.shape[0]
+    uv, _ = project(pts, standing_centre(pts, body, up), torch.zeros(T, dtype=pts.dtype, device=pts.device),
+                    camera, up, body.stature)
+    return uv.cpu().numpy()
+
 
 def framed_points(tracker_or_codec: Any, x: Tensor, framing: Framing, camera: Camera | None = None) -> np.ndarray:
     """Every body point of the poses in the normalised image the tracker saw: rendered, then reframed.
@@ -36,9 +58,6 @@ def framed_points(tracker_or_codec: Any, x: Tensor, framing: Framing, camera: Ca
         float64 ``[T, P, 2]`` (u, v) continuous pixel coordinates of the ``framing.size`` square image (pixel
         centres at ``i + 0.5``); NaN where a pose renders empty.
     """
-    from torchsil.render.body import body_model, body_points
-    from torchsil.render.camera import project
-    from torchsil.render.silhouettes import standing_centre
     from torchsil.tracking.quality import _codec_of, render_poses
 
     check_shape(check_tensor(x, "x"), "x", ["T", "m"])
@@ -51,13 +70,7 @@ def framed_points(tracker_or_codec: Any, x: Tensor, framing: Framing, camera: Ca
     rendered = render_poses(codec, x, camera).cpu().numpy()
     found = rendered.reshape(rendered.shape[0], -1).any(axis=1)
     transforms = framing.transforms(rendered, found)  # the render's own reframing, as reprojection_iou applies it
-    motion = codec.decode(x.detach(), camera_azimuth_deg=0.0)
-    body = body_model(motion.skeleton)
-    pts = body_points(motion)
-    T = pts.shape[0]
-    uv, _ = project(pts, standing_centre(pts, body, motion.skeleton.up),
-                    torch.zeros(T, dtype=pts.dtype, device=pts.device), camera, motion.skeleton.up, body.stature)
-    uv = uv.detach().cpu().double().numpy()
+    uv = project_skeleton(codec.decode(x.detach(), camera_azimuth_deg=0.0), camera).astype(np.float64)
     s, t = transforms[:, 0, 0][:, None, None], transforms[:, :, 2][:, None, :]
     return s * uv + t
 
